@@ -1,0 +1,1 @@
+//! Attention dynamics model and point-wise CMI graph inference (spec §2.1).

@@ -1,0 +1,18 @@
+//! What every skild role shares: the SkiLD maths as plain functions over batches, the models,
+//! replay, graph history, config, the transition layout and the transport trait.
+//! Opens no sockets and starts no processes (those live in actor/, learner/, model-server/).
+//!
+//! # Layout
+//! - [`algo`]: C51/n-step targets, GAE and PPO losses, SkiLD rewards, HER, prioritised sampling.
+//! - [`dynamics`]: the attention dynamics model and pCMI graph inference (spec §2.1).
+//! - [`history`]: graph counts and the history of seen sub-graphs (spec §2.2).
+//! - [`transition`]: the compact transition batch actors ship and the learner stores.
+//! - [`transport`]: the one trait transitions are shipped through.
+
+pub mod algo;
+pub mod dynamics;
+pub mod history;
+pub mod transition;
+pub mod transport;
+
+pub use skild_envs::{Graph, GraphRow};

@@ -1,0 +1,1 @@
+//! The transport trait: one interface for in-process, iceoryx2 and gRPC shipping.
