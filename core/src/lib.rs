@@ -3,6 +3,7 @@
 //! Opens no sockets and starts no processes (those live in actor/, learner/, model-server/).
 //!
 //! # Layout
+//! - [`config`]: every hyperparameter with the spec's default, loaded from TOML.
 //! - [`algo`]: C51/n-step targets, GAE and PPO losses, SkiLD rewards, HER, prioritised sampling.
 //! - [`dynamics`]: the attention dynamics model and pCMI graph inference (spec §2.1).
 //! - [`history`]: graph counts and the history of seen sub-graphs (spec §2.2).
@@ -10,6 +11,7 @@
 //! - [`transport`]: the one trait transitions are shipped through.
 
 pub mod algo;
+pub mod config;
 pub mod dynamics;
 pub mod history;
 pub mod transition;

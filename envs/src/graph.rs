@@ -279,7 +279,10 @@ mod tests {
     fn matrix_form_checks_shape_and_values() {
         let g = Graph::from_matrix(&[vec![1, 0, 1], vec![1, 1, 0]]).unwrap();
         assert!(g.get(0, 2) && g.get(1, 0) && !g.get(1, 2));
-        assert_eq!(Graph::from_matrix(&[vec![1, 0]]).unwrap_err(), GraphError::BadShape { n: 1, rows: 1, widths: vec![2] });
+        assert_eq!(
+            Graph::from_matrix(&[vec![1, 0, 0]]).unwrap_err(),
+            GraphError::BadShape { n: 1, rows: 1, widths: vec![3] }
+        );
         assert!(matches!(Graph::from_matrix(&[vec![2, 0]]), Err(GraphError::BadEntry { .. })));
         let json = serde_json::to_string(&g).unwrap();
         assert_eq!(serde_json::from_str::<Graph>(&json).unwrap(), g);

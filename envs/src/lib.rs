@@ -12,14 +12,22 @@
 //!
 //! Rules: `shared/spec/envs.md`; trace format: `shared/spec/trace-format.md`.
 
+pub mod bench;
 pub mod env;
 pub mod graph;
+pub mod mini_behavior;
+pub mod minecraft2d;
 pub mod registry;
 pub mod render;
+pub mod replay;
+pub mod shared_data;
 pub mod spec;
+pub mod trace;
+pub mod vec_env;
 
 pub use env::{EnvError, FactoredEnv, RngDraw, StepInfo, TaskOutcome, MAX_TASKS};
 pub use graph::{Graph, GraphError, GraphRow, MAX_FACTORS};
 pub use registry::{make_env, spec_of, ENV_IDS};
 pub use render::{RenderCell, RenderGrid};
+pub use shared_data::find_shared_dir;
 pub use spec::{EnvSpec, FactorSpec};

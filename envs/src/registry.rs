@@ -13,6 +13,10 @@ fn unknown(name: &str) -> EnvError {
 /// Static spec of an env id.
 pub fn spec_of(id: &str) -> Result<&'static EnvSpec, EnvError> {
     match id {
+        "installing_printer" => Ok(&crate::mini_behavior::printer::SPEC),
+        "thawing" => Ok(&crate::mini_behavior::thawing::SPEC),
+        "cleaning_car" => Ok(&crate::mini_behavior::cleaning_car::SPEC),
+        "minecraft2d" => Ok(&crate::minecraft2d::SPEC),
         _ => Err(unknown(id)),
     }
 }
@@ -21,6 +25,10 @@ pub fn spec_of(id: &str) -> Result<&'static EnvSpec, EnvError> {
 pub fn make_env(id: &str, seed: u64) -> Result<Box<dyn FactoredEnv>, EnvError> {
     let _ = seed;
     match id {
+        "installing_printer" => Ok(Box::new(crate::mini_behavior::InstallingPrinter::new(seed))),
+        "thawing" => Ok(Box::new(crate::mini_behavior::Thawing::new(seed))),
+        "cleaning_car" => Ok(Box::new(crate::mini_behavior::CleaningCar::new(seed))),
+        "minecraft2d" => Ok(Box::new(crate::minecraft2d::Minecraft2d::new(seed))),
         _ => Err(unknown(id)),
     }
 }

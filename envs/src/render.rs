@@ -1,5 +1,11 @@
 //! A picture of an env state: one glyph and colour per grid cell plus caption lines.
-//! Envs fill a [`RenderGrid`]; this module turns it into ASCII (terminal) and frames (PNG/GIF).
+//! Envs fill a [`RenderGrid`]; this module turns it into ASCII (terminal) and frames (PNG/GIF,
+//! [`frame`]).
+
+mod font;
+pub mod frame;
+
+pub use frame::{to_image, write_gif, write_png, FrameError, RgbImage, CELL_PX};
 
 /// One grid cell of a rendered frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -1,0 +1,423 @@
+//! The run configuration: every hyperparameter of `shared/spec/skild.md` §5 as a typed, documented
+//! key with the spec's default. Loaded from TOML (unknown keys are errors), validated, and written
+//! resolved beside each checkpoint (`config.toml`).
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Errors of loading or validating a config.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("config {path}: {msg}")]
+    Parse { path: String, msg: String },
+    #[error("config key `{key}` = {value}: {why}")]
+    Invalid { key: &'static str, value: String, why: &'static str },
+}
+
+/// Where the per-transition dependency graphs come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GraphSource {
+    /// Learned dynamics model + pCMI inference (§2.1; Printer and Cleaning Car in the paper).
+    Learned,
+    /// The env's ground-truth factor graph (Thawing in the paper); removes the dynamics warm-up.
+    GroundTruth,
+}
+
+/// Which phase a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// Reward-free skill learning (§1.1).
+    SkillLearning,
+    /// Downstream task with frozen skills (§1.2).
+    TaskLearning,
+}
+
+/// Environment selection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Env id (`installing_printer`, `thawing`, `cleaning_car`, `minecraft2d`).
+    pub id: String,
+    /// Downstream task (task phase); empty = the env's default task.
+    pub task: String,
+    /// Training envs stepped together (reference: 20).
+    pub num_envs: usize,
+    /// Test episodes after every test interval (reference: 10).
+    pub test_episodes: usize,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig { id: "installing_printer".into(), task: String::new(), num_envs: 20, test_episodes: 10 }
+    }
+}
+
+/// The training schedule (§1.1, §1.2): phases and update ratios per env step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Which phase this run trains.
+    pub mode: Mode,
+    /// Graph source for rewards and counts.
+    pub graphs: GraphSource,
+    /// Env steps of the run (counted after the random pre-fill). Paper: printer 2M, others 10M.
+    pub env_steps: u64,
+    /// Random pre-fill (random graph and primitive actions), not counted in `env_steps`.
+    pub init_random_steps: u64,
+    /// Learned graphs only: random actions, only the dynamics trains; counts reset at its end.
+    pub dynamics_warmup_steps: u64,
+    /// Ground-truth graphs: upper random while the lower level learns.
+    pub lower_warmup_steps: u64,
+    /// Gradient steps of EACH factor's skill network per env step.
+    pub policy_updates_per_env_step: f64,
+    /// Discriminator gradient steps per env step.
+    pub diayn_updates_per_env_step: f64,
+    /// Dynamics gradient steps per env step (also during warm-up).
+    pub dynamics_updates_per_env_step: f64,
+    /// Env steps between graph-selection PPO updates (the reference's collect block).
+    pub upper_update_every_env_steps: u64,
+    /// Env steps between adaptive-DIAYN coefficient refreshes and history updates.
+    pub schedule_every_env_steps: u64,
+    /// Env steps between test evaluations.
+    pub test_every_env_steps: u64,
+    /// Env steps between checkpoints.
+    pub checkpoint_every_env_steps: u64,
+    /// Numbered checkpoints kept besides `latest`.
+    pub keep_checkpoints: usize,
+    /// Seed of every RNG stream of the run.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            mode: Mode::SkillLearning,
+            graphs: GraphSource::Learned,
+            env_steps: 2_000_000,
+            init_random_steps: 10_000,
+            dynamics_warmup_steps: 300_000,
+            lower_warmup_steps: 200_000,
+            policy_updates_per_env_step: 0.2,
+            diayn_updates_per_env_step: 0.05,
+            dynamics_updates_per_env_step: 0.2,
+            upper_update_every_env_steps: 100_000,
+            schedule_every_env_steps: 100_000,
+            test_every_env_steps: 100_000,
+            checkpoint_every_env_steps: 50_000,
+            keep_checkpoints: 3,
+            seed: 0,
+        }
+    }
+}
+
+/// Skill execution (§3.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptionConfig {
+    /// Skill length T in env steps (code 20; paper table says 30 for Mini-BEHAVIOR).
+    pub timeout: u32,
+    /// Diversity classes K of z.
+    pub num_diversity_classes: usize,
+}
+
+impl Default for OptionConfig {
+    fn default() -> Self {
+        OptionConfig { timeout: 20, num_diversity_classes: 4 }
+    }
+}
+
+/// Which C51 bootstrap the lower Rainbow uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum C51Target {
+    /// tianshou: next distribution and greedy action at s_{t+1}, support shifted by the n-step return.
+    Reference,
+    /// Textbook n-step C51: distribution and greedy action at s_{t+n}.
+    Textbook,
+}
+
+/// The factored skill policy: one Rainbow network per factor (§2.4) and its reward (§3.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LowerConfig {
+    pub gamma: f64,
+    pub n_step: usize,
+    pub lr: f64,
+    pub batch_size: usize,
+    pub hidden: Vec<usize>,
+    pub num_atoms: usize,
+    pub v_min: f64,
+    pub v_max: f64,
+    /// Learn calls between hard target copies.
+    pub target_update_freq: u64,
+    /// NoisyLinear initial σ0.
+    pub noisy_sigma0: f64,
+    /// ε-greedy during collection. The reference configures 0.2 but never applies it (§2.4 quirk),
+    /// so the default is 0: exploration comes from NoisyNets.
+    pub epsilon: f64,
+    pub c51_target: C51Target,
+    /// Reward for reaching the target graph (graph_reward_scale).
+    pub graph_reward_scale: f64,
+    /// λ of the DIAYN term.
+    pub diayn_scale: f64,
+    /// Reward added while the target graph has not been reached in this skill.
+    pub reached_graph_negative_constant: f64,
+    /// κ of the adaptive DIAYN gate a_g.
+    pub adaptive_diayn_coef: f64,
+    /// Skill executions per sub-graph kept for a_g.
+    pub adaptive_history_size: usize,
+}
+
+impl Default for LowerConfig {
+    fn default() -> Self {
+        LowerConfig {
+            gamma: 0.9,
+            n_step: 3,
+            lr: 3e-4,
+            batch_size: 64,
+            hidden: vec![512, 512],
+            num_atoms: 51,
+            v_min: -10.0,
+            v_max: 10.0,
+            target_update_freq: 500,
+            noisy_sigma0: 0.5,
+            epsilon: 0.0,
+            c51_target: C51Target::Reference,
+            graph_reward_scale: 1.0,
+            diayn_scale: 0.5,
+            reached_graph_negative_constant: -1.0,
+            adaptive_diayn_coef: 0.75,
+            adaptive_history_size: 200,
+        }
+    }
+}
+
+/// Graph-selection PPO (§2.5) and the task PPO of the downstream phase (§1.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct UpperConfig {
+    pub gamma: f64,
+    pub gae_lambda: f64,
+    pub lr: f64,
+    pub hidden: Vec<usize>,
+    pub eps_clip: f64,
+    pub vf_coef: f64,
+    /// Entropy coefficient of π_G.
+    pub ent_coef: f64,
+    /// Entropy coefficient of the task policy (paper 0.02; code reuses 0.1).
+    pub task_ent_coef: f64,
+    pub max_grad_norm: f64,
+    pub minibatch_size: usize,
+    pub repeat_per_collect: usize,
+    pub reward_normalization: bool,
+    /// History capacity = PPO action count.
+    pub action_space_n: usize,
+    /// Exponent of the novelty reward max(1, C_valid)^p.
+    pub graph_count_power: f64,
+    /// Paper behaviour: the task policy also picks z (action space K·256). Code default: z random.
+    pub task_policy_selects_z: bool,
+}
+
+impl Default for UpperConfig {
+    fn default() -> Self {
+        UpperConfig {
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            lr: 1e-4,
+            hidden: vec![512, 512],
+            eps_clip: 0.1,
+            vf_coef: 1.0,
+            ent_coef: 0.1,
+            task_ent_coef: 0.02,
+            max_grad_norm: 0.5,
+            minibatch_size: 1024,
+            repeat_per_collect: 1,
+            reward_normalization: true,
+            action_space_n: 256,
+            graph_count_power: -0.5,
+            task_policy_selects_z: false,
+        }
+    }
+}
+
+/// DIAYN discriminator q(z | g, s'^i) (§2.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DiaynConfig {
+    pub hidden: usize,
+    pub lr: f64,
+    pub batch_size: usize,
+    pub spectral_norm: bool,
+}
+
+impl Default for DiaynConfig {
+    fn default() -> Self {
+        DiaynConfig { hidden: 512, lr: 1e-4, batch_size: 128, spectral_norm: true }
+    }
+}
+
+/// Replay, prioritisation and hindsight relabelling (§2.6, §3.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// Lower-buffer capacity in transitions (reference 3M).
+    pub capacity: usize,
+    /// C_valid = max(C − threshold, 0).
+    pub count_threshold_for_valid_graph: u64,
+    /// PER β (fixed).
+    pub beta: f64,
+    pub dynamics_alpha: f64,
+    pub lower_alpha: f64,
+    pub lower_td_error_scale: f64,
+    pub lower_graph_count_power: f64,
+    pub lower_graph_count_scale: f64,
+    pub pser_decay_window: usize,
+    pub pser_decay_rate: f64,
+    pub pser_max_prev_decay: f64,
+    /// HER future_k: relabel probability 1 − 1/future_k.
+    pub her_future_k: f64,
+    /// Recompute the reached counters of every step of the relabelled window (clean form);
+    /// false = the reference quirk (only steps before the goal step).
+    pub her_recompute_all_counters: bool,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        ReplayConfig {
+            capacity: 3_000_000,
+            count_threshold_for_valid_graph: 20,
+            beta: 0.4,
+            dynamics_alpha: 0.6,
+            lower_alpha: 0.4,
+            lower_td_error_scale: 2.0,
+            lower_graph_count_power: -1.0,
+            lower_graph_count_scale: 1.0,
+            pser_decay_window: 5,
+            pser_decay_rate: 0.4,
+            pser_max_prev_decay: 0.7,
+            her_future_k: 8.0,
+            her_recompute_all_counters: false,
+        }
+    }
+}
+
+/// The whole run configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SkildConfig {
+    pub env: EnvConfig,
+    pub train: TrainConfig,
+    pub option: OptionConfig,
+    pub lower: LowerConfig,
+    pub upper: UpperConfig,
+    pub diayn: DiaynConfig,
+    pub replay: ReplayConfig,
+}
+
+impl SkildConfig {
+    /// Parse TOML text (`label` names the source in errors) and validate.
+    pub fn from_toml_str(text: &str, label: &str) -> Result<Self, ConfigError> {
+        let cfg: SkildConfig =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { path: label.to_string(), msg: e.to_string() })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Load and validate a TOML file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The resolved config as TOML (what `skild config show` prints and runs store).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises to TOML")
+    }
+
+    /// Check value ranges; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let invalid = |key, value: String, why| Err(ConfigError::Invalid { key, value, why });
+        if skild_envs::spec_of(&self.env.id).is_err() {
+            return invalid("env.id", format!("{:?}", self.env.id), "unknown env (see `skild env list`)");
+        }
+        if !self.env.task.is_empty() {
+            let spec = skild_envs::spec_of(&self.env.id).expect("checked above");
+            if spec.task_index(&self.env.task).is_none() {
+                return invalid("env.task", format!("{:?}", self.env.task), "not a task of this env");
+            }
+        }
+        if self.env.num_envs == 0 {
+            return invalid("env.num_envs", "0".into(), "must be at least 1");
+        }
+        for (key, v) in [
+            ("train.policy_updates_per_env_step", self.train.policy_updates_per_env_step),
+            ("train.diayn_updates_per_env_step", self.train.diayn_updates_per_env_step),
+            ("train.dynamics_updates_per_env_step", self.train.dynamics_updates_per_env_step),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return invalid(key, v.to_string(), "must be a finite number ≥ 0");
+            }
+        }
+        if self.option.timeout == 0 {
+            return invalid("option.timeout", "0".into(), "a skill lasts at least 1 step");
+        }
+        if self.option.num_diversity_classes == 0 {
+            return invalid("option.num_diversity_classes", "0".into(), "K must be at least 1");
+        }
+        if !(0.0..1.0).contains(&self.lower.gamma) {
+            return invalid("lower.gamma", self.lower.gamma.to_string(), "must be in [0, 1)");
+        }
+        if self.lower.n_step == 0 {
+            return invalid("lower.n_step", "0".into(), "must be at least 1");
+        }
+        if self.lower.num_atoms < 2 || self.lower.v_min >= self.lower.v_max {
+            return invalid(
+                "lower.num_atoms",
+                format!("{} on [{}, {}]", self.lower.num_atoms, self.lower.v_min, self.lower.v_max),
+                "need ≥ 2 atoms on a non-empty interval",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.lower.epsilon) {
+            return invalid("lower.epsilon", self.lower.epsilon.to_string(), "must be in [0, 1]");
+        }
+        if self.upper.action_space_n == 0 {
+            return invalid("upper.action_space_n", "0".into(), "history capacity must be at least 1");
+        }
+        if self.replay.capacity < self.lower.batch_size.max(self.diayn.batch_size) {
+            return invalid("replay.capacity", self.replay.capacity.to_string(), "smaller than a batch");
+        }
+        if self.replay.her_future_k < 1.0 {
+            return invalid("replay.her_future_k", self.replay.her_future_k.to_string(), "must be ≥ 1");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let cfg = SkildConfig::default();
+        let back = SkildConfig::from_toml_str(&cfg.to_toml(), "defaults").unwrap();
+        assert_eq!(back, cfg);
+        assert_eq!(cfg.lower.gamma, 0.9);
+        assert_eq!(cfg.upper.action_space_n, 256);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_named() {
+        let err = SkildConfig::from_toml_str("[lower]\ngama = 0.9\n", "x.toml").unwrap_err().to_string();
+        assert!(err.contains("gama"), "{err}");
+        let err = SkildConfig::from_toml_str("[lower]\ngamma = 1.5\n", "x.toml").unwrap_err().to_string();
+        assert!(err.contains("lower.gamma"), "{err}");
+        let err = SkildConfig::from_toml_str("[env]\nid = \"pong\"\n", "x.toml").unwrap_err().to_string();
+        assert!(err.contains("env.id"), "{err}");
+    }
+}

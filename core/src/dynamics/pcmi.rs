@@ -1,0 +1,118 @@
+//! Point-wise CMI graph inference (`shared/spec/skild.md` §2.1 "Graph inference").
+//!
+//! For a transition (s, a, s') and every variable v:
+//!   NLL_full[v] = −log p(s'_v | s, a),  NLL_j[v] = −log p(s'_v | s∖s^j, a)  (j = 0..N, N = action)
+//!   pCMI[v, j]  = max(NLL_j[v] − NLL_full[v], 0)
+//!   cmi[i, j]   = max over the variables v of factor i of pCMI[v, j]
+//!   graph[i, j] = cmi[i, j] > ε
+//! Post-rules: factor i unchanged (s'^i = s^i) → row i = self only; else factor i mispredicted
+//! (some variable with NLL_full ≥ 0.05) → row i = all zeros ("unreliable").
+//!
+//! The N+2 forwards run as one batched forward of (N+2)·B rows over encoder features computed
+//! once (see [`DynamicsModel`]).
+
+use candle_core::Tensor;
+use skild_envs::Graph;
+
+use super::mask::TokenMask;
+use super::model::DynamicsModel;
+use super::{DynamicsBatch, DynamicsError};
+
+/// Everything graph inference computes for a batch (row-major host arrays).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraphInference {
+    /// Inferred graph per transition.
+    pub graphs: Vec<Graph>,
+    /// `(batch, V)`: unmasked per-variable NLL (also the dynamics PER error e_v, §2.6).
+    pub nll_full: Vec<f32>,
+    /// `(batch, V, N+1)`: NLL with input j masked.
+    pub nll_masked: Vec<f32>,
+    /// `(batch, N, N+1)`: factor-level pCMI.
+    pub cmi: Vec<f32>,
+    /// `(batch, N)`: every variable of the factor has NLL_full < the correctness threshold.
+    pub pred_correct: Vec<bool>,
+    /// `(batch, N)`: some variable of the factor changed.
+    pub changed: Vec<bool>,
+}
+
+/// Thresholds of the graph rule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraphThresholds {
+    /// ε: edge iff cmi > ε.
+    pub cmi: f32,
+    /// A variable is predicted correctly iff NLL_full < this.
+    pub correct: f32,
+}
+
+/// Infer the local-dependency graphs of a batch with one batched forward of N+2 passes.
+pub fn infer_graphs(
+    model: &DynamicsModel,
+    batch: &DynamicsBatch<'_>,
+    thresholds: GraphThresholds,
+) -> Result<GraphInference, DynamicsError> {
+    let layout = model.layout();
+    layout.check(batch)?;
+    let (n, t, v, b) = (layout.num_factors, layout.num_tokens(), layout.num_vars(), batch.len());
+    let dev = model.device();
+    let (mut tok, mut tgt) = (Vec::new(), Vec::new());
+    layout.encode_tokens(batch.obs, batch.actions, &mut tok);
+    layout.encode_targets(batch.next_obs, &mut tgt);
+    let tokens = Tensor::from_vec(tok, (b, t, layout.token_dim), dev)?;
+    let targets = Tensor::from_vec(tgt, (b, v, layout.var_longest), dev)?;
+    let mask = TokenMask::cmi_passes(n, t, dev)?;
+    let logits = model.forward(&tokens, &mask)?;
+    // (passes = N+2, batch, V)
+    let nll: Vec<f32> = model.cross_entropy(&model.log_probs(&logits)?, &targets)?.flatten_all()?.to_vec1()?;
+    Ok(graphs_from_nll(layout, batch, &nll, thresholds))
+}
+
+/// Apply the pCMI rule and the post-rules to pass-major NLLs `(N+2, batch, V)`
+/// (pass 0 unmasked, pass 1+j with input j masked).
+pub fn graphs_from_nll(
+    layout: &super::TokenLayout,
+    batch: &DynamicsBatch<'_>,
+    nll: &[f32],
+    thresholds: GraphThresholds,
+) -> GraphInference {
+    let (n, t, v, b) = (layout.num_factors, layout.num_tokens(), layout.num_vars(), batch.len());
+    let mut out = GraphInference {
+        graphs: Vec::with_capacity(b),
+        nll_full: nll[..b * v].to_vec(),
+        nll_masked: vec![0.0; b * v * t],
+        cmi: vec![0.0; b * n * t],
+        pred_correct: vec![true; b * n],
+        changed: vec![false; b * n],
+    };
+    for s in 0..b {
+        for k in 0..v {
+            let full = nll[s * v + k];
+            let i = layout.var_factor[k];
+            if full >= thresholds.correct || full.is_nan() {
+                out.pred_correct[s * n + i] = false;
+            }
+            if batch.obs[s * v + k] != batch.next_obs[s * v + k] {
+                out.changed[s * n + i] = true;
+            }
+            for j in 0..t {
+                let masked = nll[((1 + j) * b + s) * v + k];
+                out.nll_masked[(s * v + k) * t + j] = masked;
+                let pcmi = (masked - full).max(0.0);
+                let cell = &mut out.cmi[(s * n + i) * t + j];
+                *cell = cell.max(pcmi);
+            }
+        }
+        let mut g = Graph::empty(n);
+        for i in 0..n {
+            let row = if !out.changed[s * n + i] {
+                1u32 << i
+            } else if !out.pred_correct[s * n + i] {
+                0
+            } else {
+                (0..t).filter(|&j| out.cmi[(s * n + i) * t + j] > thresholds.cmi).fold(0, |r, j| r | 1 << j)
+            };
+            g.set_row(i, row);
+        }
+        out.graphs.push(g);
+    }
+    out
+}

@@ -1,0 +1,96 @@
+//! The wide lower skill network (spec §2.4): N independent Rainbow C51 nets, one per factor,
+//! evaluated together as batched matmuls over a leading factor dimension.
+//!
+//! Per factor: x → 512 → 512 (ReLU), dueling distributional head with NoisyLinear (σ0 0.5):
+//! advantage 512 → 512 → A·atoms, value 512 → 512 → atoms; logits = Q − mean_a Q + V;
+//! probabilities = softmax over atoms. Input x = [observation, desired goal, reached counter].
+
+use super::noisy_linear::{NoisyLinear, NoisyLinearConfig, StackedLinear};
+use candle_core::{Result, Tensor, D};
+use candle_nn::VarBuilder;
+use rand::Rng;
+
+/// Sizes of the wide skill network.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SkillNetworkConfig {
+    /// Number of factor nets N.
+    pub factors: usize,
+    /// Input width obs_size + 3N + 2 + K + 1.
+    pub input_dim: usize,
+    /// Number of primitive actions A.
+    pub num_actions: usize,
+    /// C51 atoms (51).
+    pub num_atoms: usize,
+    /// Hidden width (512) of the trunk and of both head streams.
+    pub hidden: usize,
+    /// σ0 of the noisy layers (0.5).
+    pub sigma0: f64,
+}
+
+impl SkillNetworkConfig {
+    /// Reference sizes for N factors, input width and A actions.
+    pub fn reference(factors: usize, input_dim: usize, num_actions: usize) -> Self {
+        SkillNetworkConfig { factors, input_dim, num_actions, num_atoms: 51, hidden: 512, sigma0: 0.5 }
+    }
+}
+
+/// N Rainbow nets (keys `trunk0`, `trunk1`, `adv0`, `adv1`, `val0`, `val1`).
+#[derive(Debug)]
+pub struct SkillNetwork {
+    cfg: SkillNetworkConfig,
+    trunk: [StackedLinear; 2],
+    adv: [NoisyLinear; 2],
+    val: [NoisyLinear; 2],
+}
+
+impl SkillNetwork {
+    /// Build under `vb` (torch default init for the trunk, NoisyNet init for the heads).
+    pub fn new(vb: VarBuilder, cfg: &SkillNetworkConfig) -> Result<Self> {
+        let (f, h) = (cfg.factors, cfg.hidden);
+        let noisy = |in_dim, out_dim| NoisyLinearConfig { in_dim, out_dim, copies: f, sigma0: cfg.sigma0 };
+        Ok(SkillNetwork {
+            cfg: *cfg,
+            trunk: [StackedLinear::new(vb.pp("trunk0"), cfg.input_dim, h, f)?, StackedLinear::new(vb.pp("trunk1"), h, h, f)?],
+            adv: [
+                NoisyLinear::new(vb.pp("adv0"), &noisy(h, h))?,
+                NoisyLinear::new(vb.pp("adv1"), &noisy(h, cfg.num_actions * cfg.num_atoms))?,
+            ],
+            val: [NoisyLinear::new(vb.pp("val0"), &noisy(h, h))?, NoisyLinear::new(vb.pp("val1"), &noisy(h, cfg.num_atoms))?],
+        })
+    }
+
+    /// Fresh NoisyNet noise for all factor nets (once per learn call).
+    pub fn resample_noise<R: Rng + ?Sized>(&self, rng: &mut R) -> Result<()> {
+        for l in self.adv.iter().chain(&self.val) {
+            l.resample(rng)?;
+        }
+        Ok(())
+    }
+
+    /// Per-factor inputs `(factors, batch, input)` → probabilities `(factors, batch, actions, atoms)`.
+    /// Each factor net sees only its own rows, so summing per-factor losses trains them independently.
+    pub fn forward_per_factor(&self, x: &Tensor, noisy: bool) -> Result<Tensor> {
+        let (f, b, _) = x.dims3()?;
+        let h = self.trunk[0].forward(x)?.relu()?;
+        let h = self.trunk[1].forward(&h)?.relu()?;
+        let q = self.adv[1].forward(&self.adv[0].forward(&h, noisy)?.relu()?, noisy)?;
+        let q = q.reshape((f, b, self.cfg.num_actions, self.cfg.num_atoms))?;
+        let v = self.val[1].forward(&self.val[0].forward(&h, noisy)?.relu()?, noisy)?;
+        let v = v.reshape((f, b, 1, self.cfg.num_atoms))?;
+        let logits = q.broadcast_sub(&q.mean_keepdim(2)?)?.broadcast_add(&v)?;
+        // softmax_last_dim has no backward pass in candle 0.11; the composed form does.
+        candle_nn::ops::softmax(&logits, D::Minus1)
+    }
+
+    /// One shared input `(batch, input)` for all nets (acting) → `(batch, factors, actions, atoms)`.
+    pub fn forward_shared(&self, x: &Tensor, noisy: bool) -> Result<Tensor> {
+        let (b, i) = x.dims2()?;
+        let xs = x.unsqueeze(0)?.broadcast_as((self.cfg.factors, b, i))?.contiguous()?;
+        self.forward_per_factor(&xs, noisy)?.transpose(0, 1)?.contiguous()
+    }
+
+    /// Expected Q `(…, actions)` of probabilities `(…, actions, atoms)` on `support` (atoms,).
+    pub fn expected_q(probs: &Tensor, support: &Tensor) -> Result<Tensor> {
+        probs.broadcast_mul(support)?.sum(D::Minus1)
+    }
+}

@@ -1,0 +1,132 @@
+//! VecEnv against single envs: buffers, auto-reset at the horizon, determinism, errors.
+
+use skild_envs::minecraft2d::Minecraft2d;
+use skild_envs::vec_env::{episode_seed, one_hot_batch, AnyVecEnv, VecEnv};
+use skild_envs::{EnvError, FactoredEnv, ENV_IDS};
+
+/// Tiny deterministic action stream (xorshift64*).
+struct Actions(u64);
+
+impl Actions {
+    fn next(&mut self, n: u32) -> u32 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 33) % n as u64) as u32
+    }
+
+    fn batch(&mut self, b: usize, n: u32) -> Vec<u32> {
+        (0..b).map(|_| self.next(n)).collect()
+    }
+}
+
+fn observe(env: &impl FactoredEnv) -> Vec<u8> {
+    let mut o = vec![0; env.spec().num_vars()];
+    env.observe(&mut o);
+    o
+}
+
+#[test]
+fn buffers_match_single_envs_and_reset_at_the_horizon() {
+    const B: usize = 3;
+    let mut venv = VecEnv::new(Minecraft2d::new(0), B, 42);
+    let mut singles: Vec<Minecraft2d> = (0..B).map(|k| Minecraft2d::new(episode_seed(42, k, 0))).collect();
+    let v = venv.spec().num_vars();
+    let horizon = venv.spec().horizon as usize;
+    let mut acts = Actions(7);
+    let mut returns = [0f32; B];
+    for t in 1..=horizon + 3 {
+        let before = venv.obs().to_vec();
+        let actions = acts.batch(B, 9);
+        venv.step(&actions).unwrap();
+        assert_eq!(venv.prev_obs(), &before[..]);
+        for k in 0..B {
+            let info = singles[k].step(actions[k] as usize).unwrap();
+            let terminal = observe(&singles[k]);
+            assert_eq!(&venv.next_obs()[k * v..(k + 1) * v], &terminal[..], "t {t} env {k}");
+            assert_eq!(venv.rewards()[k], info.tasks[0].reward);
+            assert_eq!(venv.success()[k], info.tasks[0].success);
+            assert_eq!(venv.graphs()[k], info.graph);
+            assert_eq!(venv.truncated()[k], t == horizon);
+            assert_eq!(venv.done(k), t == horizon);
+            returns[k] += info.tasks[0].reward;
+            if t == horizon {
+                singles[k].reset(episode_seed(42, k, 1));
+                assert_eq!(&venv.obs()[k * v..(k + 1) * v], &observe(&singles[k])[..], "reset obs");
+                assert_ne!(venv.obs(), venv.next_obs(), "terminal and reset observations both kept");
+            } else {
+                assert_eq!(&venv.obs()[k * v..(k + 1) * v], &terminal[..]);
+            }
+        }
+        if t == horizon {
+            let done = venv.finished_episodes();
+            assert_eq!(done.len(), B);
+            for (k, ep) in done.iter().enumerate() {
+                assert_eq!((ep.env, ep.length), (k, horizon as u32));
+                assert_eq!(ep.returns[0], returns[k]);
+            }
+        } else {
+            assert!(venv.finished_episodes().is_empty());
+        }
+    }
+    assert_eq!(venv.envs()[0].step_count(), 3, "new episode running");
+}
+
+#[test]
+fn same_seed_same_buffers() {
+    let run = |seed| {
+        let mut venv = AnyVecEnv::new("minecraft2d", 4, seed).unwrap();
+        let mut acts = Actions(3);
+        let mut trail = Vec::new();
+        for _ in 0..600 {
+            venv.step(&acts.batch(4, 9)).unwrap();
+            trail.extend_from_slice(venv.obs());
+            trail.extend(venv.rewards().iter().map(|r| *r as u8));
+            trail.extend(venv.graphs().iter().flat_map(|g| g.rows().to_vec()).map(|r| r as u8));
+        }
+        trail
+    };
+    assert_eq!(run(5), run(5));
+}
+
+#[test]
+fn invalid_action_steps_no_env() {
+    let mut venv = VecEnv::new(Minecraft2d::new(0), 2, 0);
+    let before = venv.obs().to_vec();
+    let err = venv.step(&[0, 9]).unwrap_err();
+    assert!(matches!(err, EnvError::InvalidAction { action: 9, .. }));
+    assert_eq!(venv.obs(), &before[..]);
+    assert_eq!(venv.envs()[0].step_count(), 0);
+}
+
+#[test]
+fn one_hot_batch_matches_per_row_encoding() {
+    let mut venv = VecEnv::new(Minecraft2d::new(0), 2, 0);
+    venv.step(&[0, 3]).unwrap();
+    let spec = venv.spec();
+    let (v, d) = (spec.num_vars(), spec.flat_dim());
+    let mut flat = vec![0f32; 2 * d];
+    one_hot_batch(spec, venv.obs(), &mut flat);
+    for k in 0..2 {
+        let mut row = vec![0f32; d];
+        spec.one_hot_into(&venv.obs()[k * v..(k + 1) * v], &mut row);
+        assert_eq!(&flat[k * d..(k + 1) * d], &row[..]);
+        assert_eq!(row.iter().sum::<f32>(), v as f32);
+    }
+}
+
+#[test]
+fn any_vec_env_by_id() {
+    let err = AnyVecEnv::new("nethack", 1, 0).unwrap_err();
+    assert!(matches!(err, EnvError::UnknownEnv { .. }));
+    for id in ENV_IDS {
+        // Env types not built yet report UnknownEnv; every built one steps.
+        if let Ok(mut venv) = AnyVecEnv::new(id, 2, 0) {
+            assert_eq!(venv.spec().id, id);
+            venv.step(&[0, 1]).unwrap();
+            assert_eq!(venv.obs().len(), 2 * venv.spec().num_vars());
+            assert_eq!(venv.render(1).width, venv.render(0).width);
+        }
+    }
+    assert!(AnyVecEnv::new("minecraft2d", 1, 0).is_ok());
+}

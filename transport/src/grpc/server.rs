@@ -1,0 +1,111 @@
+//! A stand-alone ingest server on its own tokio runtime: binds, serves `TransitionIngest`, and is
+//! itself the [`TransitionReceiver`]. For tests, `skild bench transport` and roles that do not run
+//! a tonic server of their own (the learner mounts [`super::ingest_service`] instead).
+
+use super::ingest::{ingest_service, IngestConfig, IngestReceiver, StreamCounters};
+use skild_core::transition::TransitionBatch;
+use skild_core::transport::{BatchId, TransitionReceiver, TransportError};
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::time::Duration;
+use tokio::sync::oneshot;
+
+/// HTTP/2 flow-control windows (bytes): big enough that a 1 MiB batch is not throttled by acks
+/// of 64 KiB frames on loopback.
+pub(crate) const STREAM_WINDOW: u32 = 8 << 20;
+pub(crate) const CONNECTION_WINDOW: u32 = 16 << 20;
+
+/// A running ingest server.
+#[derive(Debug)]
+pub struct GrpcIngest {
+    receiver: Option<IngestReceiver>,
+    addr: SocketAddr,
+    stop: Option<oneshot::Sender<()>>,
+    runtime: Option<tokio::runtime::Runtime>,
+}
+
+impl GrpcIngest {
+    /// Bind `addr` (port 0 = any free port) and serve.
+    pub fn bind(addr: SocketAddr, config: IngestConfig) -> Result<Self, TransportError> {
+        let link = |why: String| TransportError::Link { peer: addr.to_string(), why };
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("ingest-grpc")
+            .enable_all()
+            .build()
+            .map_err(|e| link(format!("tokio runtime: {e}")))?;
+        let listener = runtime.block_on(tokio::net::TcpListener::bind(addr)).map_err(|e| link(format!("bind: {e}")))?;
+        let addr = listener.local_addr().map_err(|e| link(format!("local_addr: {e}")))?;
+        let (service, receiver) = ingest_service(config, runtime.handle().clone());
+        let (stop, stopped) = oneshot::channel::<()>();
+        runtime.spawn(async move {
+            let served = tonic::transport::Server::builder()
+                .initial_stream_window_size(STREAM_WINDOW)
+                .initial_connection_window_size(CONNECTION_WINDOW)
+                .tcp_nodelay(true)
+                .add_service(service)
+                .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), async {
+                    let _ = stopped.await;
+                })
+                .await;
+            if let Err(e) = served {
+                tracing::error!(error = %e, "ingest server stopped");
+            }
+        });
+        Ok(GrpcIngest { receiver: Some(receiver), addr, stop: Some(stop), runtime: Some(runtime) })
+    }
+
+    /// The bound address (with the port chosen for port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Counters per actor id.
+    pub fn counters(&self) -> HashMap<u32, StreamCounters> {
+        self.receiver.as_ref().map(IngestReceiver::counters).unwrap_or_default()
+    }
+
+    /// Stop serving and drop every open stream and queued batch (like a learner that exits).
+    pub fn shutdown(mut self) {
+        self.stop_now();
+    }
+
+    fn stop_now(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        self.receiver = None;
+        if let Some(rt) = self.runtime.take() {
+            // Open Ship streams never end on their own; do not wait for them.
+            rt.shutdown_timeout(Duration::from_millis(200));
+        }
+    }
+
+    fn rx(&mut self) -> Result<&mut IngestReceiver, TransportError> {
+        self.receiver.as_mut().ok_or_else(|| TransportError::Closed("ingest server shut down".into()))
+    }
+}
+
+impl Drop for GrpcIngest {
+    fn drop(&mut self) {
+        self.stop_now();
+    }
+}
+
+impl TransitionReceiver for GrpcIngest {
+    fn recv(&mut self) -> Result<TransitionBatch, TransportError> {
+        self.rx()?.recv()
+    }
+
+    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<TransitionBatch>, TransportError> {
+        self.rx()?.recv_timeout(timeout)
+    }
+
+    fn try_recv(&mut self) -> Result<Option<TransitionBatch>, TransportError> {
+        self.rx()?.try_recv()
+    }
+
+    fn ack(&mut self, id: BatchId) -> Result<(), TransportError> {
+        self.rx()?.ack(id)
+    }
+}
