@@ -120,7 +120,7 @@ fn render(args: RenderArgs) -> Result<ExitCode> {
         println!("wrote {}", path.display());
     }
     if let Some(path) = &args.gif {
-        skild_envs::render::write_gif(&frames, path, 15).with_context(|| format!("writing {}", path.display()))?;
+        skild_envs::render::write_gif(&frames, path, std::time::Duration::from_millis(150)).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} ({} frames)", path.display(), frames.len());
     }
     Ok(ExitCode::SUCCESS)
@@ -163,7 +163,10 @@ fn bench(id: &str, batch: usize, seconds: f64, seed: u64) -> Result<ExitCode> {
     if batch == 0 || !(seconds > 0.0) {
         bail!("--batch must be ≥ 1 and --seconds > 0 (got {batch}, {seconds})");
     }
-    let report = skild_envs::bench::bench_env(id, batch, seconds, seed)?;
-    println!("{report}");
+    let r = skild_envs::bench::bench_env(id, batch, seconds, seed)?;
+    println!(
+        "{}: {:.0} env steps/s on one core (batch {}, {} steps, {} episodes, {:.2} s; random actions, resets and ground-truth graphs included)",
+        r.env, r.steps_per_sec, r.batch, r.steps, r.episodes, r.seconds
+    );
     Ok(ExitCode::SUCCESS)
 }

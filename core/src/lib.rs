@@ -7,6 +7,8 @@
 //! - [`algo`]: C51/n-step targets, GAE and PPO losses, SkiLD rewards, HER, prioritised sampling.
 //! - [`dynamics`]: the attention dynamics model and pCMI graph inference (spec §2.1).
 //! - [`history`]: graph counts and the history of seen sub-graphs (spec §2.2).
+//! - [`nets`]: NoisyLinear, the wide Rainbow skill network, discriminator, PPO actor-critic.
+//! - [`replay`]: the lower replay — per-stream rings, PER trees, HER/n-step sampling (spec §2.6).
 //! - [`transition`]: the compact transition batch actors ship and the learner stores.
 //! - [`transport`]: the one trait transitions are shipped through.
 
@@ -14,6 +16,8 @@ pub mod algo;
 pub mod config;
 pub mod dynamics;
 pub mod history;
+pub mod nets;
+pub mod replay;
 pub mod transition;
 pub mod transport;
 

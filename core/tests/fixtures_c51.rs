@@ -1,12 +1,14 @@
 //! Fixture `c51_nstep_projection.json`: tianshou 0.5.1 C51/Rainbow n-step target, projection and
 //! IS-weighted cross-entropy (spec §2.4, §4A.2).
 
-mod common;
+mod algo_fixture;
 
+use algo_fixture::*;
 use candle_core::{Device, Tensor};
-use common::*;
 use serde_json::Value;
-use skild_core::algo::c51::{cross_entropy_per_sample, taken_action_dist, weighted_loss, BootstrapState, C51Support};
+use skild_core::algo::c51::{
+    cross_entropy_per_sample, taken_action_dist, weighted_loss, BootstrapState, C51Support,
+};
 use skild_core::algo::nstep::{index_chain_table, nstep_windows};
 use skild_core::algo::ring::{RingFill, Rings};
 use std::collections::HashMap;
@@ -18,7 +20,16 @@ fn tables(ids: &Value, probs: &Value) -> HashMap<u64, Vec<f32>> {
     assert_eq!(ids.len(), probs.len());
     ids.iter()
         .zip(probs)
-        .map(|(id, t)| (*id as u64, t.as_array().unwrap().iter().flat_map(|row| f32s(row)).collect()))
+        .map(|(id, t)| {
+            (
+                *id as u64,
+                t.as_array()
+                    .unwrap()
+                    .iter()
+                    .flat_map(|row| f32s(row))
+                    .collect(),
+            )
+        })
         .collect()
 }
 
@@ -36,7 +47,11 @@ fn c51_target_and_loss_match_reference() {
     };
     let rew = f32s(&b["rew"]);
     let terminated = bools(&b["terminated"]);
-    let done: Vec<bool> = terminated.iter().zip(bools(&b["truncated"])).map(|(a, b)| *a || b).collect();
+    let done: Vec<bool> = terminated
+        .iter()
+        .zip(bools(&b["truncated"]))
+        .map(|(a, b)| *a || b)
+        .collect();
     let act = usizes(&b["act"]);
     let obs_id = usizes(&b["obs_id"]);
     let obs_next_id = usizes(&b["obs_next_id"]);
@@ -49,13 +64,25 @@ fn c51_target_and_loss_match_reference() {
         inp["num_atoms"].as_u64().unwrap() as usize,
     );
     let atoms: Vec<f64> = support.atoms.iter().map(|z| *z as f64).collect();
-    assert_close("support", &atoms, &f64s(&out["support"]), Tol { abs: 1e-6, rel: 0.0 });
+    assert_close(
+        "support",
+        &atoms,
+        &f64s(&out["support"]),
+        Tol {
+            abs: 1e-6,
+            rel: 0.0,
+        },
+    );
 
     let samples = usizes(&inp["sample_indices"]);
     let n = inp["n_step"].as_u64().unwrap() as usize;
     let gamma = inp["gamma"].as_f64().unwrap();
     let windows = nstep_windows(&rings, &rew, &terminated, &samples, n, gamma);
-    assert_eq!(index_chain_table(&windows), rows(&out["nstep_index_chain"], usizes), "nstep_index_chain");
+    assert_eq!(
+        index_chain_table(&windows),
+        rows(&out["nstep_index_chain"], usizes),
+        "nstep_index_chain"
+    );
 
     let online = tables(&inp["online_table_ids"], &inp["online_probs"]);
     let target = tables(&inp["target_table_ids"], &inp["target_probs"]);
@@ -75,15 +102,28 @@ fn c51_target_and_loss_match_reference() {
         shifted_all.push(shifted);
         current.extend_from_slice(&online[&(obs_id[w.chain[0]] as u64)]);
     }
-    assert_eq!(greedy, usizes(&out["greedy_next_act_online"]), "greedy_next_act_online");
-    let to64 = |rows: &[Vec<f32>]| -> Vec<Vec<f64>> { rows.iter().map(|r| r.iter().map(|x| *x as f64).collect()).collect() };
+    assert_eq!(
+        greedy,
+        usizes(&out["greedy_next_act_online"]),
+        "greedy_next_act_online"
+    );
+    let to64 = |rows: &[Vec<f32>]| -> Vec<Vec<f64>> {
+        rows.iter()
+            .map(|r| r.iter().map(|x| *x as f64).collect())
+            .collect()
+    };
     assert_close_2d(
         "returns_support",
         &to64(&shifted_all),
         &rows(&out["returns_support"], f64s),
         Tol::from_json(&tols["returns_support"]),
     );
-    assert_close_2d("target_dist", &to64(&target_all), &rows(&out["target_dist"], f64s), Tol::from_json(&tols["target_dist"]));
+    assert_close_2d(
+        "target_dist",
+        &to64(&target_all),
+        &rows(&out["target_dist"], f64s),
+        Tol::from_json(&tols["target_dist"]),
+    );
 
     // Loss through candle: current distribution of the taken action at s_t (online table).
     let dev = Device::Cpu;
@@ -95,7 +135,12 @@ fn c51_target_and_loss_match_reference() {
     let tgt: Vec<f32> = target_all.concat();
     let tgt = Tensor::from_vec(tgt, (bsz, atoms_n), &dev).unwrap();
     let ce = cross_entropy_per_sample(&tgt, &curr).unwrap();
-    let ce_v: Vec<f64> = ce.to_vec1::<f32>().unwrap().into_iter().map(f64::from).collect();
+    let ce_v: Vec<f64> = ce
+        .to_vec1::<f32>()
+        .unwrap()
+        .into_iter()
+        .map(f64::from)
+        .collect();
     assert_close(
         "cross_entropy_per_sample",
         &ce_v,
@@ -104,13 +149,26 @@ fn c51_target_and_loss_match_reference() {
     );
     let w = Tensor::from_vec(f32s(&inp["is_weight"]), bsz, &dev).unwrap();
     let loss = weighted_loss(&ce, &w).unwrap().to_scalar::<f32>().unwrap() as f64;
-    assert_close("loss", &[loss], &[out["loss"].as_f64().unwrap()], Tol::from_json(&tols["loss"]));
+    assert_close(
+        "loss",
+        &[loss],
+        &[out["loss"].as_f64().unwrap()],
+        Tol::from_json(&tols["loss"]),
+    );
 }
 
 #[test]
 fn window_end_bootstrap_uses_last_slot_of_chain() {
     let done = [false, false, false, false];
-    let rings = Rings::new(4, vec![RingFill { len: 4, insertion_pointer: 0 }], &done).unwrap();
+    let rings = Rings::new(
+        4,
+        vec![RingFill {
+            len: 4,
+            insertion_pointer: 0,
+        }],
+        &done,
+    )
+    .unwrap();
     let w = &nstep_windows(&rings, &[0.0; 4], &[false; 4], &[0], 3, 0.9)[0];
     assert_eq!(BootstrapState::SampledNext.slot(w), 0);
     assert_eq!(BootstrapState::WindowEnd.slot(w), 2);

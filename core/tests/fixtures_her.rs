@@ -1,9 +1,9 @@
 //! Fixture `her_relabel.json`: lower HER for factor policies 0, 1, 2 on a 2-env buffer with
 //! injected random draws, including the priority raise (spec §3.4, §2.6).
 
-mod common;
+mod algo_fixture;
 
-use common::*;
+use algo_fixture::*;
 use serde_json::Value;
 use skild_core::algo::goal::{GoalLayout, SkillGoal};
 use skild_core::algo::her::{relabel, HerConfig, HerSlots};
@@ -17,7 +17,9 @@ fn transpose(t: &[Vec<usize>]) -> Vec<Vec<usize>> {
     if t.is_empty() {
         return vec![];
     }
-    (0..t[0].len()).map(|k| t.iter().map(|c| c[k]).collect()).collect()
+    (0..t[0].len())
+        .map(|k| t.iter().map(|c| c[k]).collect())
+        .collect()
 }
 
 #[test]
@@ -27,7 +29,10 @@ fn her_relabel_all_cases_match_reference() {
     let tols = &fx["tolerances"];
     assert_eq!(tols["goals_counters_indices"], "exact");
     let n = inp["N"].as_u64().unwrap() as usize;
-    let layout = GoalLayout { n, k: inp["K"].as_u64().unwrap() as usize };
+    let layout = GoalLayout {
+        n,
+        k: inp["K"].as_u64().unwrap() as usize,
+    };
     let sub = inp["sub_buffer_size"].as_u64().unwrap() as usize;
     let envs = inp["num_envs"].as_u64().unwrap() as usize;
     let cap = sub * envs;
@@ -42,9 +47,16 @@ fn her_relabel_all_cases_match_reference() {
         out
     };
     let mut done = vec![false; cap];
-    let mut fills = vec![RingFill { len: 0, insertion_pointer: 0 }; envs];
+    let mut fills = vec![
+        RingFill {
+            len: 0,
+            insertion_pointer: 0
+        };
+        envs
+    ];
     for (pos, &s) in slot_list.iter().enumerate() {
-        done[s] = ps["terminated"][pos].as_bool().unwrap() || ps["truncated"][pos].as_bool().unwrap();
+        done[s] =
+            ps["terminated"][pos].as_bool().unwrap() || ps["truncated"][pos].as_bool().unwrap();
         let r = s / sub;
         fills[r].len += 1;
         fills[r].insertion_pointer = (s % sub + 1) % sub;
@@ -54,16 +66,29 @@ fn her_relabel_all_cases_match_reference() {
         .iter()
         .map(|g| match g {
             Value::Null => Graph::empty(n),
-            g => Graph::from_matrix(&rows(g, |r| bools(r).into_iter().map(i64::from).collect())).unwrap(),
+            g => Graph::from_matrix(&rows(g, |r| bools(r).into_iter().map(i64::from).collect()))
+                .unwrap(),
         })
         .collect();
     let stored_idx: Vec<Vec<usize>> = rows(&ps["graph_count_idx"], usizes);
     for (pos, &s) in slot_list.iter().enumerate() {
         let from_graph: Vec<usize> = graphs[s].rows().iter().map(|r| *r as usize).collect();
-        assert_eq!(from_graph, stored_idx[pos], "slot {s}: graph_count_idx equals the graph's row bits");
+        assert_eq!(
+            from_graph, stored_idx[pos],
+            "slot {s}: graph_count_idx equals the graph's row bits"
+        );
     }
     let desired_rows: Vec<Vec<f32>> = rows(&ps["desired_goal"], f32s);
-    let mut desired = vec![SkillGoal { row: skild_envs::GraphRow { factor: 0, parents: 0 }, z: 0 }; cap];
+    let mut desired = vec![
+        SkillGoal {
+            row: skild_envs::GraphRow {
+                factor: 0,
+                parents: 0
+            },
+            z: 0
+        };
+        cap
+    ];
     for (pos, &s) in slot_list.iter().enumerate() {
         desired[s] = layout.decode(&desired_rows[pos]).unwrap();
     }
@@ -75,11 +100,24 @@ fn her_relabel_all_cases_match_reference() {
     let td = f32s(&ps["pser_td_error"]);
     let raw: Vec<Vec<i64>> = rows(&inp["raw_graph_count"], i64s);
     let valid = valid_counts(&raw, 20);
-    let want_valid: Vec<Vec<u64>> = rows(&inp["valid_graph_count"], |r| i64s(r).into_iter().map(|x| x as u64).collect());
-    assert_eq!(valid, want_valid, "valid_graph_count derived from raw counts");
+    let want_valid: Vec<Vec<u64>> = rows(&inp["valid_graph_count"], |r| {
+        i64s(r).into_iter().map(|x| x as u64).collect()
+    });
+    assert_eq!(
+        valid, want_valid,
+        "valid_graph_count derived from raw counts"
+    );
     let samples = usizes(&inp["sample_indices"]);
-    let slots = HerSlots { rings: &rings, graphs: &graphs, option_choice: &option_choice, desired: &desired };
-    let cfg = HerConfig { horizon: inp["T"].as_u64().unwrap() as usize, ..Default::default() };
+    let slots = HerSlots {
+        rings: &rings,
+        graphs: &graphs,
+        option_choice: &option_choice,
+        desired: &desired,
+    };
+    let cfg = HerConfig {
+        horizon: inp["T"].as_u64().unwrap() as usize,
+        ..Default::default()
+    };
     let pser_cfg = PserConfig::default();
 
     let cases_in = inp["cases"].as_array().unwrap();
@@ -103,26 +141,57 @@ fn her_relabel_all_cases_match_reference() {
         let injected = f64s(&cin["injected_draws"]);
         let mut used = Vec::new();
         let mut it = injected.iter();
-        let result = relabel(&slots, &samples, policy, &valid, Some(&pser), &cfg, &mut || {
-            let u = *it.next().expect("fixture has enough draws");
-            used.push(u);
-            u
-        });
-        let logged: Vec<f64> = cout["draw_log"].as_array().unwrap().iter().flat_map(|c| f64s(&c["values"])).collect();
-        assert_eq!(used, logged, "{label}: draws consumed in the reference order");
+        let result = relabel(
+            &slots,
+            &samples,
+            policy,
+            &valid,
+            Some(&pser),
+            &cfg,
+            &mut || {
+                let u = *it.next().expect("fixture has enough draws");
+                used.push(u);
+                u
+            },
+        );
+        let logged: Vec<f64> = cout["draw_log"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|c| f64s(&c["values"]))
+            .collect();
+        assert_eq!(
+            used, logged,
+            "{label}: draws consumed in the reference order"
+        );
 
-        assert_eq!(transpose(&result.sample_windows), rows(&cout["windows_horizon_by_sample"], usizes), "{label}: windows");
+        assert_eq!(
+            transpose(&result.sample_windows),
+            rows(&cout["windows_horizon_by_sample"], usizes),
+            "{label}: windows"
+        );
         let altered: Vec<Vec<usize>> = result.groups.iter().map(|g| g.window.clone()).collect();
-        assert_eq!(transpose(&altered), rows(&cout["altered_indices"], usizes), "{label}: altered_indices");
+        assert_eq!(
+            transpose(&altered),
+            rows(&cout["altered_indices"], usizes),
+            "{label}: altered_indices"
+        );
 
         let mut goals = desired.clone();
         for (s, g) in result.goal_overrides() {
             goals[s] = g;
         }
-        let goal_rows: Vec<Vec<f64>> =
-            slot_list.iter().map(|&s| layout.encode(goals[s]).into_iter().map(f64::from).collect()).collect();
+        let goal_rows: Vec<Vec<f64>> = slot_list
+            .iter()
+            .map(|&s| layout.encode(goals[s]).into_iter().map(f64::from).collect())
+            .collect();
         let exact = Tol { abs: 0.0, rel: 0.0 };
-        assert_close_2d(&format!("{label}: desired_goal_after"), &goal_rows, &rows(&cout["desired_goal_after"], f64s), exact);
+        assert_close_2d(
+            &format!("{label}: desired_goal_after"),
+            &goal_rows,
+            &rows(&cout["desired_goal_after"], f64s),
+            exact,
+        );
         assert_close_2d(
             &format!("{label}: obs_next_desired_goal_after"),
             &goal_rows,
@@ -135,7 +204,11 @@ fn her_relabel_all_cases_match_reference() {
             idx[s] = c as usize;
         }
         let idx_after: Vec<usize> = slot_list.iter().map(|&s| idx[s]).collect();
-        assert_eq!(idx_after, usizes(&cout["graph_count_idx_policy_factor_after"]), "{label}: graph_count_idx");
+        assert_eq!(
+            idx_after,
+            usizes(&cout["graph_count_idx_policy_factor_after"]),
+            "{label}: graph_count_idx"
+        );
 
         let mut counter = vec![0.0f32; cap];
         for (pos, &s) in slot_list.iter().enumerate() {
@@ -161,12 +234,30 @@ fn her_relabel_all_cases_match_reference() {
             &f64s(&cout["policy_tree_weight_after"]),
             Tol::from_json(&tols["policy_tree_weight_after"]),
         );
-        assert_close(&format!("{label}: max_prio"), &[tree.max_prio()], &[cout["max_prio"].as_f64().unwrap()], Tol::from_json(&tols["max_prio"]));
-        assert_close(&format!("{label}: min_prio"), &[tree.min_prio()], &[cout["min_prio"].as_f64().unwrap()], Tol::from_json(&tols["min_prio"]));
+        assert_close(
+            &format!("{label}: max_prio"),
+            &[tree.max_prio()],
+            &[cout["max_prio"].as_f64().unwrap()],
+            Tol::from_json(&tols["max_prio"]),
+        );
+        assert_close(
+            &format!("{label}: min_prio"),
+            &[tree.min_prio()],
+            &[cout["min_prio"].as_f64().unwrap()],
+            Tol::from_json(&tols["min_prio"]),
+        );
     }
 
     // Relabelling never mutates the store, so "restoring" is the identity on the inputs.
     let out = &fx["outputs"];
-    assert_eq!(rows(&out["restored_desired_goal"], f32s), desired_rows, "restored_desired_goal");
-    assert_eq!(f32s(&out["restored_obs_next_reached_graph_counter"]), counters, "restored counters");
+    assert_eq!(
+        rows(&out["restored_desired_goal"], f32s),
+        desired_rows,
+        "restored_desired_goal"
+    );
+    assert_eq!(
+        f32s(&out["restored_obs_next_reached_graph_counter"]),
+        counters,
+        "restored counters"
+    );
 }

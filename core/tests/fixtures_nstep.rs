@@ -1,8 +1,8 @@
 //! Fixture `nstep_return.json`: tianshou 0.5.1 compute_nstep_return (spec §3.3, §4A.2).
 
-mod common;
+mod algo_fixture;
 
-use common::*;
+use algo_fixture::*;
 use serde_json::Value;
 use skild_core::algo::nstep::{index_chain_table, nstep_windows};
 use skild_core::algo::ring::{RingFill, Rings};
@@ -26,8 +26,21 @@ pub fn fixture_buffer(b: &Value) -> FixtureBuffer {
     rew.resize(maxsize, 0.0);
     terminated.resize(maxsize, false);
     truncated.resize(maxsize, false);
-    let done = terminated.iter().zip(&truncated).map(|(a, b)| *a || *b).collect();
-    FixtureBuffer { maxsize, fill: RingFill { len, insertion_pointer: ptr }, rew, terminated, done }
+    let done = terminated
+        .iter()
+        .zip(&truncated)
+        .map(|(a, b)| *a || *b)
+        .collect();
+    FixtureBuffer {
+        maxsize,
+        fill: RingFill {
+            len,
+            insertion_pointer: ptr,
+        },
+        rew,
+        terminated,
+        done,
+    }
 }
 
 #[test]
@@ -50,10 +63,26 @@ fn nstep_return_all_cases_match_reference() {
         let windows = nstep_windows(&rings, &buf.rew, &buf.terminated, &samples, n, gamma);
 
         let want_chain: Vec<Vec<usize>> = rows(&cout["nstep_index_chain"], usizes);
-        assert_eq!(index_chain_table(&windows), want_chain, "{label}: nstep_index_chain");
+        assert_eq!(
+            index_chain_table(&windows),
+            want_chain,
+            "{label}: nstep_index_chain"
+        );
         let masks: Vec<bool> = windows.iter().map(|w| w.bootstrap_mask).collect();
-        assert_eq!(masks, bools(&cout["value_mask_at_window_end"]), "{label}: value_mask_at_window_end");
-        let returns: Vec<f64> = windows.iter().map(|w| w.value(q[w.last()] as f64)).collect();
-        assert_close(&format!("{label}: returns"), &returns, &f64s(&cout["returns"]), tol);
+        assert_eq!(
+            masks,
+            bools(&cout["value_mask_at_window_end"]),
+            "{label}: value_mask_at_window_end"
+        );
+        let returns: Vec<f64> = windows
+            .iter()
+            .map(|w| w.value(q[w.last()] as f64))
+            .collect();
+        assert_close(
+            &format!("{label}: returns"),
+            &returns,
+            &f64s(&cout["returns"]),
+            tol,
+        );
     }
 }

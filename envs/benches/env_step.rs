@@ -25,7 +25,9 @@ fn env_step(c: &mut Criterion) {
 
     for id in ENV_IDS {
         // Envs whose types are not built yet are skipped.
-        let Ok(mut venv) = AnyVecEnv::new(id, BATCH, 0) else { continue };
+        let Ok(mut venv) = AnyVecEnv::new(id, BATCH, 0) else {
+            continue;
+        };
         let num_actions = venv.spec().num_actions() as u32;
         let mut rng = FastRng::new(1);
         group.bench_function(id, |b| {

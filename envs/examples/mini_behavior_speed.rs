@@ -28,7 +28,10 @@ fn run<E: FactoredEnv>(name: &str, mut env: E, steps: u64) {
     }
     let secs = start.elapsed().as_secs_f64();
     black_box(acc);
-    println!("{name:20} {:>6.2} M steps/s ({steps} steps in {secs:.3} s)", steps as f64 / secs / 1e6);
+    println!(
+        "{name:20} {:>6.2} M steps/s ({steps} steps in {secs:.3} s)",
+        steps as f64 / secs / 1e6
+    );
 }
 
 fn main() {

@@ -45,7 +45,7 @@ impl FastRng {
     /// Uniform in `0..n` (multiply-shift; bias negligible for small n).
     #[inline]
     pub fn below(&mut self, n: u32) -> u32 {
-        ((self.next_u64() >> 32) * n as u64 >> 32) as u32
+        (((self.next_u64() >> 32) * n as u64) >> 32) as u32
     }
 
     /// Fill `out` with uniform actions in `0..num_actions`.
@@ -78,7 +78,14 @@ pub fn bench_env(id: &str, batch: usize, seconds: f64, seed: u64) -> Result<Benc
     }
     let elapsed = start.elapsed().as_secs_f64();
     let steps = calls * batch as u64;
-    Ok(BenchReport { env: id.to_string(), batch, steps, episodes, seconds: elapsed, steps_per_sec: steps as f64 / elapsed })
+    Ok(BenchReport {
+        env: id.to_string(),
+        batch,
+        steps,
+        episodes,
+        seconds: elapsed,
+        steps_per_sec: steps as f64 / elapsed,
+    })
 }
 
 #[cfg(test)]
@@ -91,7 +98,10 @@ mod tests {
         assert_eq!(r.steps, 64 * 4);
         assert_eq!(r.episodes, 0, "64 steps < horizon 500");
         assert!(r.steps_per_sec > 0.0);
-        assert!(matches!(bench_env("nethack", 1, 0.0, 1), Err(EnvError::UnknownEnv { .. })));
+        assert!(matches!(
+            bench_env("nethack", 1, 0.0, 1),
+            Err(EnvError::UnknownEnv { .. })
+        ));
     }
 
     #[test]

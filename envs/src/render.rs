@@ -19,7 +19,9 @@ pub struct RenderCell {
 /// A rendered frame: `width × height` cells, row-major with y growing downward, plus text.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RenderGrid {
+    /// Cells per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
     /// `cells[y * width + x]`.
     pub cells: Vec<RenderCell>,

@@ -22,9 +22,15 @@ fn png_decodes_to_the_drawn_frame() {
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader.next_frame(&mut buf).unwrap();
     let img = to_image(&grid);
-    assert_eq!((info.width as usize, info.height as usize), (img.width, img.height));
+    assert_eq!(
+        (info.width as usize, info.height as usize),
+        (img.width, img.height)
+    );
     assert_eq!(info.color_type, png::ColorType::Rgb);
-    assert!(img.width >= grid.width * CELL_PX && img.height > grid.height * CELL_PX, "caption below the grid");
+    assert!(
+        img.width >= grid.width * CELL_PX && img.height > grid.height * CELL_PX,
+        "caption below the grid"
+    );
     assert_eq!(&buf[..info.buffer_size()], &img.pixels[..]);
     // Render row 2, column 3 is the stone at (3,7): its cell colour fills the square's corner.
     let stone = grid.cells[2 * grid.width + 3];
@@ -45,9 +51,16 @@ fn gif_has_one_frame_per_state() {
     write_gif(&frames, &path, Duration::from_millis(200)).unwrap();
     let mut options = gif::DecodeOptions::new();
     options.set_color_output(gif::ColorOutput::RGBA);
-    let mut decoder = options.read_info(std::fs::File::open(&path).unwrap()).unwrap();
+    let mut decoder = options
+        .read_info(std::fs::File::open(&path).unwrap())
+        .unwrap();
     let (w, h) = (decoder.width() as usize, decoder.height() as usize);
-    let largest = frames.iter().map(to_image).map(|i| (i.width, i.height)).max().unwrap();
+    let largest = frames
+        .iter()
+        .map(to_image)
+        .map(|i| (i.width, i.height))
+        .max()
+        .unwrap();
     assert_eq!((w, h), largest);
     let mut count = 0;
     while let Some(frame) = decoder.read_next_frame().unwrap() {

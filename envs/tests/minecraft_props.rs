@@ -16,7 +16,10 @@ fn observe(env: &Minecraft2d) -> [u8; V] {
 
 /// Actions biased towards USE/crafting so that inventories actually fill up.
 fn actions(max_len: usize) -> impl Strategy<Value = Vec<usize>> {
-    prop::collection::vec(prop_oneof![3 => 0usize..4, 2 => Just(4usize), 1 => 5usize..9], 0..max_len)
+    prop::collection::vec(
+        prop_oneof![3 => 0usize..4, 2 => Just(4usize), 1 => 5usize..9],
+        0..max_len,
+    )
 }
 
 proptest! {

@@ -1,6 +1,7 @@
 //! VecEnv against single envs: buffers, auto-reset at the horizon, determinism, errors.
 
 use skild_envs::minecraft2d::Minecraft2d;
+use skild_envs::mini_behavior::{CleaningCar, InstallingPrinter, Thawing};
 use skild_envs::vec_env::{episode_seed, one_hot_batch, AnyVecEnv, VecEnv};
 use skild_envs::{EnvError, FactoredEnv, ENV_IDS};
 
@@ -20,30 +21,41 @@ impl Actions {
     }
 }
 
+fn observe_dyn(env: &dyn FactoredEnv) -> Vec<u8> {
+    let mut o = vec![0; env.spec().num_vars()];
+    env.observe(&mut o);
+    o
+}
+
 fn observe(env: &impl FactoredEnv) -> Vec<u8> {
     let mut o = vec![0; env.spec().num_vars()];
     env.observe(&mut o);
     o
 }
 
-#[test]
-fn buffers_match_single_envs_and_reset_at_the_horizon() {
+/// Step a VecEnv of `E` and B single envs side by side through one auto-reset.
+fn check_against_single_envs<E: FactoredEnv + Clone>(make: fn(u64) -> E) {
     const B: usize = 3;
-    let mut venv = VecEnv::new(Minecraft2d::new(0), B, 42);
-    let mut singles: Vec<Minecraft2d> = (0..B).map(|k| Minecraft2d::new(episode_seed(42, k, 0))).collect();
+    let mut venv = VecEnv::new(make(0), B, 42);
+    let mut singles: Vec<E> = (0..B).map(|k| make(episode_seed(42, k, 0))).collect();
     let v = venv.spec().num_vars();
     let horizon = venv.spec().horizon as usize;
+    let num_actions = venv.spec().num_actions() as u32;
     let mut acts = Actions(7);
     let mut returns = [0f32; B];
     for t in 1..=horizon + 3 {
         let before = venv.obs().to_vec();
-        let actions = acts.batch(B, 9);
+        let actions = acts.batch(B, num_actions);
         venv.step(&actions).unwrap();
         assert_eq!(venv.prev_obs(), &before[..]);
         for k in 0..B {
             let info = singles[k].step(actions[k] as usize).unwrap();
             let terminal = observe(&singles[k]);
-            assert_eq!(&venv.next_obs()[k * v..(k + 1) * v], &terminal[..], "t {t} env {k}");
+            assert_eq!(
+                &venv.next_obs()[k * v..(k + 1) * v],
+                &terminal[..],
+                "t {t} env {k}"
+            );
             assert_eq!(venv.rewards()[k], info.tasks[0].reward);
             assert_eq!(venv.success()[k], info.tasks[0].success);
             assert_eq!(venv.graphs()[k], info.graph);
@@ -52,8 +64,16 @@ fn buffers_match_single_envs_and_reset_at_the_horizon() {
             returns[k] += info.tasks[0].reward;
             if t == horizon {
                 singles[k].reset(episode_seed(42, k, 1));
-                assert_eq!(&venv.obs()[k * v..(k + 1) * v], &observe(&singles[k])[..], "reset obs");
-                assert_ne!(venv.obs(), venv.next_obs(), "terminal and reset observations both kept");
+                assert_eq!(
+                    &venv.obs()[k * v..(k + 1) * v],
+                    &observe(&singles[k])[..],
+                    "reset obs"
+                );
+                assert_ne!(
+                    venv.obs(),
+                    venv.next_obs(),
+                    "terminal and reset observations both kept"
+                );
             } else {
                 assert_eq!(&venv.obs()[k * v..(k + 1) * v], &terminal[..]);
             }
@@ -73,20 +93,36 @@ fn buffers_match_single_envs_and_reset_at_the_horizon() {
 }
 
 #[test]
+fn buffers_match_single_envs_and_reset_at_the_horizon() {
+    check_against_single_envs(Minecraft2d::new);
+    check_against_single_envs(InstallingPrinter::new);
+    check_against_single_envs(Thawing::new);
+    check_against_single_envs(CleaningCar::new);
+}
+
+#[test]
 fn same_seed_same_buffers() {
-    let run = |seed| {
-        let mut venv = AnyVecEnv::new("minecraft2d", 4, seed).unwrap();
+    let run = |id, seed| {
+        let mut venv = AnyVecEnv::new(id, 4, seed).unwrap();
+        let n = venv.spec().num_actions() as u32;
         let mut acts = Actions(3);
         let mut trail = Vec::new();
         for _ in 0..600 {
-            venv.step(&acts.batch(4, 9)).unwrap();
+            venv.step(&acts.batch(4, n)).unwrap();
             trail.extend_from_slice(venv.obs());
             trail.extend(venv.rewards().iter().map(|r| *r as u8));
-            trail.extend(venv.graphs().iter().flat_map(|g| g.rows().to_vec()).map(|r| r as u8));
+            trail.extend(
+                venv.graphs()
+                    .iter()
+                    .flat_map(|g| g.rows().to_vec())
+                    .map(|r| r as u8),
+            );
         }
         trail
     };
-    assert_eq!(run(5), run(5));
+    for id in ENV_IDS {
+        assert_eq!(run(id, 5), run(id, 5), "{id}");
+    }
 }
 
 #[test]
@@ -120,13 +156,22 @@ fn any_vec_env_by_id() {
     let err = AnyVecEnv::new("nethack", 1, 0).unwrap_err();
     assert!(matches!(err, EnvError::UnknownEnv { .. }));
     for id in ENV_IDS {
-        // Env types not built yet report UnknownEnv; every built one steps.
-        if let Ok(mut venv) = AnyVecEnv::new(id, 2, 0) {
-            assert_eq!(venv.spec().id, id);
+        let mut venv = AnyVecEnv::new(id, 2, 0).unwrap();
+        assert_eq!(venv.spec().id, id);
+        let single = skild_envs::make_env(id, episode_seed(0, 1, 0)).unwrap();
+        let v = venv.spec().num_vars();
+        assert_eq!(
+            &venv.obs()[v..],
+            &observe_dyn(single.as_ref())[..],
+            "{id}: env 1 reset like a single env"
+        );
+        let horizon = venv.spec().horizon;
+        for t in 1..=horizon {
             venv.step(&[0, 1]).unwrap();
-            assert_eq!(venv.obs().len(), 2 * venv.spec().num_vars());
-            assert_eq!(venv.render(1).width, venv.render(0).width);
+            assert_eq!(venv.truncated(), &[t == horizon; 2], "{id} step {t}");
         }
+        assert_eq!(venv.finished_episodes().len(), 2);
+        assert_eq!(venv.graphs().len(), 2);
+        assert_eq!(venv.render(1).width, venv.render(0).width);
     }
-    assert!(AnyVecEnv::new("minecraft2d", 1, 0).is_ok());
 }

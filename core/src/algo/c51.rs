@@ -54,10 +54,19 @@ pub struct C51Support {
 impl C51Support {
     /// `num_atoms ≥ 2` evenly spaced atoms on [v_min, v_max].
     pub fn new(v_min: f32, v_max: f32, num_atoms: usize) -> Self {
-        assert!(num_atoms >= 2 && v_max > v_min, "C51 support needs ≥ 2 atoms on a non-empty range");
+        assert!(
+            num_atoms >= 2 && v_max > v_min,
+            "C51 support needs ≥ 2 atoms on a non-empty range"
+        );
         let step = (v_max as f64 - v_min as f64) / (num_atoms - 1) as f64;
-        let atoms = (0..num_atoms).map(|j| (v_min as f64 + j as f64 * step) as f32).collect();
-        C51Support { v_min, v_max, atoms }
+        let atoms = (0..num_atoms)
+            .map(|j| (v_min as f64 + j as f64 * step) as f32)
+            .collect();
+        C51Support {
+            v_min,
+            v_max,
+            atoms,
+        }
     }
 
     /// Number of atoms.
@@ -72,14 +81,22 @@ impl C51Support {
 
     /// The n-step shifted support T z_j of one window, (atoms,).
     pub fn shifted(&self, window: &NstepWindow) -> Vec<f32> {
-        self.atoms.iter().map(|&z| window.value(z as f64) as f32).collect()
+        self.atoms
+            .iter()
+            .map(|&z| window.value(z as f64) as f32)
+            .collect()
     }
 
     /// Expected Q per action from a (actions, atoms) probability table, row-major.
     pub fn expected_q(&self, probs: &[f32]) -> Vec<f64> {
         probs
             .chunks(self.atoms.len())
-            .map(|row| row.iter().zip(&self.atoms).map(|(p, z)| *p as f64 * *z as f64).sum())
+            .map(|row| {
+                row.iter()
+                    .zip(&self.atoms)
+                    .map(|(p, z)| *p as f64 * *z as f64)
+                    .sum()
+            })
             .collect()
     }
 
@@ -130,7 +147,10 @@ pub fn weighted_loss(ce: &Tensor, weights: &Tensor) -> CandleResult<Tensor> {
 /// → (batch, atoms).
 pub fn taken_action_dist(dist: &Tensor, act: &Tensor) -> CandleResult<Tensor> {
     let (b, _a, atoms) = dist.dims3()?;
-    let idx = act.reshape((b, 1, 1))?.broadcast_as((b, 1, atoms))?.contiguous()?;
+    let idx = act
+        .reshape((b, 1, 1))?
+        .broadcast_as((b, 1, atoms))?
+        .contiguous()?;
     dist.gather(&idx, 1)?.squeeze(1)
 }
 

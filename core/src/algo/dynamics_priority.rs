@@ -19,7 +19,8 @@ pub fn erfc(x: f64) -> f64 {
                 + t * (0.096_784_18
                     + t * (-0.186_288_06
                         + t * (0.278_868_07
-                            + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
     let r = t * poly.exp();
     if x >= 0.0 {
         r
@@ -35,7 +36,11 @@ pub fn normal_upper_tail(y: f64) -> f64 {
 
 /// Priorities of a batch from per-variable errors `pred_error` (batch rows of V values);
 /// updates `stats` (V components) with the batch mean first.
-pub fn dynamics_priorities(pred_error: &[Vec<f32>], stats: &mut RunningWindow, buffer_len: usize) -> Vec<f64> {
+pub fn dynamics_priorities(
+    pred_error: &[Vec<f32>],
+    stats: &mut RunningWindow,
+    buffer_len: usize,
+) -> Vec<f64> {
     if pred_error.is_empty() {
         return Vec::new();
     }

@@ -17,7 +17,11 @@ pub struct Gae {
 
 /// Episode-end flags end_t = terminated ∨ truncated ∨ unfinished (rows listed in `unfinished`).
 pub fn episode_ends(terminated: &[bool], truncated: &[bool], unfinished: &[usize]) -> Vec<bool> {
-    let mut end: Vec<bool> = terminated.iter().zip(truncated).map(|(a, b)| *a || *b).collect();
+    let mut end: Vec<bool> = terminated
+        .iter()
+        .zip(truncated)
+        .map(|(a, b)| *a || *b)
+        .collect();
     for &u in unfinished {
         if let Some(e) = end.get_mut(u) {
             *e = true;
@@ -60,9 +64,20 @@ mod tests {
 
     #[test]
     fn terminated_row_does_not_bootstrap_and_ends_cut_the_trace() {
-        let g = gae(&[1.0, 1.0, 1.0], &[0.0; 3], &[10.0; 3], &[false, true, false], &[false, true, true], 0.5, 1.0);
+        let g = gae(
+            &[1.0, 1.0, 1.0],
+            &[0.0; 3],
+            &[10.0; 3],
+            &[false, true, false],
+            &[false, true, true],
+            0.5,
+            1.0,
+        );
         // Row 2: unfinished, bootstraps: 1 + 0.5·10 = 6. Row 1: terminated: 1. Row 0: 1 + 5 + 0.5·1.
         assert_eq!(g.advantage, vec![6.5, 1.0, 6.0]);
-        assert_eq!(episode_ends(&[false, true], &[false, false], &[0]), vec![true, true]);
+        assert_eq!(
+            episode_ends(&[false, true], &[false, false], &[0]),
+            vec![true, true]
+        );
     }
 }

@@ -8,7 +8,12 @@ use skild_envs::GraphRow;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GoalError {
     #[error("goal vector has {got} entries; layout N={n}, K={k} needs {expected}")]
-    BadLength { got: usize, n: usize, k: usize, expected: usize },
+    BadLength {
+        got: usize,
+        n: usize,
+        k: usize,
+        expected: usize,
+    },
     #[error("goal vector {part} one-hot {values:?} has no single 1")]
     NotOneHot { part: String, values: Vec<f32> },
 }
@@ -63,13 +68,26 @@ impl GoalLayout {
     /// Decode a goal vector (exact one-hots expected).
     pub fn decode(&self, v: &[f32]) -> Result<SkillGoal, GoalError> {
         if v.len() != self.goal_size() {
-            return Err(GoalError::BadLength { got: v.len(), n: self.n, k: self.k, expected: self.goal_size() });
+            return Err(GoalError::BadLength {
+                got: v.len(),
+                n: self.n,
+                k: self.k,
+                expected: self.goal_size(),
+            });
         }
         let one = |part: &str, xs: &[f32]| -> Result<usize, GoalError> {
-            let hot: Vec<usize> = xs.iter().enumerate().filter(|(_, x)| **x == 1.0).map(|(i, _)| i).collect();
+            let hot: Vec<usize> = xs
+                .iter()
+                .enumerate()
+                .filter(|(_, x)| **x == 1.0)
+                .map(|(i, _)| i)
+                .collect();
             match hot.as_slice() {
                 [i] if xs.iter().filter(|x| **x != 0.0).count() == 1 => Ok(*i),
-                _ => Err(GoalError::NotOneHot { part: part.to_string(), values: xs.to_vec() }),
+                _ => Err(GoalError::NotOneHot {
+                    part: part.to_string(),
+                    values: xs.to_vec(),
+                }),
             }
         };
         let factor = one("factor", &v[..self.n])?;
@@ -79,7 +97,13 @@ impl GoalLayout {
             parents |= (one(&format!("parent {j}"), &v[s..s + 2])? as u32) << j;
         }
         let z = one("z", &v[self.graph_size()..])?;
-        Ok(SkillGoal { row: GraphRow { factor: factor as u8, parents }, z })
+        Ok(SkillGoal {
+            row: GraphRow {
+                factor: factor as u8,
+                parents,
+            },
+            z,
+        })
     }
 }
 
@@ -90,12 +114,21 @@ mod tests {
     #[test]
     fn encode_decode_round_trip_and_errors() {
         let l = GoalLayout { n: 3, k: 4 };
-        let g = SkillGoal { row: GraphRow { factor: 1, parents: 0b1010 }, z: 2 };
+        let g = SkillGoal {
+            row: GraphRow {
+                factor: 1,
+                parents: 0b1010,
+            },
+            z: 2,
+        };
         let v = l.encode(g);
         assert_eq!(v.len(), 15);
         assert_eq!(&v[..11], &[0., 1., 0., 1., 0., 0., 1., 1., 0., 0., 1.]);
         assert_eq!(l.decode(&v).unwrap(), g);
-        assert!(matches!(l.decode(&v[..10]), Err(GoalError::BadLength { .. })));
+        assert!(matches!(
+            l.decode(&v[..10]),
+            Err(GoalError::BadLength { .. })
+        ));
         let mut bad = v.clone();
         bad[0] = 1.0;
         assert!(matches!(l.decode(&bad), Err(GoalError::NotOneHot { .. })));

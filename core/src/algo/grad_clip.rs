@@ -11,7 +11,11 @@ pub fn grad_norm(grads: &GradStore, vars: &[Var]) -> CandleResult<f64> {
     let mut sq = 0.0f64;
     for v in vars {
         if let Some(g) = grads.get(v.as_tensor()) {
-            sq += g.sqr()?.sum_all()?.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+            sq += g
+                .sqr()?
+                .sum_all()?
+                .to_dtype(candle_core::DType::F64)?
+                .to_scalar::<f64>()?;
         }
     }
     Ok(sq.sqrt())
@@ -48,6 +52,9 @@ mod tests {
         assert!((grad_norm(&grads, &[v.clone()]).unwrap() - 1.0).abs() < 1e-5);
         let mut grads = loss.backward().unwrap();
         clip_grad_norm(&mut grads, &[v.clone()], 10.0).unwrap();
-        assert_eq!(grads.get(v.as_tensor()).unwrap().to_vec1::<f32>().unwrap(), vec![1.0, 1.0]);
+        assert_eq!(
+            grads.get(v.as_tensor()).unwrap().to_vec1::<f32>().unwrap(),
+            vec![1.0, 1.0]
+        );
     }
 }

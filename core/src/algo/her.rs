@@ -104,7 +104,9 @@ pub struct HerRelabelling {
 impl HerRelabelling {
     /// (slot, new desired goal) for every slot of every relabelled window.
     pub fn goal_overrides(&self) -> impl Iterator<Item = (usize, SkillGoal)> + '_ {
-        self.groups.iter().flat_map(|g| g.window.iter().map(move |&s| (s, g.goal)))
+        self.groups
+            .iter()
+            .flat_map(|g| g.window.iter().map(move |&s| (s, g.goal)))
     }
 }
 
@@ -125,7 +127,10 @@ pub fn relabel(
     }
     let rings = slots.rings;
     let sorted = rings.sort_chronologically(samples);
-    let windows: Vec<Vec<usize>> = sorted.iter().map(|&t| rings.forward_window(t, cfg.horizon)).collect();
+    let windows: Vec<Vec<usize>> = sorted
+        .iter()
+        .map(|&t| rings.forward_window(t, cfg.horizon))
+        .collect();
     // The reference draws a uniform "future offset" per sample that the count-based choice
     // overrides; consume it to keep the random stream aligned.
     for _ in 0..sorted.len() {
@@ -156,7 +161,10 @@ pub fn relabel(
     let mut goal_slots = Vec::with_capacity(chosen.len());
     for &(first, last) in &chosen {
         let window = &windows[last];
-        let mut weights: Vec<f64> = window.iter().map(|&s| weight_of(s).max(GOAL_WEIGHT_FLOOR)).collect();
+        let mut weights: Vec<f64> = window
+            .iter()
+            .map(|&s| weight_of(s).max(GOAL_WEIGHT_FLOOR))
+            .collect();
         for k in 1..window.len() {
             if window[k] == window[k - 1] {
                 weights[k] = 0.0;
@@ -176,10 +184,17 @@ pub fn relabel(
         let goal_slot = window[choice];
         goal_slots.push(goal_slot);
         let goal = SkillGoal {
-            row: GraphRow { factor: policy as u8, parents: slots.graphs[goal_slot].row(policy) },
+            row: GraphRow {
+                factor: policy as u8,
+                parents: slots.graphs[goal_slot].row(policy),
+            },
             z: slots.desired[goal_slot].z,
         };
-        out.groups.push(RelabelledGroup { window: windows[first].clone(), goal_slot, goal });
+        out.groups.push(RelabelledGroup {
+            window: windows[first].clone(),
+            goal_slot,
+            goal,
+        });
     }
 
     if let Some(pser) = pser.filter(|p| p.mean() != 0.0) {
@@ -212,13 +227,18 @@ fn raise_before_goal(
             out.count_idx_overrides.push((s, goal_c));
         }
     }
-    let distinct: Vec<usize> = (1..back.len()).filter(|&k| back[k] != back[k - 1]).collect();
+    let distinct: Vec<usize> = (1..back.len())
+        .filter(|&k| back[k] != back[k - 1])
+        .collect();
     let mu = pser.mean();
     for &k in &distinct {
         let s = back[k];
         let w = weight_of(s).max(goal_w);
         let e = pser.td_error[s] as f64;
-        out.priority_updates.push((s, cfg.td_error_scale * e * w / mu + cfg.graph_count_scale * w));
+        out.priority_updates.push((
+            s,
+            cfg.td_error_scale * e * w / mu + cfg.graph_count_scale * w,
+        ));
     }
     // Counter of step s = min(1, #reached steps from the segment start up to s) for the new goal.
     let reached: Vec<bool> = back
@@ -246,22 +266,65 @@ mod tests {
         // One ring: segment [0..3] of factor 1 (truncated at 3).
         let mut done = vec![false; 8];
         done[3] = true;
-        let rings = Rings::new(8, vec![RingFill { len: 4, insertion_pointer: 4 }], &done).unwrap();
+        let rings = Rings::new(
+            8,
+            vec![RingFill {
+                len: 4,
+                insertion_pointer: 4,
+            }],
+            &done,
+        )
+        .unwrap();
         let mut g = Graph::identity(2);
         g.set_row(0, 0b101);
         let graphs = vec![g; 8];
-        let desired = vec![SkillGoal { row: GraphRow { factor: 1, parents: 0b010 }, z: 3 }; 8];
-        let slots = HerSlots { rings: &rings, graphs: &graphs, option_choice: &[1; 8], desired: &desired };
+        let desired = vec![
+            SkillGoal {
+                row: GraphRow {
+                    factor: 1,
+                    parents: 0b010
+                },
+                z: 3
+            };
+            8
+        ];
+        let slots = HerSlots {
+            rings: &rings,
+            graphs: &graphs,
+            option_choice: &[1; 8],
+            desired: &desired,
+        };
         let valid = vec![vec![5u64; 8], vec![5u64; 8]];
         // Coin 0.99 would say "no", but the factor differs from policy 0.
         let mut draws = [0.5, 0.5, 0.99, 0.3].into_iter();
-        let r = relabel(&slots, &[2, 1], 0, &valid, None, &HerConfig { horizon: 4, ..Default::default() }, &mut || {
-            draws.next().unwrap()
-        });
+        let r = relabel(
+            &slots,
+            &[2, 1],
+            0,
+            &valid,
+            None,
+            &HerConfig {
+                horizon: 4,
+                ..Default::default()
+            },
+            &mut || draws.next().unwrap(),
+        );
         assert_eq!(r.sorted_samples, vec![1, 2]);
         assert_eq!(r.groups.len(), 1);
         assert_eq!(r.groups[0].window, vec![1, 2, 3, 3]);
-        assert_eq!(r.groups[0].goal, SkillGoal { row: GraphRow { factor: 0, parents: 0b101 }, z: 3 });
-        assert!(r.priority_updates.is_empty() && r.counter_overrides.is_empty(), "no PER statistics yet");
+        assert_eq!(
+            r.groups[0].goal,
+            SkillGoal {
+                row: GraphRow {
+                    factor: 0,
+                    parents: 0b101
+                },
+                z: 3
+            }
+        );
+        assert!(
+            r.priority_updates.is_empty() && r.counter_overrides.is_empty(),
+            "no PER statistics yet"
+        );
     }
 }

@@ -56,15 +56,28 @@ pub fn nstep_windows(
         .iter()
         .map(|&t| {
             let chain = rings.forward_window(t, n);
-            let rewards_used = chain.iter().position(|&g| ends_here(g)).map_or(n, |k| k + 1);
+            let rewards_used = chain
+                .iter()
+                .position(|&g| ends_here(g))
+                .map_or(n, |k| k + 1);
             let mut reward_sum = 0.0;
             for &g in chain[..rewards_used].iter().rev() {
                 reward_sum = rew[g] as f64 + gamma * reward_sum;
             }
             let last = *chain.last().expect("n ≥ 1");
             let bootstrap_mask = !terminated[last];
-            let bootstrap_discount = if bootstrap_mask { gamma.powi(rewards_used as i32) } else { 0.0 };
-            NstepWindow { chain, reward_sum, rewards_used, bootstrap_mask, bootstrap_discount }
+            let bootstrap_discount = if bootstrap_mask {
+                gamma.powi(rewards_used as i32)
+            } else {
+                0.0
+            };
+            NstepWindow {
+                chain,
+                reward_sum,
+                rewards_used,
+                bootstrap_mask,
+                bootstrap_discount,
+            }
         })
         .collect()
 }
@@ -72,7 +85,9 @@ pub fn nstep_windows(
 /// The index chains as an `(n, batch)` table (tianshou's `indices` stack).
 pub fn index_chain_table(windows: &[NstepWindow]) -> Vec<Vec<usize>> {
     let n = windows.first().map_or(0, |w| w.chain.len());
-    (0..n).map(|k| windows.iter().map(|w| w.chain[k]).collect()).collect()
+    (0..n)
+        .map(|k| windows.iter().map(|w| w.chain[k]).collect())
+        .collect()
 }
 
 #[cfg(test)]
@@ -85,12 +100,20 @@ mod tests {
         // Slots: 0 1 2(terminated) 3 4(truncated) 5(last written, unfinished)
         let terminated = [false, false, true, false, false, false];
         let truncated = [false, false, false, false, true, false];
-        let done: Vec<bool> = terminated.iter().zip(&truncated).map(|(a, b)| *a || *b).collect();
-        let rings = Rings::new(8, vec![RingFill { len: 6, insertion_pointer: 6 }], &{
-            let mut d = done.clone();
-            d.resize(8, false);
-            d
-        })
+        let mut done: Vec<bool> = terminated
+            .iter()
+            .zip(&truncated)
+            .map(|(a, b)| *a || *b)
+            .collect();
+        done.resize(8, false);
+        let rings = Rings::new(
+            8,
+            vec![RingFill {
+                len: 6,
+                insertion_pointer: 6,
+            }],
+            &done,
+        )
         .unwrap();
         let mut term = terminated.to_vec();
         term.resize(8, false);
@@ -98,11 +121,17 @@ mod tests {
         let w = nstep_windows(&rings, &rew, &term, &[0, 1, 3, 5], 3, 0.5);
         assert_eq!(w[0].chain, vec![0, 1, 2]);
         assert_eq!(w[0].reward_sum, 1.0 + 0.5 * 2.0 + 0.25 * 4.0);
-        assert_eq!(w[0].bootstrap_discount, 0.0, "terminated window end drops the bootstrap");
+        assert_eq!(
+            w[0].bootstrap_discount, 0.0,
+            "terminated window end drops the bootstrap"
+        );
         assert_eq!(w[1].chain, vec![1, 2, 2]);
         assert_eq!(w[1].rewards_used, 2);
         assert_eq!(w[2].chain, vec![3, 4, 4]);
-        assert_eq!(w[2].bootstrap_discount, 0.25, "truncation bootstraps with γ^m");
+        assert_eq!(
+            w[2].bootstrap_discount, 0.25,
+            "truncation bootstraps with γ^m"
+        );
         assert_eq!(w[3].chain, vec![5, 5, 5]);
         assert_eq!(w[3].value(10.0), 32.0 + 0.5 * 10.0);
     }

@@ -23,7 +23,13 @@ pub struct PrioritizedSampler {
 impl PrioritizedSampler {
     /// Empty tree over `capacity` slots; running extremes start at 1 (tianshou).
     pub fn new(capacity: usize, alpha: f64, beta: f64) -> Self {
-        PrioritizedSampler { tree: SumTree::new(capacity), alpha, beta, max_prio: 1.0, min_prio: 1.0 }
+        PrioritizedSampler {
+            tree: SumTree::new(capacity),
+            alpha,
+            beta,
+            max_prio: 1.0,
+            min_prio: 1.0,
+        }
     }
 
     /// Number of slots.
@@ -74,14 +80,19 @@ impl PrioritizedSampler {
         if total <= 0.0 {
             return Vec::new();
         }
-        (0..batch).map(|_| self.tree.find_prefix(rng.random::<f64>() * total)).collect()
+        (0..batch)
+            .map(|_| self.tree.find_prefix(rng.random::<f64>() * total))
+            .collect()
     }
 
     /// Normalised IS weights of a sampled batch, (batch,): (min_batch p^α / p_i^α)^β.
     pub fn is_weights(&self, slots: &[usize]) -> Vec<f32> {
         let stored: Vec<f64> = slots.iter().map(|&s| self.tree.get(s)).collect();
         let min = stored.iter().cloned().fold(f64::INFINITY, f64::min);
-        stored.iter().map(|p| (min / p).powf(self.beta) as f32).collect()
+        stored
+            .iter()
+            .map(|p| (min / p).powf(self.beta) as f32)
+            .collect()
     }
 }
 
@@ -108,7 +119,10 @@ mod tests {
             let got = counts[i] as f64 / draws as f64;
             // 5 binomial standard deviations.
             let sd = (expect * (1.0 - expect) / draws as f64).sqrt();
-            assert!((got - expect).abs() < 5.0 * sd, "slot {i}: freq {got} vs {expect}");
+            assert!(
+                (got - expect).abs() < 5.0 * sd,
+                "slot {i}: freq {got} vs {expect}"
+            );
         }
     }
 

@@ -69,7 +69,11 @@ pub struct RunningMeanStd {
 
 impl Default for RunningMeanStd {
     fn default() -> Self {
-        RunningMeanStd { mean: 0.0, var: 1.0, count: 0.0 }
+        RunningMeanStd {
+            mean: 0.0,
+            var: 1.0,
+            count: 0.0,
+        }
     }
 }
 
@@ -119,7 +123,8 @@ pub fn process_returns(
     let scale = if cfg.rew_norm { ret_rms.std() } else { 1.0 };
     let v: Vec<f64> = v_s.iter().map(|x| x * scale).collect();
     let v_next: Vec<f64> = v_s_next.iter().map(|x| x * scale).collect();
-    let Gae { advantage, returns } = gae(rew, &v, &v_next, terminated, end, cfg.gamma, cfg.gae_lambda);
+    let Gae { advantage, returns } =
+        gae(rew, &v, &v_next, terminated, end, cfg.gamma, cfg.gae_lambda);
     let returns = if cfg.rew_norm {
         let normalised = returns.iter().map(|r| r / scale).collect();
         ret_rms.update(&returns);
@@ -135,8 +140,12 @@ pub fn process_returns(
 /// exactly 0 on invalid ids. Differentiable without NaNs (no −∞ enters the graph).
 pub fn masked_log_softmax(logits: &Tensor, mask: &Tensor) -> CandleResult<(Tensor, Tensor)> {
     let mask_f = mask.to_dtype(logits.dtype())?;
-    let floor = Tensor::full(-1e30f32, logits.shape(), logits.device())?.to_dtype(logits.dtype())?;
-    let shift = mask.where_cond(logits, &floor)?.max_keepdim(D::Minus1)?.detach();
+    let floor =
+        Tensor::full(-1e30f32, logits.shape(), logits.device())?.to_dtype(logits.dtype())?;
+    let shift = mask
+        .where_cond(logits, &floor)?
+        .max_keepdim(D::Minus1)?
+        .detach();
     let exp = logits.broadcast_sub(&shift)?.exp()?.mul(&mask_f)?;
     let lse = exp.sum_keepdim(D::Minus1)?.log()?.broadcast_add(&shift)?;
     let log_p = logits.broadcast_sub(&lse)?;
@@ -149,9 +158,21 @@ pub fn masked_log_softmax(logits: &Tensor, mask: &Tensor) -> CandleResult<(Tenso
 pub fn masked_log_prob(logits: &Tensor, mask: &Tensor, act: &Tensor) -> CandleResult<Vec<f32>> {
     let (log_p, _) = masked_log_softmax(logits, mask)?;
     let act2 = act.unsqueeze(1)?;
-    let lp = log_p.gather(&act2, 1)?.squeeze(1)?.to_dtype(DType::F32)?.to_vec1::<f32>()?;
-    let valid = mask.to_dtype(DType::U8)?.gather(&act2, 1)?.squeeze(1)?.to_vec1::<u8>()?;
-    Ok(lp.into_iter().zip(valid).map(|(l, v)| if v == 1 { l } else { f32::NEG_INFINITY }).collect())
+    let lp = log_p
+        .gather(&act2, 1)?
+        .squeeze(1)?
+        .to_dtype(DType::F32)?
+        .to_vec1::<f32>()?;
+    let valid = mask
+        .to_dtype(DType::U8)?
+        .gather(&act2, 1)?
+        .squeeze(1)?
+        .to_vec1::<u8>()?;
+    Ok(lp
+        .into_iter()
+        .zip(valid)
+        .map(|(l, v)| if v == 1 { l } else { f32::NEG_INFINITY })
+        .collect())
 }
 
 /// One learn minibatch: the stored (detached) data, all (batch,) unless noted.
@@ -191,13 +212,22 @@ pub struct PpoLoss {
 }
 
 /// PPO loss of one minibatch from the current `logits` (batch, actions) and `values` (batch,).
-pub fn ppo_loss(logits: &Tensor, values: &Tensor, mb: &PpoMinibatch, cfg: &PpoConfig) -> CandleResult<PpoLoss> {
+pub fn ppo_loss(
+    logits: &Tensor,
+    values: &Tensor,
+    mb: &PpoMinibatch,
+    cfg: &PpoConfig,
+) -> CandleResult<PpoLoss> {
     let dev = logits.device();
     let n = mb.advantage.len();
     let adv: Vec<f32> = if cfg.norm_adv && n > 1 {
         let mean = mb.advantage.iter().sum::<f64>() / n as f64;
-        let std = (mb.advantage.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
-        mb.advantage.iter().map(|a| ((a - mean) / (std + NORM_EPS)) as f32).collect()
+        let std =
+            (mb.advantage.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+        mb.advantage
+            .iter()
+            .map(|a| ((a - mean) / (std + NORM_EPS)) as f32)
+            .collect()
     } else {
         mb.advantage.iter().map(|a| *a as f32).collect()
     };
@@ -205,16 +235,28 @@ pub fn ppo_loss(logits: &Tensor, values: &Tensor, mb: &PpoMinibatch, cfg: &PpoCo
     let (log_p, p) = masked_log_softmax(logits, &mb.mask)?;
     let act2 = mb.act.unsqueeze(1)?;
     let logp_act = log_p.gather(&act2, 1)?.squeeze(1)?;
-    let valid: Vec<u8> = mb.mask.to_dtype(DType::U8)?.gather(&act2, 1)?.squeeze(1)?.to_vec1()?;
+    let valid: Vec<u8> = mb
+        .mask
+        .to_dtype(DType::U8)?
+        .gather(&act2, 1)?
+        .squeeze(1)?
+        .to_vec1()?;
     let logp_vals = logp_act.to_vec1::<f32>()?;
-    let logp: Vec<f32> =
-        logp_vals.iter().zip(&valid).map(|(l, v)| if *v == 1 { *l } else { f32::NEG_INFINITY }).collect();
+    let logp: Vec<f32> = logp_vals
+        .iter()
+        .zip(&valid)
+        .map(|(l, v)| if *v == 1 { *l } else { f32::NEG_INFINITY })
+        .collect();
 
     // Keep the rows whose surrogate is finite (the reference drops the others, e.g. ids that were
     // invalid when logp_old was taken); select before building the ratio so no inf enters backprop.
     let keep: Vec<u32> = (0..n)
         .filter(|&b| {
-            let ratio = if valid[b] == 1 { (logp[b] - mb.logp_old[b]).exp() } else { 0.0 };
+            let ratio = if valid[b] == 1 {
+                (logp[b] - mb.logp_old[b]).exp()
+            } else {
+                0.0
+            };
             (ratio * adv[b]).is_finite()
         })
         .map(|b| b as u32)
@@ -230,9 +272,13 @@ pub fn ppo_loss(logits: &Tensor, values: &Tensor, mb: &PpoMinibatch, cfg: &PpoCo
         let valid_f = Tensor::from_vec(valid_f, kept, dev)?;
         let adv_k: Vec<f32> = keep.iter().map(|&b| adv[b as usize]).collect();
         let adv_k = Tensor::from_vec(adv_k, kept, dev)?;
-        let ratio = (logp_act.index_select(&keep_t, 0)? - old)?.exp()?.mul(&valid_f)?;
+        let ratio = (logp_act.index_select(&keep_t, 0)? - old)?
+            .exp()?
+            .mul(&valid_f)?;
         let surr1 = ratio.mul(&adv_k)?;
-        let surr2 = ratio.clamp(1.0 - cfg.eps_clip as f32, 1.0 + cfg.eps_clip as f32)?.mul(&adv_k)?;
+        let surr2 = ratio
+            .clamp(1.0 - cfg.eps_clip as f32, 1.0 + cfg.eps_clip as f32)?
+            .mul(&adv_k)?;
         surr1.minimum(&surr2)?.mean_all()?.neg()?
     };
 
@@ -249,7 +295,15 @@ pub fn ppo_loss(logits: &Tensor, values: &Tensor, mb: &PpoMinibatch, cfg: &PpoCo
     let entropy_per_sample = p.mul(&log_p)?.sum(1)?.neg()?;
     let entropy = entropy_per_sample.mean_all()?;
     let total = ((&clip + (&vf * cfg.vf_coef)?)? - (&entropy * cfg.ent_coef)?)?;
-    Ok(PpoLoss { total, clip, vf, entropy, entropy_per_sample, logp, kept })
+    Ok(PpoLoss {
+        total,
+        clip,
+        vf,
+        entropy,
+        entropy_per_sample,
+        logp,
+        kept,
+    })
 }
 
 #[cfg(test)]
@@ -267,12 +321,19 @@ mod tests {
         assert_eq!(p[0][2], 0.0);
         assert!((p[0][0] + p[0][1] - 1.0).abs() < 1e-6);
         let act = Tensor::new(&[2u32], &dev).unwrap();
-        assert_eq!(masked_log_prob(&logits, &mask, &act).unwrap(), vec![f32::NEG_INFINITY]);
+        assert_eq!(
+            masked_log_prob(&logits, &mask, &act).unwrap(),
+            vec![f32::NEG_INFINITY]
+        );
     }
 
     #[test]
     fn running_mean_std_merges_batches() {
-        let mut r = RunningMeanStd { mean: 0.0, var: 0.0, count: 0.0 };
+        let mut r = RunningMeanStd {
+            mean: 0.0,
+            var: 0.0,
+            count: 0.0,
+        };
         r.update(&[1.0, 3.0]);
         r.update(&[5.0, 7.0]);
         assert!((r.mean - 4.0).abs() < 1e-12 && (r.var - 5.0).abs() < 1e-12 && r.count == 4.0);

@@ -71,7 +71,10 @@ pub struct PserState {
 impl PserState {
     /// Zero errors over `capacity` slots.
     pub fn new(capacity: usize) -> Self {
-        PserState { td_error: vec![0.0; capacity], td_mean: RunningWindow::new(TD_MEAN_WINDOW, 1) }
+        PserState {
+            td_error: vec![0.0; capacity],
+            td_mean: RunningWindow::new(TD_MEAN_WINDOW, 1),
+        }
     }
 
     /// Current μ_i.
@@ -137,7 +140,10 @@ impl PserState {
             .into_iter()
             .map(|(slot, e)| {
                 let wc = count_weight(slot);
-                (slot, cfg.td_error_scale * (e as f64) * wc / mu + cfg.graph_count_scale * wc)
+                (
+                    slot,
+                    cfg.td_error_scale * (e as f64) * wc / mu + cfg.graph_count_scale * wc,
+                )
             })
             .collect()
     }
@@ -153,7 +159,15 @@ mod tests {
         // One ring of 8: segment [0..2] done at 2, then [3..5] (5 = last written).
         let mut done = vec![false; 8];
         done[2] = true;
-        let rings = Rings::new(8, vec![RingFill { len: 6, insertion_pointer: 6 }], &done).unwrap();
+        let rings = Rings::new(
+            8,
+            vec![RingFill {
+                len: 6,
+                insertion_pointer: 6,
+            }],
+            &done,
+        )
+        .unwrap();
         let mut st = PserState::new(8);
         st.td_error[3] = 5.0;
         let cfg = PserConfig::default();

@@ -53,14 +53,27 @@ pub fn reached_graph(desired_parents: u32, achieved_parents: u32) -> bool {
 /// DIAYN term log softmax(logits)_z + log K from the discriminator's K logits.
 pub fn diayn_log_q_plus_log_k(logits: &[f32], z: usize) -> f64 {
     let max = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
-    let lse = logits.iter().map(|l| (*l as f64 - max).exp()).sum::<f64>().ln() + max;
+    let lse = logits
+        .iter()
+        .map(|l| (*l as f64 - max).exp())
+        .sum::<f64>()
+        .ln()
+        + max;
     logits[z] as f64 - lse + (logits.len() as f64).ln()
 }
 
 /// Lower reward r_t from the stored next counter, the gate a_g and the DIAYN term.
-pub fn lower_reward(counter_next: f32, a_g: f64, log_q_plus_log_k: f64, cfg: &LowerRewardConfig) -> f64 {
-    let give = f64::from(u8::from(counter_next as f64 * cfg.timeout as f64 >= cfg.reached_threshold));
-    (give + cfg.negative_constant) * cfg.graph_reward_scale + give * cfg.diayn_scale * a_g * log_q_plus_log_k
+pub fn lower_reward(
+    counter_next: f32,
+    a_g: f64,
+    log_q_plus_log_k: f64,
+    cfg: &LowerRewardConfig,
+) -> f64 {
+    let give = f64::from(u8::from(
+        counter_next as f64 * cfg.timeout as f64 >= cfg.reached_threshold,
+    ));
+    (give + cfg.negative_constant) * cfg.graph_reward_scale
+        + give * cfg.diayn_scale * a_g * log_q_plus_log_k
 }
 
 /// The adaptive DIAYN gate a_g kept per desired sub-graph (spec §3.2).
@@ -77,7 +90,12 @@ pub struct AdaptiveDiaynGate {
 impl AdaptiveDiaynGate {
     /// Empty statistics (all a_g = 0).
     pub fn new(kappa: f64, window: usize) -> Self {
-        AdaptiveDiaynGate { kappa, window, reached: HashMap::new(), scale: HashMap::new() }
+        AdaptiveDiaynGate {
+            kappa,
+            window,
+            reached: HashMap::new(),
+            scale: HashMap::new(),
+        }
     }
 
     /// Record one finished skill execution with desired row `row`: reached at least once?
@@ -116,7 +134,16 @@ impl AdaptiveDiaynGate {
 pub fn valid_counts(raw: &[Vec<i64>], threshold: i64) -> Vec<Vec<u64>> {
     raw.iter()
         .map(|row| {
-            row.iter().enumerate().map(|(c, n)| if c == 0 { 0 } else { (n - threshold).max(0) as u64 }).collect()
+            row.iter()
+                .enumerate()
+                .map(|(c, n)| {
+                    if c == 0 {
+                        0
+                    } else {
+                        (n - threshold).max(0) as u64
+                    }
+                })
+                .collect()
         })
         .collect()
 }
@@ -128,12 +155,23 @@ pub fn row_novelty(valid: &[Vec<u64>], factor: usize, parents: u32, power: f64) 
 
 /// Upper reward of one env step: Σ_i novelty of row i of the step's graph.
 pub fn step_novelty(valid: &[Vec<u64>], graph: &Graph, power: f64) -> f64 {
-    graph.rows().iter().enumerate().map(|(i, &p)| row_novelty(valid, i, p, power)).sum()
+    graph
+        .rows()
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| row_novelty(valid, i, p, power))
+        .sum()
 }
 
 /// Zero-padded slice of factor `factor` of a flat observation (the discriminator's s'^i):
 /// `offsets[i]`, `lens[i]` locate the factor, `pad` is the padded width L.
-pub fn factor_slice_padded(obs: &[f32], offsets: &[usize], lens: &[usize], factor: usize, pad: usize) -> Vec<f32> {
+pub fn factor_slice_padded(
+    obs: &[f32],
+    offsets: &[usize],
+    lens: &[usize],
+    factor: usize,
+    pad: usize,
+) -> Vec<f32> {
     let mut v = obs[offsets[factor]..offsets[factor] + lens[factor]].to_vec();
     v.resize(pad, 0.0);
     v
@@ -148,15 +186,24 @@ mod tests {
         let cfg = LowerRewardConfig::default();
         assert_eq!(lower_reward(0.0, 1.0, 2.0, &cfg), -1.0);
         assert_eq!(lower_reward(1.0, 0.5, 2.0, &cfg), 0.5);
-        assert!((diayn_log_q_plus_log_k(&[0.0; 4], 3)).abs() < 1e-12, "chance level gives 0");
+        assert!(
+            (diayn_log_q_plus_log_k(&[0.0; 4], 3)).abs() < 1e-12,
+            "chance level gives 0"
+        );
         assert!(reached_graph(0, 0b101) && reached_graph(0b11, 0b11) && !reached_graph(0b11, 0b10));
     }
 
     #[test]
     fn gate_switches_on_above_kappa_and_only_for_history_rows() {
         let mut gate = AdaptiveDiaynGate::new(0.75, 4);
-        let g = GraphRow { factor: 0, parents: 0b11 };
-        let h = GraphRow { factor: 1, parents: 0b110 };
+        let g = GraphRow {
+            factor: 0,
+            parents: 0b11,
+        };
+        let h = GraphRow {
+            factor: 1,
+            parents: 0b110,
+        };
         for r in [false, true, true, true, true] {
             gate.record(g, r);
             gate.record(h, true);

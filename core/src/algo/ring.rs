@@ -26,7 +26,12 @@ impl RingFill {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum RingError {
     #[error("ring {ring}: len {len} / insertion_pointer {ptr} invalid for sub_size {sub_size}")]
-    BadFill { ring: usize, len: usize, ptr: usize, sub_size: usize },
+    BadFill {
+        ring: usize,
+        len: usize,
+        ptr: usize,
+        sub_size: usize,
+    },
     #[error("done flags cover {got} slots; the layout has {expected}")]
     BadDoneLen { got: usize, expected: usize },
     #[error("slot {slot} is outside the filled part of its ring")]
@@ -48,13 +53,25 @@ impl<'a> Rings<'a> {
             let bad = f.len > sub_size || f.insertion_pointer >= sub_size.max(1) || sub_size == 0;
             // A partially filled ring is written from slot 0 upwards.
             if bad || (f.len < sub_size && f.insertion_pointer != f.len % sub_size) {
-                return Err(RingError::BadFill { ring, len: f.len, ptr: f.insertion_pointer, sub_size });
+                return Err(RingError::BadFill {
+                    ring,
+                    len: f.len,
+                    ptr: f.insertion_pointer,
+                    sub_size,
+                });
             }
         }
         if done.len() != fills.len() * sub_size {
-            return Err(RingError::BadDoneLen { got: done.len(), expected: fills.len() * sub_size });
+            return Err(RingError::BadDoneLen {
+                got: done.len(),
+                expected: fills.len() * sub_size,
+            });
         }
-        Ok(Rings { sub_size, fills, done })
+        Ok(Rings {
+            sub_size,
+            fills,
+            done,
+        })
     }
 
     /// Slots per ring.
@@ -74,7 +91,9 @@ impl<'a> Rings<'a> {
 
     /// Global slot index of the last written slot of ring r.
     pub fn last_written(&self, r: usize) -> Option<usize> {
-        self.fills[r].last(self.sub_size).map(|l| l + r * self.sub_size)
+        self.fills[r]
+            .last(self.sub_size)
+            .map(|l| l + r * self.sub_size)
     }
 
     /// Is global slot `g` inside the filled part of its ring?
@@ -112,7 +131,10 @@ impl<'a> Rings<'a> {
 
     /// Last written slots of rings whose last segment is unfinished (not done).
     pub fn unfinished(&self) -> Vec<usize> {
-        (0..self.fills.len()).filter_map(|r| self.last_written(r)).filter(|&g| !self.done[g]).collect()
+        (0..self.fills.len())
+            .filter_map(|r| self.last_written(r))
+            .filter(|&g| !self.done[g])
+            .collect()
     }
 
     /// Chronological age key inside a ring: 0 = oldest filled slot.
@@ -168,11 +190,23 @@ mod tests {
     fn next_and_prev_stop_at_segment_ends_and_wrap() {
         // 6-slot ring written 8 times: slots 0,1 are the newest; done at slot 3.
         let done = [false, false, false, true, false, false];
-        let rings = Rings::new(6, vec![RingFill { len: 6, insertion_pointer: 2 }], &done).unwrap();
+        let rings = Rings::new(
+            6,
+            vec![RingFill {
+                len: 6,
+                insertion_pointer: 2,
+            }],
+            &done,
+        )
+        .unwrap();
         assert_eq!(rings.next(5), 0, "wraps round the ring end");
         assert_eq!(rings.next(1), 1, "last written slot is a segment end");
         assert_eq!(rings.next(3), 3, "done slot is a segment end");
-        assert_eq!(rings.prev(2), 2, "oldest slot after the newest has no predecessor");
+        assert_eq!(
+            rings.prev(2),
+            2,
+            "oldest slot after the newest has no predecessor"
+        );
         assert_eq!(rings.prev(4), 4, "slot after a done slot starts a segment");
         assert_eq!(rings.prev(0), 5);
         assert_eq!(rings.unfinished(), vec![1]);
@@ -183,7 +217,23 @@ mod tests {
     #[test]
     fn rejects_inconsistent_fill() {
         let done = [false; 4];
-        assert!(Rings::new(4, vec![RingFill { len: 2, insertion_pointer: 3 }], &done).is_err());
-        assert!(Rings::new(4, vec![RingFill { len: 4, insertion_pointer: 0 }], &done[..3]).is_err());
+        assert!(Rings::new(
+            4,
+            vec![RingFill {
+                len: 2,
+                insertion_pointer: 3
+            }],
+            &done
+        )
+        .is_err());
+        assert!(Rings::new(
+            4,
+            vec![RingFill {
+                len: 4,
+                insertion_pointer: 0
+            }],
+            &done[..3]
+        )
+        .is_err());
     }
 }

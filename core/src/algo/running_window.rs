@@ -19,7 +19,12 @@ impl RunningWindow {
     /// Window of `n ≥ 2` entries of `dims` components, pre-filled with zeros.
     pub fn new(n: usize, dims: usize) -> Self {
         assert!(n >= 2, "running window needs n ≥ 2");
-        RunningWindow { n, data: VecDeque::from(vec![vec![0.0; dims]; n]), mean: vec![0.0; dims], variance: vec![0.0; dims] }
+        RunningWindow {
+            n,
+            data: VecDeque::from(vec![vec![0.0; dims]; n]),
+            mean: vec![0.0; dims],
+            variance: vec![0.0; dims],
+        }
     }
 
     /// Push one vector, evicting the oldest.
@@ -30,7 +35,8 @@ impl RunningWindow {
         for k in 0..x.len() {
             let old_mean = self.mean[k];
             let new_mean = old_mean + (x[k] - gone[k]) / n;
-            self.variance[k] += (x[k] - gone[k]) * ((x[k] - new_mean) + (gone[k] - old_mean)) / (n - 1.0);
+            self.variance[k] +=
+                (x[k] - gone[k]) * ((x[k] - new_mean) + (gone[k] - old_mean)) / (n - 1.0);
             self.mean[k] = new_mean;
         }
         self.data.push_back(x.to_vec());

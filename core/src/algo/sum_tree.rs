@@ -15,7 +15,11 @@ impl SumTree {
     /// All-zero tree over `capacity` leaves.
     pub fn new(capacity: usize) -> Self {
         let bound = capacity.max(1).next_power_of_two();
-        SumTree { capacity, bound, nodes: vec![0.0; 2 * bound] }
+        SumTree {
+            capacity,
+            bound,
+            nodes: vec![0.0; 2 * bound],
+        }
     }
 
     /// Number of leaves.
@@ -30,7 +34,11 @@ impl SumTree {
 
     /// Set leaf `index` to `value` (≥ 0) and refresh the sums above it.
     pub fn set(&mut self, index: usize, value: f64) {
-        assert!(index < self.capacity, "sum-tree index {index} ≥ capacity {}", self.capacity);
+        assert!(
+            index < self.capacity,
+            "sum-tree index {index} ≥ capacity {}",
+            self.capacity
+        );
         debug_assert!(value >= 0.0, "negative priority {value}");
         let mut node = self.bound + index;
         self.nodes[node] = value;

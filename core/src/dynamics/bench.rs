@@ -1,1 +1,129 @@
-//! Throughput of the dynamics learner step and of graph inference, for `skild bench dynamics`.
+//! Throughput of the dynamics learner step and of pCMI graph inference on synthetic transitions
+//! (for `skild bench dynamics`). The figures depend only on the env's dimensions (factor nvecs,
+//! action count), so [`PRINTER_DIMS`], [`CLEANING_CAR_DIMS`] and [`MINECRAFT_DIMS`] stand in for the
+//! envs (`shared/spec/envs.md` §2.2, §4.2, §5.3).
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use skild_envs::{EnvSpec, FactorSpec};
+
+use super::{DynamicsBatch, DynamicsConfig, DynamicsError, DynamicsTrainer};
+
+/// Synthetic transitions: uniform states and actions; each variable changes with probability ¼.
+pub fn random_transitions(spec: &EnvSpec, batch: usize, seed: u64) -> (Vec<u8>, Vec<u8>, Vec<u8>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let cards = spec.var_cardinalities();
+    let (mut obs, mut next) = (Vec::with_capacity(batch * cards.len()), Vec::with_capacity(batch * cards.len()));
+    for _ in 0..batch {
+        for &c in &cards {
+            let x = rng.random_range(0..c);
+            obs.push(x);
+            next.push(if rng.random_bool(0.25) { rng.random_range(0..c) } else { x });
+        }
+    }
+    let actions = (0..batch).map(|_| rng.random_range(0..spec.num_actions() as u8)).collect();
+    (obs, actions, next)
+}
+
+/// Run dynamics updates for `seconds / 2`, then graph inference for `seconds / 2`, on batches of
+/// `batch` transitions with the default (reference) config. Returns (updates/s, graphs/s).
+/// One update includes the re-inference of its batch's graphs, as in the learner.
+pub fn bench_dynamics(spec: &EnvSpec, batch: usize, seconds: f64) -> Result<(f64, f64), DynamicsError> {
+    let cfg = DynamicsConfig { batch_size: batch, ..DynamicsConfig::default() };
+    let mut trainer = DynamicsTrainer::from_spec(spec, cfg, 0)?;
+    let (obs, actions, next_obs) = random_transitions(spec, batch, 1);
+    let data = DynamicsBatch { obs: &obs, actions: &actions, next_obs: &next_obs };
+    trainer.update(&data)?; // warm-up (allocations, thread pool)
+    let budget = seconds / 2.0;
+    let (start, mut updates) = (Instant::now(), 0u64);
+    while updates == 0 || start.elapsed().as_secs_f64() < budget {
+        trainer.update(&data)?;
+        updates += 1;
+    }
+    let updates_per_sec = updates as f64 / start.elapsed().as_secs_f64();
+    let (start, mut graphs) = (Instant::now(), 0u64);
+    while graphs == 0 || start.elapsed().as_secs_f64() < budget {
+        trainer.infer(&data)?;
+        graphs += batch as u64;
+    }
+    Ok((updates_per_sec, graphs as f64 / start.elapsed().as_secs_f64()))
+}
+
+const XY10: &[u8] = &[10, 10];
+
+/// Installing a Printer dimensions: N = 3, A = 7.
+pub static PRINTER_DIMS: EnvSpec = EnvSpec {
+    id: "printer_dims",
+    factors: &[
+        FactorSpec { name: "agent", nvec: &[8, 8, 4] },
+        FactorSpec { name: "printer", nvec: &[8, 8, 2, 2] },
+        FactorSpec { name: "table", nvec: &[8, 8, 2] },
+    ],
+    action_names: &["left", "right", "forward", "pickup", "drop", "toggle", "clean"],
+    horizon: 150,
+    tasks: &[],
+};
+
+/// Cleaning Car dimensions: N = 6, A = 7.
+pub static CLEANING_CAR_DIMS: EnvSpec = EnvSpec {
+    id: "cleaning_car_dims",
+    factors: &[
+        FactorSpec { name: "agent", nvec: &[10, 10, 4] },
+        FactorSpec { name: "car", nvec: &[10, 10, 2] },
+        FactorSpec { name: "bucket", nvec: &[10, 10, 2] },
+        FactorSpec { name: "soap", nvec: XY10 },
+        FactorSpec { name: "sink", nvec: &[10, 10, 2] },
+        FactorSpec { name: "rag", nvec: &[10, 10, 6, 6] },
+    ],
+    action_names: &["left", "right", "forward", "pickup", "toggle", "drop_soap", "drop_rag"],
+    horizon: 300,
+    tasks: &[],
+};
+
+const INV: &[u8] = &[4];
+
+/// 2D Minecraft dimensions: N = 20, A = 9.
+pub static MINECRAFT_DIMS: EnvSpec = EnvSpec {
+    id: "minecraft_dims",
+    factors: &[
+        FactorSpec { name: "agent", nvec: &[10, 10, 4] },
+        FactorSpec { name: "gold", nvec: XY10 },
+        FactorSpec { name: "rock0", nvec: XY10 },
+        FactorSpec { name: "rock1", nvec: XY10 },
+        FactorSpec { name: "rock2", nvec: XY10 },
+        FactorSpec { name: "rock3", nvec: XY10 },
+        FactorSpec { name: "grass0", nvec: XY10 },
+        FactorSpec { name: "wood0", nvec: XY10 },
+        FactorSpec { name: "wood1", nvec: XY10 },
+        FactorSpec { name: "wood2", nvec: XY10 },
+        FactorSpec { name: "stone0", nvec: XY10 },
+        FactorSpec { name: "workshop", nvec: XY10 },
+        FactorSpec { name: "inventory_gold", nvec: INV },
+        FactorSpec { name: "inventory_grass", nvec: INV },
+        FactorSpec { name: "inventory_wood", nvec: INV },
+        FactorSpec { name: "inventory_stone", nvec: INV },
+        FactorSpec { name: "inventory_stick", nvec: INV },
+        FactorSpec { name: "inventory_woodaxe", nvec: INV },
+        FactorSpec { name: "inventory_stoneaxe", nvec: INV },
+        FactorSpec { name: "inventory_rope", nvec: INV },
+    ],
+    action_names: &["down", "up", "left", "right", "use", "craft_stick", "craft_woodaxe", "craft_stoneaxe", "craft_rope"],
+    horizon: 500,
+    tasks: &[],
+};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stand_in_dims_match_the_env_spec_tables() {
+        assert_eq!((PRINTER_DIMS.num_factors(), PRINTER_DIMS.flat_dim()), (3, 58));
+        assert_eq!((CLEANING_CAR_DIMS.num_factors(), CLEANING_CAR_DIMS.flat_dim()), (6, 142));
+        assert_eq!((MINECRAFT_DIMS.num_factors(), MINECRAFT_DIMS.flat_dim()), (20, 276));
+        let (obs, actions, next) = random_transitions(&CLEANING_CAR_DIMS, 4, 0);
+        assert_eq!((obs.len(), actions.len(), next.len()), (72, 4, 72));
+    }
+}

@@ -5,7 +5,8 @@
 use std::sync::Mutex;
 
 use candle_core::{DType, Device, Shape, Tensor, Var};
-use candle_nn::{Init, SimpleBackend, VarBuilder, VarMap};
+use candle_nn::var_builder::SimpleBackend;
+use candle_nn::{Init, VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -24,7 +24,12 @@ pub struct ActorCriticConfig {
 impl ActorCriticConfig {
     /// Reference sizes for an observation of `obs_dim` and 256 ids.
     pub fn reference(obs_dim: usize) -> Self {
-        ActorCriticConfig { obs_dim, num_actions: 256, hidden: 512, critic_bottleneck: 256 }
+        ActorCriticConfig {
+            obs_dim,
+            num_actions: 256,
+            hidden: 512,
+            critic_bottleneck: 256,
+        }
     }
 }
 
@@ -40,7 +45,11 @@ impl ActorCritic {
     pub fn new(vb: VarBuilder, cfg: &ActorCriticConfig) -> Result<Self> {
         let h = cfg.hidden;
         let actor = Mlp::new(vb.pp("actor"), &[cfg.obs_dim, h, h, cfg.num_actions], 2)?;
-        let critic = Mlp::new(vb.pp("critic"), &[cfg.obs_dim, h, h, cfg.critic_bottleneck, 1], 2)?;
+        let critic = Mlp::new(
+            vb.pp("critic"),
+            &[cfg.obs_dim, h, h, cfg.critic_bottleneck, 1],
+            2,
+        )?;
         Ok(ActorCritic { actor, critic })
     }
 

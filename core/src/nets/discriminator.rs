@@ -30,14 +30,28 @@ impl SpectralNormLinear {
     pub fn new(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
         let weight = vb.get_with_hints((out_dim, in_dim), "weight_orig", fan_in_uniform(in_dim))?;
         let bias = vb.get_with_hints(out_dim, "bias", fan_in_uniform(in_dim))?;
-        let u0 = vb.get_with_hints(out_dim, "weight_u", Init::Randn { mean: 0.0, stdev: 1.0 })?;
+        let u0 = vb.get_with_hints(
+            out_dim,
+            "weight_u",
+            Init::Randn {
+                mean: 0.0,
+                stdev: 1.0,
+            },
+        )?;
         let u = l2_normalise(&u0.detach())?;
-        Ok(SpectralNormLinear { weight, bias, u: Mutex::new(u) })
+        Ok(SpectralNormLinear {
+            weight,
+            bias,
+            u: Mutex::new(u),
+        })
     }
 
     /// Current estimate of σ(W) (uses the stored u; differentiable in W).
     fn sigma(&self, train: bool) -> Result<Tensor> {
-        let mut u_guard = self.u.lock().map_err(|_| candle_core::Error::Msg("spectral-norm u poisoned".into()))?;
+        let mut u_guard = self
+            .u
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("spectral-norm u poisoned".into()))?;
         let w = self.weight.detach();
         let mut u = u_guard.clone();
         let v = l2_normalise(&w.t()?.matmul(&u.unsqueeze(1)?)?.squeeze(1)?)?;
@@ -46,7 +60,10 @@ impl SpectralNormLinear {
             *u_guard = u.clone();
         }
         // σ = uᵀ W v with u, v constants.
-        u.unsqueeze(0)?.matmul(&self.weight.matmul(&v.unsqueeze(1)?)?)?.squeeze(1)?.squeeze(0)
+        u.unsqueeze(0)?
+            .matmul(&self.weight.matmul(&v.unsqueeze(1)?)?)?
+            .squeeze(1)?
+            .squeeze(0)
     }
 
     /// `(batch, in)` → `(batch, out)`; `train` runs one power iteration first.

@@ -30,36 +30,83 @@ mod tests {
     #[test]
     fn skill_network_shapes_and_distributions() {
         let map = VarMap::new();
-        let cfg = SkillNetworkConfig { factors: 3, input_dim: 7, num_actions: 4, num_atoms: 5, hidden: 16, sigma0: 0.5 };
+        let cfg = SkillNetworkConfig {
+            factors: 3,
+            input_dim: 7,
+            num_actions: 4,
+            num_atoms: 5,
+            hidden: 16,
+            sigma0: 0.5,
+        };
         let net = SkillNetwork::new(vb(&map), &cfg).unwrap();
-        net.resample_noise(&mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        net.resample_noise(&mut ChaCha8Rng::seed_from_u64(1))
+            .unwrap();
         let x = Tensor::randn(0f32, 1.0, (2, 7), &Device::Cpu).unwrap();
         let p = net.forward_shared(&x, true).unwrap();
         assert_eq!(p.dims(), &[2, 3, 4, 5]);
-        let sums = p.sum(D::Minus1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let sums = p
+            .sum(D::Minus1)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
         assert!(sums.iter().all(|s| (s - 1.0).abs() < 1e-5));
         // Noise changes the output; the mean (eval) path is deterministic.
         let eval1 = net.forward_shared(&x, false).unwrap();
         let eval2 = net.forward_shared(&x, false).unwrap();
-        let diff_eval = (&eval1 - &eval2).unwrap().abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
-        let diff_noise = (&p - &eval1).unwrap().abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+        let diff_eval = (&eval1 - &eval2)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let diff_noise = (&p - &eval1)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert_eq!(diff_eval, 0.0);
         assert!(diff_noise > 0.0);
         // Per-factor inputs: factor f's output depends only on its own rows.
         let xs = Tensor::randn(0f32, 1.0, (3, 2, 7), &Device::Cpu).unwrap();
         let out = net.forward_per_factor(&xs, false).unwrap();
         assert_eq!(out.dims(), &[3, 2, 4, 5]);
-        let xs2 = xs.slice_assign(&[0..1, 0..2, 0..7], &Tensor::zeros((1, 2, 7), DType::F32, &Device::Cpu).unwrap()).unwrap();
+        let xs2 = xs
+            .slice_assign(
+                &[0..1, 0..2, 0..7],
+                &Tensor::zeros((1, 2, 7), DType::F32, &Device::Cpu).unwrap(),
+            )
+            .unwrap();
         let out2 = net.forward_per_factor(&xs2, false).unwrap();
-        let d1 = (out.narrow(0, 1, 2).unwrap() - out2.narrow(0, 1, 2).unwrap()).unwrap().abs().unwrap().sum_all().unwrap();
-        assert_eq!(d1.to_scalar::<f32>().unwrap(), 0.0, "other factors unaffected");
+        let d1 = (out.narrow(0, 1, 2).unwrap() - out2.narrow(0, 1, 2).unwrap())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        assert_eq!(
+            d1.to_scalar::<f32>().unwrap(),
+            0.0,
+            "other factors unaffected"
+        );
         assert!(map.all_vars().len() >= 14);
     }
 
     #[test]
     fn discriminator_and_actor_critic_shapes() {
         let map = VarMap::new();
-        let cfg = DiscriminatorConfig { graph_size: 11, factor_width: 5, hidden: 32, num_classes: 4 };
+        let cfg = DiscriminatorConfig {
+            graph_size: 11,
+            factor_width: 5,
+            hidden: 32,
+            num_classes: 4,
+        };
         let d = Discriminator::new(vb(&map).pp("disc"), &cfg).unwrap();
         let x = Tensor::randn(0f32, 1.0, (6, 16), &Device::Cpu).unwrap();
         let lp = d.log_probs(&x, true).unwrap();
@@ -67,11 +114,28 @@ mod tests {
         let s = lp.exp().unwrap().sum(1).unwrap().to_vec1::<f32>().unwrap();
         assert!(s.iter().all(|v| (v - 1.0).abs() < 1e-5));
         let grads = lp.sum_all().unwrap().backward().unwrap();
-        assert!(map.all_vars().iter().filter(|v| grads.get(v.as_tensor()).is_some()).count() >= 6);
+        assert!(
+            map.all_vars()
+                .iter()
+                .filter(|v| grads.get(v.as_tensor()).is_some())
+                .count()
+                >= 6
+        );
 
         let map = VarMap::new();
-        let ac = ActorCritic::new(vb(&map), &ActorCriticConfig { obs_dim: 9, num_actions: 256, hidden: 32, critic_bottleneck: 256 }).unwrap();
-        let (logits, v) = ac.forward(&Tensor::randn(0f32, 1.0, (5, 9), &Device::Cpu).unwrap()).unwrap();
+        let ac = ActorCritic::new(
+            vb(&map),
+            &ActorCriticConfig {
+                obs_dim: 9,
+                num_actions: 256,
+                hidden: 32,
+                critic_bottleneck: 256,
+            },
+        )
+        .unwrap();
+        let (logits, v) = ac
+            .forward(&Tensor::randn(0f32, 1.0, (5, 9), &Device::Cpu).unwrap())
+            .unwrap();
         assert_eq!(logits.dims(), &[5, 256]);
         assert_eq!(v.dims(), &[5]);
         assert_eq!(map.all_vars().len(), 14, "actor 3 + critic 4 linear layers");
@@ -91,7 +155,11 @@ mod tests {
         let y = layer.forward(&x, false).unwrap().broadcast_sub(&b).unwrap();
         let gain_sq = y.sqr().unwrap().sum(1).unwrap().to_vec1::<f32>().unwrap();
         let in_sq = x.sqr().unwrap().sum(1).unwrap().to_vec1::<f32>().unwrap();
-        let max_gain = gain_sq.iter().zip(&in_sq).map(|(g, i)| (g / i).sqrt()).fold(0.0f32, f32::max);
+        let max_gain = gain_sq
+            .iter()
+            .zip(&in_sq)
+            .map(|(g, i)| (g / i).sqrt())
+            .fold(0.0f32, f32::max);
         assert!(max_gain <= 1.02 && max_gain > 0.3, "gain {max_gain}");
     }
 }

@@ -42,7 +42,12 @@ pub struct NoisyLinear {
     noise: Mutex<Noise>,
 }
 
-fn scaled_noise<R: Rng + ?Sized>(rng: &mut R, rows: usize, cols: usize, dev: &Device) -> Result<Tensor> {
+fn scaled_noise<R: Rng + ?Sized>(
+    rng: &mut R,
+    rows: usize,
+    cols: usize,
+    dev: &Device,
+) -> Result<Tensor> {
     let v: Vec<f32> = (0..rows * cols)
         .map(|_| {
             let x: f32 = rng.sample(StandardNormal);
@@ -63,29 +68,56 @@ impl NoisyLinear {
         let mu_b = vb.get_with_hints((f, o), "mu_b", mu)?;
         let sigma_b = vb.get_with_hints((f, o), "sigma_b", sigma)?;
         let dev = vb.device();
-        let noise = Noise { eps_in: Tensor::zeros((f, i), mu_w.dtype(), dev)?, eps_out: Tensor::zeros((f, o), mu_w.dtype(), dev)? };
-        Ok(NoisyLinear { cfg: *cfg, mu_w, sigma_w, mu_b, sigma_b, noise: Mutex::new(noise) })
+        let noise = Noise {
+            eps_in: Tensor::zeros((f, i), mu_w.dtype(), dev)?,
+            eps_out: Tensor::zeros((f, o), mu_w.dtype(), dev)?,
+        };
+        Ok(NoisyLinear {
+            cfg: *cfg,
+            mu_w,
+            sigma_w,
+            mu_b,
+            sigma_b,
+            noise: Mutex::new(noise),
+        })
     }
 
     /// Draw fresh factorised noise for every copy (once per learn call).
     pub fn resample<R: Rng + ?Sized>(&self, rng: &mut R) -> Result<()> {
         let dev = self.mu_w.device();
-        let eps_in = scaled_noise(rng, self.cfg.copies, self.cfg.in_dim, dev)?.to_dtype(self.mu_w.dtype())?;
-        let eps_out = scaled_noise(rng, self.cfg.copies, self.cfg.out_dim, dev)?.to_dtype(self.mu_w.dtype())?;
-        *self.noise.lock().map_err(|_| candle_core::Error::Msg("noise lock poisoned".into()))? = Noise { eps_in, eps_out };
+        let eps_in = scaled_noise(rng, self.cfg.copies, self.cfg.in_dim, dev)?
+            .to_dtype(self.mu_w.dtype())?;
+        let eps_out = scaled_noise(rng, self.cfg.copies, self.cfg.out_dim, dev)?
+            .to_dtype(self.mu_w.dtype())?;
+        *self
+            .noise
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("noise lock poisoned".into()))? =
+            Noise { eps_in, eps_out };
         Ok(())
     }
 
     /// `(F, batch, in)` → `(F, batch, out)`; `noisy` = training mode (μ + σ·ε), else μ.
     pub fn forward(&self, x: &Tensor, noisy: bool) -> Result<Tensor> {
         let (w, b) = if noisy {
-            let n = self.noise.lock().map_err(|_| candle_core::Error::Msg("noise lock poisoned".into()))?.clone();
-            let outer = n.eps_out.unsqueeze(2)?.broadcast_mul(&n.eps_in.unsqueeze(1)?)?;
-            ((&self.mu_w + self.sigma_w.mul(&outer)?)?, (&self.mu_b + self.sigma_b.mul(&n.eps_out)?)?)
+            let n = self
+                .noise
+                .lock()
+                .map_err(|_| candle_core::Error::Msg("noise lock poisoned".into()))?
+                .clone();
+            let outer = n
+                .eps_out
+                .unsqueeze(2)?
+                .broadcast_mul(&n.eps_in.unsqueeze(1)?)?;
+            (
+                (&self.mu_w + self.sigma_w.mul(&outer)?)?,
+                (&self.mu_b + self.sigma_b.mul(&n.eps_out)?)?,
+            )
         } else {
             (self.mu_w.clone(), self.mu_b.clone())
         };
-        x.matmul(&w.transpose(1, 2)?)?.broadcast_add(&b.unsqueeze(1)?)
+        x.matmul(&w.transpose(1, 2)?)?
+            .broadcast_add(&b.unsqueeze(1)?)
     }
 }
 
@@ -108,6 +140,7 @@ impl StackedLinear {
 
     /// `(F, batch, in)` → `(F, batch, out)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.matmul(&self.weight.transpose(1, 2)?)?.broadcast_add(&self.bias.unsqueeze(1)?)
+        x.matmul(&self.weight.transpose(1, 2)?)?
+            .broadcast_add(&self.bias.unsqueeze(1)?)
     }
 }

@@ -30,7 +30,14 @@ pub struct SkillNetworkConfig {
 impl SkillNetworkConfig {
     /// Reference sizes for N factors, input width and A actions.
     pub fn reference(factors: usize, input_dim: usize, num_actions: usize) -> Self {
-        SkillNetworkConfig { factors, input_dim, num_actions, num_atoms: 51, hidden: 512, sigma0: 0.5 }
+        SkillNetworkConfig {
+            factors,
+            input_dim,
+            num_actions,
+            num_atoms: 51,
+            hidden: 512,
+            sigma0: 0.5,
+        }
     }
 }
 
@@ -47,15 +54,26 @@ impl SkillNetwork {
     /// Build under `vb` (torch default init for the trunk, NoisyNet init for the heads).
     pub fn new(vb: VarBuilder, cfg: &SkillNetworkConfig) -> Result<Self> {
         let (f, h) = (cfg.factors, cfg.hidden);
-        let noisy = |in_dim, out_dim| NoisyLinearConfig { in_dim, out_dim, copies: f, sigma0: cfg.sigma0 };
+        let noisy = |in_dim, out_dim| NoisyLinearConfig {
+            in_dim,
+            out_dim,
+            copies: f,
+            sigma0: cfg.sigma0,
+        };
         Ok(SkillNetwork {
             cfg: *cfg,
-            trunk: [StackedLinear::new(vb.pp("trunk0"), cfg.input_dim, h, f)?, StackedLinear::new(vb.pp("trunk1"), h, h, f)?],
+            trunk: [
+                StackedLinear::new(vb.pp("trunk0"), cfg.input_dim, h, f)?,
+                StackedLinear::new(vb.pp("trunk1"), h, h, f)?,
+            ],
             adv: [
                 NoisyLinear::new(vb.pp("adv0"), &noisy(h, h))?,
                 NoisyLinear::new(vb.pp("adv1"), &noisy(h, cfg.num_actions * cfg.num_atoms))?,
             ],
-            val: [NoisyLinear::new(vb.pp("val0"), &noisy(h, h))?, NoisyLinear::new(vb.pp("val1"), &noisy(h, cfg.num_atoms))?],
+            val: [
+                NoisyLinear::new(vb.pp("val0"), &noisy(h, h))?,
+                NoisyLinear::new(vb.pp("val1"), &noisy(h, cfg.num_atoms))?,
+            ],
         })
     }
 
@@ -85,8 +103,13 @@ impl SkillNetwork {
     /// One shared input `(batch, input)` for all nets (acting) → `(batch, factors, actions, atoms)`.
     pub fn forward_shared(&self, x: &Tensor, noisy: bool) -> Result<Tensor> {
         let (b, i) = x.dims2()?;
-        let xs = x.unsqueeze(0)?.broadcast_as((self.cfg.factors, b, i))?.contiguous()?;
-        self.forward_per_factor(&xs, noisy)?.transpose(0, 1)?.contiguous()
+        let xs = x
+            .unsqueeze(0)?
+            .broadcast_as((self.cfg.factors, b, i))?
+            .contiguous()?;
+        self.forward_per_factor(&xs, noisy)?
+            .transpose(0, 1)?
+            .contiguous()
     }
 
     /// Expected Q `(…, actions)` of probabilities `(…, actions, atoms)` on `support` (atoms,).

@@ -8,7 +8,10 @@ use candle_nn::{Init, Linear, VarBuilder};
 /// U(±1/√fan_in) initialiser.
 pub fn fan_in_uniform(fan_in: usize) -> Init {
     let bound = 1.0 / (fan_in as f64).sqrt();
-    Init::Uniform { lo: -bound, up: bound }
+    Init::Uniform {
+        lo: -bound,
+        up: bound,
+    }
 }
 
 /// `in_dim → out_dim` linear layer (keys `weight` (out, in) and `bias` (out,)) with torch init.
@@ -35,7 +38,10 @@ impl Mlp {
             .enumerate()
             .map(|(k, d)| torch_linear(d[0], d[1], vb.pp(k)))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Mlp { layers, relu_layers })
+        Ok(Mlp {
+            layers,
+            relu_layers,
+        })
     }
 }
 

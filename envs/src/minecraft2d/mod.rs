@@ -3,6 +3,7 @@
 //!
 //! # Layout
 //! - [`world`]: kinds, entities, recipes, tools and the fixed reset layout.
+//! - `variables`: [`SPEC`], variable indices and the variable → factor map of the graphs.
 //! - this file: the env type, `step` (moves, USE, crafting), reward and ground-truth graphs.
 //! - `state`: `get_state` / `set_state` in the trace `initial_state` JSON form.
 //! - `picture`: [`RenderGrid`] of a state.
@@ -12,53 +13,17 @@
 
 mod picture;
 mod state;
+mod variables;
 pub mod world;
+
+pub use variables::{NUM_FACTORS, NUM_VARS, SPEC};
 
 use crate::env::{EnvError, FactoredEnv, StepInfo, TaskOutcome, MAX_TASKS};
 use crate::graph::Graph;
 use crate::render::RenderGrid;
-use crate::spec::{EnvSpec, FactorSpec};
-use world::*;
+use crate::spec::EnvSpec;
+use variables::*;
 
-const POS: &[u8] = &[SIZE, SIZE];
-const COUNT: &[u8] = &[MAX_COUNT + 1];
-
-/// Static spec: 20 factors (agent, 11 entities, 8 inventories), 9 actions, horizon 500.
-pub static SPEC: EnvSpec = EnvSpec {
-    id: "minecraft2d",
-    factors: &[
-        FactorSpec { name: "agent", nvec: &[SIZE, SIZE, 4] },
-        FactorSpec { name: "gold", nvec: POS },
-        FactorSpec { name: "rock0", nvec: POS },
-        FactorSpec { name: "rock1", nvec: POS },
-        FactorSpec { name: "rock2", nvec: POS },
-        FactorSpec { name: "rock3", nvec: POS },
-        FactorSpec { name: "grass0", nvec: POS },
-        FactorSpec { name: "wood0", nvec: POS },
-        FactorSpec { name: "wood1", nvec: POS },
-        FactorSpec { name: "wood2", nvec: POS },
-        FactorSpec { name: "stone0", nvec: POS },
-        FactorSpec { name: "workshop", nvec: POS },
-        FactorSpec { name: "inventory_gold", nvec: COUNT },
-        FactorSpec { name: "inventory_grass", nvec: COUNT },
-        FactorSpec { name: "inventory_wood", nvec: COUNT },
-        FactorSpec { name: "inventory_stone", nvec: COUNT },
-        FactorSpec { name: "inventory_stick", nvec: COUNT },
-        FactorSpec { name: "inventory_woodaxe", nvec: COUNT },
-        FactorSpec { name: "inventory_stoneaxe", nvec: COUNT },
-        FactorSpec { name: "inventory_rope", nvec: COUNT },
-    ],
-    action_names: &["DOWN", "UP", "LEFT", "RIGHT", "USE", "craft_stick", "craft_woodaxe", "craft_stoneaxe", "craft_rope"],
-    horizon: 500,
-    tasks: &["mine_gold"],
-};
-
-/// Number of factors N.
-pub const NUM_FACTORS: usize = 20;
-/// Number of variables V (agent x, y, dir; 11 entity x, y pairs; 8 inventory counts).
-pub const NUM_VARS: usize = 33;
-/// Variable-graph column of the action (= V).
-const ACTION_COL: usize = NUM_VARS;
 /// Action id of USE; 5..=8 craft [`RECIPES`] in order.
 const USE: usize = 4;
 /// Empty grid cell; other values are an entity index, or [`WALL`].
@@ -66,37 +31,7 @@ const EMPTY: u8 = u8::MAX;
 /// Grid cell holding `boundary`.
 const WALL: u8 = u8::MAX - 1;
 
-/// Variable index of entity `e`'s x (its y is the next one).
-const fn entity_var(e: usize) -> usize {
-    3 + 2 * e
-}
-
-/// Variable index of an inventory slot.
-const fn inventory_var(slot: usize) -> usize {
-    3 + 2 * NUM_ENTITIES + slot
-}
-
-/// Factor of every variable, for the OR-reduction variable graph → factor graph.
-const VAR_FACTOR: [u8; NUM_VARS + 1] = {
-    let mut f = [0u8; NUM_VARS + 1];
-    let mut v = 0;
-    while v <= NUM_VARS {
-        f[v] = if v < 3 {
-            0
-        } else if v < inventory_var(0) {
-            1 + ((v - 3) / 2) as u8
-        } else if v < NUM_VARS {
-            (12 + v - inventory_var(0)) as u8
-        } else {
-            NUM_FACTORS as u8 // action column
-        };
-        v += 1;
-    }
-    f
-};
-
-/// Bits of the agent's three variables.
-const AGENT_BITS: u64 = 0b111;
+use world::*;
 
 /// 2D Minecraft with the gold recipe (`envs.md` §5). `Clone` is a cheap plain copy.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -117,6 +52,9 @@ pub struct Minecraft2d {
     stage_completion: u8,
     /// Variable graph of the last step: row = child variable, bit = parent (bit V = action).
     variable_graph: [u64; NUM_VARS],
+    /// Bit v set ⇔ row v of `variable_graph` has a parent besides itself (≤ 2 rows per step),
+    /// so clearing and OR-reducing the graph touches only those rows.
+    touched: u64,
 }
 
 impl Minecraft2d {
@@ -132,6 +70,7 @@ impl Minecraft2d {
             step_count: 0,
             stage_completion: 0,
             variable_graph: identity_variable_graph(),
+            touched: 0,
         };
         env.reset(seed);
         env
@@ -177,14 +116,16 @@ impl Minecraft2d {
         let prev_dir = self.dir;
         self.dir = action as u8;
         if prev_dir != self.dir {
-            self.variable_graph[2] |= 1 << ACTION_COL;
+            self.add_parents(2, 1 << ACTION_COL);
         }
-        let target = self.agent[0].checked_add_signed(dx).zip(self.agent[1].checked_add_signed(dy));
+        let target = self.agent[0]
+            .checked_add_signed(dx)
+            .zip(self.agent[1].checked_add_signed(dy));
         if let Some((x, y)) = target.filter(|&(x, y)| x < SIZE && y < SIZE) {
             if self.cell(x, y) == EMPTY {
                 self.agent = [x, y];
                 // DOWN/UP change y (variable 1), LEFT/RIGHT change x (variable 0).
-                self.variable_graph[(action < 2) as usize] |= 1 << ACTION_COL;
+                self.add_parents((action < 2) as usize, 1 << ACTION_COL);
             }
         }
     }
@@ -212,8 +153,8 @@ impl Minecraft2d {
         if let Some(t) = tool {
             parents |= 1 << inventory_var(inventory_slot(t));
         }
-        self.variable_graph[ex] |= parents;
-        self.variable_graph[ey] |= parents;
+        self.add_parents(ex, parents);
+        self.add_parents(ey, parents);
     }
 
     /// Craft actions: need any non-boundary thing in the facing cell and all ingredients.
@@ -234,7 +175,7 @@ impl Minecraft2d {
             parents |= 1 << inventory_var(inventory_slot(k));
         }
         self.inventory[inventory_slot(recipe.output)] += 1;
-        self.variable_graph[inventory_var(inventory_slot(recipe.output))] |= parents;
+        self.add_parents(inventory_var(inventory_slot(recipe.output)), parents);
     }
 
     /// Staged reward and `stage_completion_tracker` (`envs.md` §5.5), recomputed every step.
@@ -246,12 +187,16 @@ impl Minecraft2d {
         }
         let has_woodaxe = self.count(WOODAXE) > 0;
         let has_stoneaxe = self.count(STONEAXE) > 0;
-        let [gx, gy] = self.entities[0];
-        let has_path = DIR_VEC.iter().any(|&[dx, dy]| {
-            let n = gx.checked_add_signed(dx).zip(gy.checked_add_signed(dy));
-            n.is_some_and(|(x, y)| x < SIZE && y < SIZE && self.cell(x, y) == EMPTY)
-        });
-        let collectable = has_stoneaxe && (has_path || has_woodaxe);
+        // "Path" = some in-bounds 4-neighbour of the gold's stored position is empty; only
+        // looked at when it can matter (stoneaxe held, no woodaxe).
+        let has_path = || {
+            let [gx, gy] = self.entities[0];
+            DIR_VEC.iter().any(|&[dx, dy]| {
+                let n = gx.checked_add_signed(dx).zip(gy.checked_add_signed(dy));
+                n.is_some_and(|(x, y)| x < SIZE && y < SIZE && self.cell(x, y) == EMPTY)
+            })
+        };
+        let collectable = has_stoneaxe && (has_woodaxe || has_path());
         if collectable {
             return (0.75, NUM_REQUIRED_TOOLS + 1);
         }
@@ -259,11 +204,30 @@ impl Minecraft2d {
         (0.5 * k as f32 / NUM_REQUIRED_TOOLS as f32, k)
     }
 
+    /// Add parents to variable `row` of this step's graph.
+    fn add_parents(&mut self, row: usize, bits: u64) {
+        self.variable_graph[row] |= bits;
+        self.touched |= 1 << row;
+    }
+
+    /// Back to the identity graph (only the rows the last step touched).
+    fn clear_graph(&mut self) {
+        let mut rows = std::mem::take(&mut self.touched);
+        while rows != 0 {
+            let v = rows.trailing_zeros() as usize;
+            self.variable_graph[v] = 1 << v;
+            rows &= rows - 1;
+        }
+    }
+
     /// OR-reduce the variable graph to the factor graph (`envs.md` §0.3).
     fn factor_graph(&self) -> Graph {
         let mut g = Graph::identity(NUM_FACTORS);
-        for (v, &row) in self.variable_graph.iter().enumerate() {
-            let mut bits = row & !(1u64 << v);
+        let mut rows = self.touched;
+        while rows != 0 {
+            let v = rows.trailing_zeros() as usize;
+            rows &= rows - 1;
+            let mut bits = self.variable_graph[v] & !(1u64 << v);
             while bits != 0 {
                 let parent = bits.trailing_zeros() as usize;
                 g.set(VAR_FACTOR[v] as usize, VAR_FACTOR[parent] as usize);
@@ -292,14 +256,19 @@ impl FactoredEnv for Minecraft2d {
         self.step_count = 0;
         self.stage_completion = 0;
         self.variable_graph = identity_variable_graph();
+        self.touched = 0;
         self.rebuild_grid();
     }
 
     fn step(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         if action >= SPEC.num_actions() {
-            return Err(EnvError::InvalidAction { env: SPEC.id, action, num_actions: SPEC.num_actions() });
+            return Err(EnvError::InvalidAction {
+                env: SPEC.id,
+                action,
+                num_actions: SPEC.num_actions(),
+            });
         }
-        self.variable_graph = identity_variable_graph();
+        self.clear_graph();
         match action {
             0..=3 => self.apply_move(action),
             USE => self.apply_use(),
@@ -310,7 +279,12 @@ impl FactoredEnv for Minecraft2d {
         self.stage_completion = stage_completion;
         let success = self.count(GOLD) > 0;
         let mut tasks = [TaskOutcome::default(); MAX_TASKS];
-        tasks[0] = TaskOutcome { reward: success as u8 as f32, success, stage_reward, stage_completion };
+        tasks[0] = TaskOutcome {
+            reward: success as u8 as f32,
+            success,
+            stage_reward,
+            stage_completion,
+        };
         Ok(StepInfo {
             graph: self.factor_graph(),
             terminated: false,
@@ -320,13 +294,16 @@ impl FactoredEnv for Minecraft2d {
     }
 
     fn observe(&self, out: &mut [u8]) {
-        out[0] = self.agent[0];
-        out[1] = self.agent[1];
-        out[2] = self.dir;
+        // Assemble in a fixed-size array so the copy out is one constant-length move.
+        let mut vars = [0u8; NUM_VARS];
+        vars[0] = self.agent[0];
+        vars[1] = self.agent[1];
+        vars[2] = self.dir;
         for (e, pos) in self.entities.iter().enumerate() {
-            out[entity_var(e)..entity_var(e) + 2].copy_from_slice(pos);
+            vars[entity_var(e)..entity_var(e) + 2].copy_from_slice(pos);
         }
-        out[inventory_var(0)..NUM_VARS].copy_from_slice(&self.inventory);
+        vars[inventory_var(0)..].copy_from_slice(&self.inventory);
+        out[..NUM_VARS].copy_from_slice(&vars);
     }
 
     fn step_count(&self) -> u32 {

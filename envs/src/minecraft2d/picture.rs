@@ -5,8 +5,14 @@ use super::world::*;
 use super::{Minecraft2d, NUM_ENTITIES, SPEC, WALL};
 use crate::render::{RenderCell, RenderGrid};
 
-const FLOOR: RenderCell = RenderCell { glyph: '.', color: [235, 230, 215] };
-const BOUNDARY: RenderCell = RenderCell { glyph: '#', color: [90, 90, 90] };
+const FLOOR: RenderCell = RenderCell {
+    glyph: '.',
+    color: [235, 230, 215],
+};
+const BOUNDARY: RenderCell = RenderCell {
+    glyph: '#',
+    color: [90, 90, 90],
+};
 /// Agent glyph per direction DOWN, UP, LEFT, RIGHT.
 const AGENT_GLYPHS: [char; 4] = ['v', '^', '<', '>'];
 const AGENT_COLOR: [u8; 3] = [40, 110, 230];
@@ -33,7 +39,10 @@ pub(super) fn render(env: &Minecraft2d) -> RenderGrid {
         for x in 0..SIZE {
             let c = env.cell(x, y);
             cells.push(if [x, y] == env.agent {
-                RenderCell { glyph: AGENT_GLYPHS[env.dir as usize], color: AGENT_COLOR }
+                RenderCell {
+                    glyph: AGENT_GLYPHS[env.dir as usize],
+                    color: AGENT_COLOR,
+                }
             } else if c == WALL {
                 BOUNDARY
             } else if (c as usize) < NUM_ENTITIES {
@@ -48,16 +57,35 @@ pub(super) fn render(env: &Minecraft2d) -> RenderGrid {
         .map(|s| format!("{} {}", inventory_name(s), env.inventory[s]))
         .collect();
     let mut caption = vec![
-        format!("step {}/{}  facing {}", env.step_count, SPEC.horizon, SPEC.action_names[env.dir as usize]),
-        format!("inventory: {}", if held.is_empty() { "empty".to_string() } else { held.join(", ") }),
+        format!(
+            "step {}/{}  facing {}",
+            env.step_count, SPEC.horizon, SPEC.action_names[env.dir as usize]
+        ),
+        format!(
+            "inventory: {}",
+            if held.is_empty() {
+                "empty".to_string()
+            } else {
+                held.join(", ")
+            }
+        ),
     ];
     if env.inventory[inventory_slot(GOLD)] > 0 {
         caption.push("gold mined".to_string());
     }
     let agent_glyph = AGENT_GLYPHS[env.dir as usize];
-    let mut legend = vec![(agent_glyph, "agent (arrow = facing)".to_string()), ('#', "boundary".to_string())];
+    let mut legend = vec![
+        (agent_glyph, "agent (arrow = facing)".to_string()),
+        ('#', "boundary".to_string()),
+    ];
     for kind in [WORKSHOP, ROCK, GOLD, GRASS, WOOD, STONE] {
         legend.push((kind_cell(kind).glyph, KIND_NAMES[kind as usize].to_string()));
     }
-    RenderGrid { width: n, height: n, cells, caption, legend }
+    RenderGrid {
+        width: n,
+        height: n,
+        cells,
+        caption,
+        legend,
+    }
 }

@@ -23,7 +23,10 @@ fn obs(env: &Minecraft2d) -> [u8; NUM_VARS] {
 /// Non-trivial factor-graph rows as text, e.g. `["agent, action -> agent"]`.
 fn rows(info: &StepInfo) -> Vec<String> {
     let n = names();
-    (0..NUM_FACTORS).filter(|&i| info.graph.graph_row(i).is_nontrivial()).map(|i| info.graph.graph_row(i).to_text(&n)).collect()
+    (0..NUM_FACTORS)
+        .filter(|&i| info.graph.graph_row(i).is_nontrivial())
+        .map(|i| info.graph.graph_row(i).to_text(&n))
+        .collect()
 }
 
 fn run(env: &mut Minecraft2d, actions: &[usize]) -> StepInfo {
@@ -66,7 +69,11 @@ fn moves_set_direction_and_name_only_the_action() {
     run(&mut env, &[DOWN]);
     let blocked = env.step(DOWN).unwrap();
     assert_eq!(&obs(&env)[..3], &[2, 5, 0]);
-    assert_eq!(blocked.graph, Graph::identity(NUM_FACTORS), "blocked move keeping the direction");
+    assert_eq!(
+        blocked.graph,
+        Graph::identity(NUM_FACTORS),
+        "blocked move keeping the direction"
+    );
     let turn = env.step(LEFT).unwrap();
     assert_eq!(&obs(&env)[..3], &[1, 5, 2]);
     assert_eq!(env.variable_graph().unwrap()[0], 1 | 1 << ACTION_COL);
@@ -99,7 +106,10 @@ fn stone_needs_a_woodaxe_and_crafting_works_facing_any_thing() {
     assert_eq!(info.graph, Graph::identity(NUM_FACTORS));
     assert_eq!(obs(&env)[entity_var(9)], 3, "stone still there");
     // Crafting with no wood fails even while facing the stone.
-    assert_eq!(env.step(CRAFT_STICK).unwrap().graph, Graph::identity(NUM_FACTORS));
+    assert_eq!(
+        env.step(CRAFT_STICK).unwrap().graph,
+        Graph::identity(NUM_FACTORS)
+    );
     // Get wood1, craft a stick facing the empty cell (fails), then facing wood0 at (3,5).
     let mut env = Minecraft2d::new(0);
     collect_wood1(&mut env);
@@ -108,9 +118,16 @@ fn stone_needs_a_woodaxe_and_crafting_works_facing_any_thing() {
     let craft = run(&mut env, &[RIGHT, CRAFT_STICK]); // back at (2,5) facing (3,5) = wood0
     assert_eq!(&obs(&env)[..3], &[2, 5, 3]);
     let o = obs(&env);
-    assert_eq!(o[inventory_var(inventory_slot(STICK))], 1, "crafted while facing a wood");
+    assert_eq!(
+        o[inventory_var(inventory_slot(STICK))],
+        1,
+        "crafted while facing a wood"
+    );
     assert_eq!(o[inventory_var(inventory_slot(WOOD))], 0);
-    assert_eq!(rows(&craft), ["agent, workshop, inventory_wood, inventory_stick, action -> inventory_stick"]);
+    assert_eq!(
+        rows(&craft),
+        ["agent, workshop, inventory_wood, inventory_stick, action -> inventory_stick"]
+    );
 }
 
 #[test]
@@ -135,7 +152,10 @@ fn full_gold_plan_rewards_and_stages() {
     run(&mut env, &[LEFT, UP, UP, UP]);
     assert_eq!(&obs(&env)[..2], &[2, 7]);
     let i = run(&mut env, &[RIGHT, 4]);
-    assert_eq!(rows(&i), ["agent, stone0, inventory_woodaxe, action -> stone0"]);
+    assert_eq!(
+        rows(&i),
+        ["agent, stone0, inventory_woodaxe, action -> stone0"]
+    );
     // Wood2 at (7,6): stand at (6,6) facing RIGHT. Path (2,7)→(2,6)→(6,6).
     run(&mut env, &[DOWN, RIGHT, RIGHT, RIGHT, RIGHT]);
     assert_eq!(&obs(&env)[..3], &[6, 6, 3]);
@@ -147,14 +167,36 @@ fn full_gold_plan_rewards_and_stages() {
     run(&mut env, &[CRAFT_STICK]);
     let i = env.step(CRAFT_STONEAXE).unwrap();
     assert_eq!(rows(&i), ["agent, workshop, inventory_stone, inventory_stick, inventory_stoneaxe, action -> inventory_stoneaxe"]);
-    assert_eq!((i.tasks[0].stage_reward, i.tasks[0].stage_completion), (0.75, 4), "collectable with rocks in place");
+    assert_eq!(
+        (i.tasks[0].stage_reward, i.tasks[0].stage_completion),
+        (0.75, 4),
+        "collectable with rocks in place"
+    );
     // Rock3 at (5,3) is left of (6,3): remove it, step in, face the gold (5,2) DOWN, USE.
     let i = run(&mut env, &[LEFT, 4]);
-    assert_eq!(rows(&i), ["agent, rock3, inventory_woodaxe, action -> rock3"]);
-    assert_eq!(obs(&env)[inventory_var(inventory_slot(WOODAXE))], 1, "woodaxe not consumed");
+    assert_eq!(
+        rows(&i),
+        ["agent, rock3, inventory_woodaxe, action -> rock3"]
+    );
+    assert_eq!(
+        obs(&env)[inventory_var(inventory_slot(WOODAXE))],
+        1,
+        "woodaxe not consumed"
+    );
     let i = run(&mut env, &[LEFT, DOWN, 4]);
-    assert_eq!(rows(&i), ["agent, gold, inventory_stoneaxe, action -> gold"]);
-    assert_eq!(i.tasks[0], TaskOutcome { reward: 1.0, success: true, stage_reward: 1.0, stage_completion: 5 });
+    assert_eq!(
+        rows(&i),
+        ["agent, gold, inventory_stoneaxe, action -> gold"]
+    );
+    assert_eq!(
+        i.tasks[0],
+        TaskOutcome {
+            reward: 1.0,
+            success: true,
+            stage_reward: 1.0,
+            stage_completion: 5
+        }
+    );
     assert_eq!(&obs(&env)[3..5], &[0, 0]);
     // Reward stays 1 on every later step; truncation exactly at the horizon.
     while env.step_count() < SPEC.horizon - 1 {
@@ -169,7 +211,10 @@ fn full_gold_plan_rewards_and_stages() {
 fn invalid_action_is_an_error_and_changes_nothing() {
     let mut env = Minecraft2d::new(0);
     let before = env.clone();
-    assert!(matches!(env.step(9), Err(EnvError::InvalidAction { action: 9, .. })));
+    assert!(matches!(
+        env.step(9),
+        Err(EnvError::InvalidAction { action: 9, .. })
+    ));
     assert_eq!(env, before);
 }
 
@@ -185,4 +230,23 @@ fn render_shows_the_agent_and_y_up() {
     // Env row y = 2 is render row 7: rock, gold, rock at x = 4..6.
     assert_eq!(lines[7], "#...RGR..#");
     assert!(r.caption[1].contains("empty"));
+}
+
+#[test]
+fn collectable_needs_a_path_or_both_axes() {
+    let mut state = Minecraft2d::new(0).get_state();
+    state["inventory"]["stoneaxe"] = serde_json::json!(1);
+    state["entities"]["stone0"] = serde_json::json!([0, 0]);
+    state.as_object_mut().unwrap().remove("cells");
+    let mut env = Minecraft2d::new(0);
+    env.set_state(&state).unwrap();
+    // Stoneaxe only, every gold neighbour a rock: not collectable, k = 1.
+    let t = env.step(UP).unwrap().tasks[0];
+    assert_eq!((t.stage_completion, t.reward), (1, 0.0));
+    assert!((t.stage_reward - 1.0 / 6.0).abs() < 1e-6);
+    // With rock3 gone there is a path: collectable although no woodaxe is held.
+    state["entities"]["rock3"] = serde_json::json!([0, 0]);
+    env.set_state(&state).unwrap();
+    let t = env.step(UP).unwrap().tasks[0];
+    assert_eq!((t.stage_reward, t.stage_completion), (0.75, 4));
 }

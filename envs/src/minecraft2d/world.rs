@@ -5,8 +5,10 @@
 pub const SIZE: u8 = 10;
 
 /// Cookbook kinds in index order (`envs.md` §5.1): environment, primitives, recipes.
-pub const KIND_NAMES: [&str; 11] =
-    ["boundary", "workshop", "rock", "gold", "grass", "wood", "stone", "stick", "woodaxe", "stoneaxe", "rope"];
+pub const KIND_NAMES: [&str; 11] = [
+    "boundary", "workshop", "rock", "gold", "grass", "wood", "stone", "stick", "woodaxe",
+    "stoneaxe", "rope",
+];
 
 /// Cookbook index of a kind (see [`KIND_NAMES`]).
 pub type Kind = u8;
@@ -41,17 +43,32 @@ pub const MAX_COUNT: u8 = 3;
 /// Number of grid entities (factors 1..=11).
 pub const NUM_ENTITIES: usize = 11;
 /// Entity names in the env's `state` order (= factor order without agent and inventories).
-pub const ENTITY_NAMES: [&str; NUM_ENTITIES] =
-    ["gold", "rock0", "rock1", "rock2", "rock3", "grass0", "wood0", "wood1", "wood2", "stone0", "workshop"];
+pub const ENTITY_NAMES: [&str; NUM_ENTITIES] = [
+    "gold", "rock0", "rock1", "rock2", "rock3", "grass0", "wood0", "wood1", "wood2", "stone0",
+    "workshop",
+];
 /// Kind of each entity.
-pub const ENTITY_KINDS: [Kind; NUM_ENTITIES] = [GOLD, ROCK, ROCK, ROCK, ROCK, GRASS, WOOD, WOOD, WOOD, STONE, WORKSHOP];
+pub const ENTITY_KINDS: [Kind; NUM_ENTITIES] = [
+    GOLD, ROCK, ROCK, ROCK, ROCK, GRASS, WOOD, WOOD, WOOD, STONE, WORKSHOP,
+];
 /// Index of the workshop entity (its position is a parent of every craft, `envs.md` §5.6).
 pub const WORKSHOP_ENTITY: usize = 10;
 
 /// Layout after every reset: the reference reseeds numpy with 0 in `reset()`, so its generator
 /// always yields this placement (`envs.md` §5.2). Order as [`ENTITY_NAMES`].
-pub const RESET_ENTITIES: [[u8; 2]; NUM_ENTITIES] =
-    [[5, 2], [4, 2], [5, 1], [6, 2], [5, 3], [3, 3], [3, 5], [2, 4], [7, 6], [3, 7], [7, 3]];
+pub const RESET_ENTITIES: [[u8; 2]; NUM_ENTITIES] = [
+    [5, 2],
+    [4, 2],
+    [5, 1],
+    [6, 2],
+    [5, 3],
+    [3, 3],
+    [3, 5],
+    [2, 4],
+    [7, 6],
+    [3, 7],
+    [7, 3],
+];
 /// Agent position after every reset.
 pub const RESET_AGENT: [u8; 2] = [2, 7];
 /// Agent direction after every reset (DOWN).
@@ -71,10 +88,22 @@ pub struct Recipe {
 
 /// Recipes of craft actions 5..=8 (`craft_stick`, `craft_woodaxe`, `craft_stoneaxe`, `craft_rope`).
 pub const RECIPES: [Recipe; 4] = [
-    Recipe { output: STICK, ingredients: &[(WOOD, 1)] },
-    Recipe { output: WOODAXE, ingredients: &[(WOOD, 1), (STICK, 1)] },
-    Recipe { output: STONEAXE, ingredients: &[(STONE, 1), (STICK, 1)] },
-    Recipe { output: ROPE, ingredients: &[(GRASS, 1)] },
+    Recipe {
+        output: STICK,
+        ingredients: &[(WOOD, 1)],
+    },
+    Recipe {
+        output: WOODAXE,
+        ingredients: &[(WOOD, 1), (STICK, 1)],
+    },
+    Recipe {
+        output: STONEAXE,
+        ingredients: &[(STONE, 1), (STICK, 1)],
+    },
+    Recipe {
+        output: ROPE,
+        ingredients: &[(GRASS, 1)],
+    },
 ];
 
 /// Tool that must be held (count > 0, never consumed) to USE a thing of this kind.

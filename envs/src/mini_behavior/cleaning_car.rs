@@ -1,7 +1,7 @@
 //! Cleaning a Car (`cleaning_car`, `shared/spec/envs.md` §4): soak the rag in the sink, wipe the
 //! car, then clean the rag again in the soaped bucket.
 
-use super::core::Core;
+use super::engine::Core;
 use super::grid::{cell, World, NONE, WALL};
 use super::render::render_world;
 use super::schema::{boolean, level, EnvSchema, ObjSchema, StateSpec, CARRY_ACTIONS};
@@ -13,19 +13,51 @@ use crate::spec::{EnvSpec, FactorSpec};
 pub static SPEC: EnvSpec = EnvSpec {
     id: "cleaning_car",
     factors: &[
-        FactorSpec { name: "agent", nvec: &[10, 10, 4] },
-        FactorSpec { name: "car", nvec: &[10, 10, 2] },
-        FactorSpec { name: "bucket", nvec: &[10, 10, 2] },
-        FactorSpec { name: "soap", nvec: &[10, 10] },
-        FactorSpec { name: "sink", nvec: &[10, 10, 2] },
-        FactorSpec { name: "rag", nvec: &[10, 10, 6, 6] },
+        FactorSpec {
+            name: "agent",
+            nvec: &[10, 10, 4],
+        },
+        FactorSpec {
+            name: "car",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "bucket",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "soap",
+            nvec: &[10, 10],
+        },
+        FactorSpec {
+            name: "sink",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "rag",
+            nvec: &[10, 10, 6, 6],
+        },
     ],
-    action_names: &["left", "right", "forward", "pickup", "toggle", "drop_soap", "drop_rag"],
+    action_names: &[
+        "left",
+        "right",
+        "forward",
+        "pickup",
+        "toggle",
+        "drop_soap",
+        "drop_rag",
+    ],
     horizon: 300,
     tasks: &["clean_rag", "soak_rag", "clean_car"],
 };
 
-const fn furniture(name: &'static str, ty: &'static str, size: (u8, u8), dims: &'static [u8], can_contain: &'static [u8]) -> ObjSchema {
+const fn furniture(
+    name: &'static str,
+    ty: &'static str,
+    size: (u8, u8),
+    dims: &'static [u8],
+    can_contain: &'static [u8],
+) -> ObjSchema {
     ObjSchema {
         name,
         ty,
@@ -42,14 +74,23 @@ const fn furniture(name: &'static str, ty: &'static str, size: (u8, u8), dims: &
     }
 }
 
-const FURNITURE_STATES: &[StateSpec] = &[boolean("onfloor"), boolean("dustyable"), boolean("stainable")];
+const FURNITURE_STATES: &[StateSpec] = &[
+    boolean("onfloor"),
+    boolean("dustyable"),
+    boolean("stainable"),
+];
 
 /// Objects in update order: car, rag, shelf, soap, bucket, sink.
 pub static SCHEMA: EnvSchema = EnvSchema {
     env: "cleaning_car",
     objs: &[
         ObjSchema {
-            states: &[boolean("onfloor"), boolean("dustyable"), boolean("openable"), boolean("stainable")],
+            states: &[
+                boolean("onfloor"),
+                boolean("dustyable"),
+                boolean("openable"),
+                boolean("stainable"),
+            ],
             open_state: Some(2),
             actions: &["open", "close"],
             ..furniture("car_0", "car", (3, 2), &[0, 1], &[0])
@@ -63,12 +104,20 @@ pub static SCHEMA: EnvSchema = EnvSchema {
             dims: &[],
             can_contain: &[],
             can_seebehind: true,
-            states: &[boolean("onfloor"), level("soakable"), boolean("stainable"), level("cleanness")],
+            states: &[
+                boolean("onfloor"),
+                level("soakable"),
+                boolean("stainable"),
+                level("cleanness"),
+            ],
             open_state: None,
             properties: &["cleaningTool"],
             actions: CARRY_ACTIONS,
         },
-        ObjSchema { can_seebehind: false, ..furniture("shelf_0", "shelf", (2, 3), &[0, 1], &[0, 1]) },
+        ObjSchema {
+            can_seebehind: false,
+            ..furniture("shelf_0", "shelf", (2, 3), &[0, 1], &[0, 1])
+        },
         ObjSchema {
             name: "soap_0",
             ty: "soap",
@@ -84,11 +133,21 @@ pub static SCHEMA: EnvSchema = EnvSchema {
             actions: CARRY_ACTIONS,
         },
         ObjSchema {
-            states: &[boolean("onfloor"), boolean("dustyable"), boolean("stainable"), boolean("soapable")],
+            states: &[
+                boolean("onfloor"),
+                boolean("dustyable"),
+                boolean("stainable"),
+                boolean("soapable"),
+            ],
             ..furniture("bucket_0", "bucket", (1, 2), &[0], &[0])
         },
         ObjSchema {
-            states: &[boolean("onfloor"), boolean("dustyable"), boolean("stainable"), boolean("toggleable")],
+            states: &[
+                boolean("onfloor"),
+                boolean("dustyable"),
+                boolean("stainable"),
+                boolean("toggleable"),
+            ],
             actions: &["toggle"],
             ..furniture("sink_0", "sink", (2, 2), &[0], &[0])
         },
@@ -172,12 +231,14 @@ fn paper_layout() -> World {
 impl CleaningCar {
     /// A new env at the paper layout (room 10, horizon 300).
     pub fn new(seed: u64) -> Self {
-        CleaningCar { core: Core::new(&SPEC, paper_layout(), seed) }
+        CleaningCar {
+            core: Core::new(&SPEC, paper_layout(), seed),
+        }
     }
 
     fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         let c = &mut self.core;
-        c.begin_step();
+        c.begin_step::<18>();
         let w = &mut c.world;
         let prev_stained = w.objs[CAR as usize].states[STAINED];
         let prev_soak = w.objs[RAG as usize].states[SOAK];
@@ -185,7 +246,10 @@ impl CleaningCar {
         let prev_soaped = w.objs[BUCKET as usize].states[SOAPED];
         // update_states in object order: car, rag, shelf, soap, bucket, sink
         w.update_onfloor();
-        if w.objs[CAR as usize].states[STAINED] != 0 && w.objs[RAG as usize].states[SOAK] >= 1 && w.same_location(RAG, CAR) {
+        if w.objs[CAR as usize].states[STAINED] != 0
+            && w.objs[RAG as usize].states[SOAK] >= 1
+            && w.same_location(RAG, CAR)
+        {
             w.objs[CAR as usize].states[STAINED] = 0;
             w.objs[RAG as usize].states[CLEAN] = 0;
         }
@@ -204,7 +268,11 @@ impl CleaningCar {
         let g = &mut c.vgraph;
         match action {
             0 | 1 => {
-                w.agent_dir = if action == 0 { (w.agent_dir + 3) & 3 } else { (w.agent_dir + 1) & 3 };
+                w.agent_dir = if action == 0 {
+                    (w.agent_dir + 3) & 3
+                } else {
+                    (w.agent_dir + 1) & 3
+                };
                 g[2] |= ACT;
             }
             2 => {
@@ -220,7 +288,10 @@ impl CleaningCar {
                 for o in [RAG, SOAP] {
                     if w.held(o) {
                         let s = var_start(o);
-                        g[s + p] |= A | DIR | (0b11 << s) | if moved { ACT } else { obstacle_bits(obstacle) };
+                        g[s + p] |= A
+                            | DIR
+                            | (0b11 << s)
+                            | if moved { ACT } else { obstacle_bits(obstacle) };
                     }
                 }
             }
@@ -243,7 +314,11 @@ impl CleaningCar {
                 let o = if action == 5 { SOAP } else { RAG };
                 if w.held(o) {
                     let inside = w.drop_in_layers();
-                    let options = if inside.is_empty() { w.plain_drop_layers() } else { inside };
+                    let options = if inside.is_empty() {
+                        w.plain_drop_layers()
+                    } else {
+                        inside
+                    };
                     if !options.is_empty() {
                         let layer = c.draws.choose(options)?;
                         if inside.is_empty() {
@@ -276,19 +351,27 @@ impl CleaningCar {
             g[8] |= BUCKET_POS | SOAP_POS;
         }
 
-        let conds = [soak == 5, stained == 0];
+        let world_conds = (soak == 5) as u16 | ((stained == 0) as u16) << 1;
         let car_and_rag_clean = stained == 0 && clean == 5;
         let truncated = w.step_count >= SPEC.horizon;
         let mut tasks = [TaskOutcome::default(); MAX_TASKS];
         for (t, out) in tasks.iter_mut().enumerate().take(SPEC.tasks.len()) {
-            *out = c.ckpt.outcome(t, 3, false, |k, fl| match (k, t) {
-                (0 | 1, _) => conds[k],
-                (_, 0) => car_and_rag_clean,
-                (_, 1) => fl[0],
-                _ => fl[1],
-            });
+            // succeed: clean_rag reads the world, soak_rag / clean_car an earlier flag (§4.4)
+            let succeed = match t {
+                0 => car_and_rag_clean,
+                1 => c.ckpt.get(t, 0),
+                _ => c.ckpt.get(t, 1),
+            };
+            *out = c
+                .ckpt
+                .outcome(t, 3, false, world_conds | (succeed as u16) << 2);
         }
-        Ok(StepInfo { graph: c.factor_graph(&STARTS), terminated: false, truncated, tasks })
+        Ok(StepInfo {
+            graph: c.factor_graph(&STARTS),
+            terminated: false,
+            truncated,
+            tasks,
+        })
     }
 }
 
@@ -303,18 +386,21 @@ impl FactoredEnv for CleaningCar {
 
     fn step(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         if action >= SPEC.action_names.len() {
-            return Err(EnvError::InvalidAction { env: SPEC.id, action, num_actions: SPEC.action_names.len() });
+            return Err(EnvError::InvalidAction {
+                env: SPEC.id,
+                action,
+                num_actions: SPEC.action_names.len(),
+            });
         }
-        let out = if self.core.has_forced() {
-            let saved = self.core.snapshot();
-            let out = self.step_inner(action);
-            if out.is_err() {
-                self.core.restore(&saved);
-            }
-            out
-        } else {
-            self.step_inner(action)
-        };
+        if !self.core.has_forced() {
+            return self.step_inner(action);
+        }
+        // replay path: forced draws apply to this step only; a bad one undoes the step
+        let saved = self.core.snapshot();
+        let out = self.step_inner(action);
+        if out.is_err() {
+            self.core.restore(&saved);
+        }
         self.core.end_step();
         out
     }

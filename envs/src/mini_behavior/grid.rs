@@ -26,8 +26,9 @@ pub const ONFLOOR: usize = 0;
 /// One object's mutable data. Furniture: `(x, y)` is the top-left anchor and never changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Obj {
-    /// Cell, or `(0, 0)` while held.
+    /// Column, or 0 while held (`(0, 0)` = in the agent's hand).
     pub x: u8,
+    /// Row, or 0 while held.
     pub y: u8,
     /// Layer of the slot the object occupies (`dim` in the trace; [`NONE`] = null: held or
     /// furniture). A shift-down after a pickup lowers it with the object.
@@ -42,30 +43,47 @@ pub struct Obj {
 
 impl Obj {
     /// An object with no position and all states 0.
-    pub const EMPTY: Obj = Obj { x: 0, y: 0, dim: NONE, inside: NONE, contains: NONE, states: [0; 4] };
+    pub const EMPTY: Obj = Obj {
+        x: 0,
+        y: 0,
+        dim: NONE,
+        inside: NONE,
+        contains: NONE,
+        states: [0; 4],
+    };
 }
 
 /// The complete simulator state apart from checkpoints and env variables.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct World {
+    /// The env's static object list.
     pub schema: &'static EnvSchema,
+    /// Grid width (border walls included).
     pub width: u8,
+    /// Grid height (border walls included).
     pub height: u8,
     /// Furniture id per cell and layer.
     pub furn: [[u8; 3]; MAX_CELLS],
     /// Small-object id per cell and layer.
     pub slot: [[u8; 3]; MAX_CELLS],
+    /// Objects by id (schema order).
     pub objs: [Obj; MAX_OBJS],
+    /// Agent column.
     pub agent_x: u8,
+    /// Agent row.
     pub agent_y: u8,
+    /// Agent direction 0..=3 ([`DIR_VEC`]).
     pub agent_dir: u8,
+    /// Steps taken in this episode.
     pub step_count: u32,
 }
 
 /// Up to three candidate layers, in increasing order (the reference's order).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Layers {
+    /// Candidate layers (first `len` valid).
     pub list: [u8; 3],
+    /// Number of candidates.
     pub len: u8,
 }
 
@@ -142,7 +160,10 @@ impl World {
     #[inline]
     pub fn front(&self) -> (u8, u8) {
         let (dx, dy) = DIR_VEC[self.agent_dir as usize & 3];
-        ((self.agent_x as i8 + dx) as u8, (self.agent_y as i8 + dy) as u8)
+        (
+            (self.agent_x as i8 + dx) as u8,
+            (self.agent_y as i8 + dy) as u8,
+        )
     }
 
     /// Is object `o` held by the agent (stored position `(0, 0)`)?

@@ -6,7 +6,7 @@
 //! - [`schema`]: the static object lists and checkpoint names of each env.
 //! - [`state_json`]: the trace `initial_state` JSON, read with validation and written back.
 //! - [`checkpoints`]: sticky stage checkpoints and the sparse reward (§1.7).
-//! - [`core`]: reset layout, drop-layer RNG / forced draws, variable → factor graph reduction.
+//! - [`engine`]: reset layout, drop-layer RNG / forced draws, variable → factor graph reduction.
 //! - [`printer`], [`thawing`], [`cleaning_car`]: the three envs (§2, §3, §4).
 //! - [`render`]: glyph/colour frames.
 //!
@@ -15,7 +15,7 @@
 
 pub mod checkpoints;
 pub mod cleaning_car;
-pub mod core;
+pub mod engine;
 pub mod grid;
 pub mod printer;
 pub mod render;

@@ -1,7 +1,7 @@
 //! Installing a Printer (`installing_printer`, `shared/spec/envs.md` §2): pick up the printer,
 //! put it on the table and switch it on.
 
-use super::core::Core;
+use super::engine::Core;
 use super::grid::{cell, World};
 use super::render::render_world;
 use super::schema::{boolean, EnvSchema, ObjSchema};
@@ -13,11 +13,22 @@ use crate::spec::{EnvSpec, FactorSpec};
 pub static SPEC: EnvSpec = EnvSpec {
     id: "installing_printer",
     factors: &[
-        FactorSpec { name: "agent", nvec: &[8, 8, 4] },
-        FactorSpec { name: "printer", nvec: &[8, 8, 2, 2] },
-        FactorSpec { name: "table", nvec: &[8, 8, 2] },
+        FactorSpec {
+            name: "agent",
+            nvec: &[8, 8, 4],
+        },
+        FactorSpec {
+            name: "printer",
+            nvec: &[8, 8, 2, 2],
+        },
+        FactorSpec {
+            name: "table",
+            nvec: &[8, 8, 2],
+        },
     ],
-    action_names: &["left", "right", "forward", "pickup", "drop", "toggle", "clean"],
+    action_names: &[
+        "left", "right", "forward", "pickup", "drop", "toggle", "clean",
+    ],
     horizon: 150,
     tasks: &["install_printer"],
 };
@@ -35,7 +46,11 @@ pub static SCHEMA: EnvSchema = EnvSchema {
             dims: &[],
             can_contain: &[],
             can_seebehind: true,
-            states: &[boolean("onfloor"), boolean("dustyable"), boolean("toggleable")],
+            states: &[
+                boolean("onfloor"),
+                boolean("dustyable"),
+                boolean("toggleable"),
+            ],
             open_state: None,
             properties: &[],
             actions: &["pickup", "drop", "drop_in", "toggle"],
@@ -49,7 +64,11 @@ pub static SCHEMA: EnvSchema = EnvSchema {
             dims: &[1],
             can_contain: &[],
             can_seebehind: true,
-            states: &[boolean("onfloor"), boolean("dustyable"), boolean("stainable")],
+            states: &[
+                boolean("onfloor"),
+                boolean("dustyable"),
+                boolean("stainable"),
+            ],
             open_state: None,
             properties: &[],
             actions: &[],
@@ -103,7 +122,10 @@ fn on_table(w: &World) -> bool {
     }
     let p = &w.objs[PRINTER as usize];
     let c = cell(p.x, p.y);
-    let (Some(lp), Some(lt)) = (w.slot[c].iter().position(|&o| o == PRINTER), w.furn[c].iter().rposition(|&f| f == TABLE)) else {
+    let (Some(lp), Some(lt)) = (
+        w.slot[c].iter().position(|&o| o == PRINTER),
+        w.furn[c].iter().rposition(|&f| f == TABLE),
+    ) else {
         return false;
     };
     lp >= lt
@@ -112,12 +134,14 @@ fn on_table(w: &World) -> bool {
 impl InstallingPrinter {
     /// A new env at the paper layout (room 8, horizon 150).
     pub fn new(seed: u64) -> Self {
-        InstallingPrinter { core: Core::new(&SPEC, paper_layout(), seed) }
+        InstallingPrinter {
+            core: Core::new(&SPEC, paper_layout(), seed),
+        }
     }
 
     fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         let c = &mut self.core;
-        c.begin_step();
+        c.begin_step::<10>();
         let w = &mut c.world;
         w.update_onfloor();
         // ready latch from the previous observation's flags (nothing changed since)
@@ -191,11 +215,17 @@ impl InstallingPrinter {
             }
         }
         let toggled = w.objs[PRINTER as usize].states[TOGGLED] != 0;
-        let conds = [toggled, w.held(PRINTER), toggled && on_table(w)];
+        let conds =
+            toggled as u16 | (w.held(PRINTER) as u16) << 1 | ((toggled && on_table(w)) as u16) << 2;
         let mut tasks = [TaskOutcome::default(); MAX_TASKS];
         let truncated = w.step_count >= SPEC.horizon;
-        tasks[0] = c.ckpt.outcome(0, 3, true, |k, _| conds[k]);
-        Ok(StepInfo { graph: c.factor_graph(&STARTS), terminated: false, truncated, tasks })
+        tasks[0] = c.ckpt.outcome(0, 3, true, conds);
+        Ok(StepInfo {
+            graph: c.factor_graph(&STARTS),
+            terminated: false,
+            truncated,
+            tasks,
+        })
     }
 }
 
@@ -210,11 +240,13 @@ impl FactoredEnv for InstallingPrinter {
 
     fn step(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         if action >= SPEC.action_names.len() {
-            return Err(EnvError::InvalidAction { env: SPEC.id, action, num_actions: SPEC.action_names.len() });
+            return Err(EnvError::InvalidAction {
+                env: SPEC.id,
+                action,
+                num_actions: SPEC.action_names.len(),
+            });
         }
-        let out = self.step_inner(action);
-        self.core.end_step();
-        out
+        self.step_inner(action) // no random draws in this env
     }
 
     fn observe(&self, out: &mut [u8]) {
@@ -254,7 +286,10 @@ impl FactoredEnv for InstallingPrinter {
 
     fn render(&self) -> RenderGrid {
         let vars = &self.core.env_vars;
-        let extra = format!("table cleaned: {}, printer ready: {}", vars[CLEANED], vars[READY]);
+        let extra = format!(
+            "table cleaned: {}, printer ready: {}",
+            vars[CLEANED], vars[READY]
+        );
         render_world(&self.core.world, &[extra])
     }
 }

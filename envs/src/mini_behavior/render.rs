@@ -5,8 +5,14 @@ use super::grid::{cell, World, NONE, WALL};
 use super::schema::StateKind;
 use crate::render::{RenderCell, RenderGrid};
 
-const FLOOR: RenderCell = RenderCell { glyph: '.', color: [235, 235, 235] };
-const WALL_CELL: RenderCell = RenderCell { glyph: '#', color: [90, 90, 90] };
+const FLOOR: RenderCell = RenderCell {
+    glyph: '.',
+    color: [235, 235, 235],
+};
+const WALL_CELL: RenderCell = RenderCell {
+    glyph: '#',
+    color: [90, 90, 90],
+};
 const AGENT_COLOR: [u8; 3] = [220, 40, 40];
 const ARROWS: [char; 4] = ['>', 'v', '<', '^'];
 
@@ -53,11 +59,24 @@ pub fn render_world(w: &World, extra: &[String]) -> RenderGrid {
         }
     }
     let a = w.agent_y as usize * width + w.agent_x as usize;
-    cells[a] = RenderCell { glyph: ARROWS[w.agent_dir as usize & 3], color: AGENT_COLOR };
+    cells[a] = RenderCell {
+        glyph: ARROWS[w.agent_dir as usize & 3],
+        color: AGENT_COLOR,
+    };
 
     let mut caption = vec![format!("step {}", w.step_count)];
-    let carried: Vec<&str> = (0..schema.objs.len()).filter(|&o| !schema.objs[o].furniture && w.held(o as u8)).map(|o| schema.objs[o].name).collect();
-    caption.push(format!("carrying: {}", if carried.is_empty() { "nothing".to_string() } else { carried.join(", ") }));
+    let carried: Vec<&str> = (0..schema.objs.len())
+        .filter(|&o| !schema.objs[o].furniture && w.held(o as u8))
+        .map(|o| schema.objs[o].name)
+        .collect();
+    caption.push(format!(
+        "carrying: {}",
+        if carried.is_empty() {
+            "nothing".to_string()
+        } else {
+            carried.join(", ")
+        }
+    ));
     for (i, s) in schema.objs.iter().enumerate() {
         let o = &w.objs[i];
         let states: Vec<String> = s
@@ -71,15 +90,72 @@ pub fn render_world(w: &World, extra: &[String]) -> RenderGrid {
             })
             .collect();
         let (x, y) = w.observed_pos(i as u8);
-        let inside = if o.inside == NONE { String::new() } else { format!(" inside {}", schema.objs[o.inside as usize].name) };
-        caption.push(format!("{} ({x},{y}){inside}: {}", s.name, states.join(" ")));
+        let inside = if o.inside == NONE {
+            String::new()
+        } else {
+            format!(" inside {}", schema.objs[o.inside as usize].name)
+        };
+        caption.push(format!(
+            "{} ({x},{y}){inside}: {}",
+            s.name,
+            states.join(" ")
+        ));
     }
     caption.extend(extra.iter().cloned());
 
-    let mut legend = vec![('#', "wall".to_string()), ('.', "floor".to_string()), ('>', "agent (arrow = direction)".to_string())];
+    let mut legend = vec![
+        ('#', "wall".to_string()),
+        ('.', "floor".to_string()),
+        ('>', "agent (arrow = direction)".to_string()),
+    ];
     for s in schema.objs {
         let (glyph, _, text) = look(s.ty);
         legend.push((glyph, text.to_string()));
     }
-    RenderGrid { width, height, cells, caption, legend }
+    RenderGrid {
+        width,
+        height,
+        cells,
+        caption,
+        legend,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::mini_behavior::{CleaningCar, InstallingPrinter};
+    use crate::FactoredEnv;
+
+    #[test]
+    fn printer_layout_renders_walls_table_printer_and_agent() {
+        let mut env = InstallingPrinter::new(0);
+        let ascii = env.render().to_ascii();
+        let rows: Vec<&str> = ascii.lines().collect();
+        assert_eq!(rows[0], "########");
+        assert_eq!(rows[2], "#TTT...#");
+        assert_eq!(rows[4], "#...>..#");
+        assert_eq!(rows[5], "#.....p#");
+        assert!(ascii.contains("step 0") && ascii.contains("carrying: nothing"));
+        // walk to face the printer from (5,5) and pick it up: it leaves the grid, the caption says so
+        for a in [2, 1, 2, 0, 3] {
+            env.step(a).unwrap();
+        }
+        let frame = env.render();
+        assert_eq!(frame.to_ascii().lines().nth(5).unwrap(), "#....>.#");
+        assert!(frame.caption.iter().any(|l| l == "carrying: printer_0"));
+        assert!(frame
+            .legend
+            .iter()
+            .any(|(g, t)| *g == 'p' && t == "printer"));
+    }
+
+    #[test]
+    fn the_top_layer_wins_a_cell() {
+        let ascii = CleaningCar::new(0).render().to_ascii();
+        let rows: Vec<&str> = ascii.lines().collect();
+        // rag and soap lie on top of the shelf at (6,5) and (6,6)
+        assert_eq!(&rows[5][6..8], "rH");
+        assert_eq!(&rows[6][6..8], "sH");
+        assert_eq!(&rows[1][1..4], "CCC");
+    }
 }

@@ -14,18 +14,26 @@ pub enum StateKind {
 /// One stored state of an object (`states` entry in the trace).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StateSpec {
+    /// Trace key in `states`.
     pub name: &'static str,
+    /// JSON type.
     pub kind: StateKind,
 }
 
 /// Shorthand constructors for the tables below.
 pub const fn boolean(name: &'static str) -> StateSpec {
-    StateSpec { name, kind: StateKind::Bool }
+    StateSpec {
+        name,
+        kind: StateKind::Bool,
+    }
 }
 
 /// A 0..=5 level state.
 pub const fn level(name: &'static str) -> StateSpec {
-    StateSpec { name, kind: StateKind::Level }
+    StateSpec {
+        name,
+        kind: StateKind::Level,
+    }
 }
 
 /// Everything about an object that never changes.
@@ -35,19 +43,25 @@ pub struct ObjSchema {
     pub name: &'static str,
     /// Trace `type`, e.g. `printer`.
     pub ty: &'static str,
+    /// Furniture occupies `width × height` cells and never moves.
     pub furniture: bool,
+    /// Footprint width (1 for small objects).
     pub width: u8,
+    /// Footprint height (1 for small objects).
     pub height: u8,
     /// Layers a piece of furniture occupies (empty for small objects).
     pub dims: &'static [u8],
     /// Layers things can be dropped into.
     pub can_contain: &'static [u8],
+    /// Rendering-only trace field.
     pub can_seebehind: bool,
     /// Stored states in trace order; `states[0]` is always `onfloor`.
     pub states: &'static [StateSpec],
     /// Index of the `openable` state, if the object has one (fridge, car).
     pub open_state: Option<usize>,
+    /// Constant trace `properties`.
     pub properties: &'static [&'static str],
+    /// Constant trace `actions`.
     pub actions: &'static [&'static str],
 }
 
@@ -70,6 +84,9 @@ pub struct EnvSchema {
 impl EnvSchema {
     /// Object id of a trace name.
     pub fn obj_id(&self, name: &str) -> Option<u8> {
-        self.objs.iter().position(|o| o.name == name).map(|i| i as u8)
+        self.objs
+            .iter()
+            .position(|o| o.name == name)
+            .map(|i| i as u8)
     }
 }

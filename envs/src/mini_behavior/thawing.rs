@@ -1,7 +1,7 @@
 //! Thawing Frozen Food (`thawing`, `shared/spec/envs.md` §3): take olive, fish and date out of
 //! the fridge and thaw them in the running sink.
 
-use super::core::Core;
+use super::engine::Core;
 use super::grid::{cell, World, NONE, WALL};
 use super::render::render_world;
 use super::schema::{boolean, level, EnvSchema, ObjSchema, StateSpec};
@@ -13,16 +13,51 @@ use crate::spec::{EnvSpec, FactorSpec};
 pub static SPEC: EnvSpec = EnvSpec {
     id: "thawing",
     factors: &[
-        FactorSpec { name: "agent", nvec: &[10, 10, 4] },
-        FactorSpec { name: "frig", nvec: &[10, 10, 2] },
-        FactorSpec { name: "sink", nvec: &[10, 10, 2] },
-        FactorSpec { name: "olive", nvec: &[10, 10, 6] },
-        FactorSpec { name: "fish", nvec: &[10, 10, 6] },
-        FactorSpec { name: "date", nvec: &[10, 10, 6] },
+        FactorSpec {
+            name: "agent",
+            nvec: &[10, 10, 4],
+        },
+        FactorSpec {
+            name: "frig",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "sink",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "olive",
+            nvec: &[10, 10, 6],
+        },
+        FactorSpec {
+            name: "fish",
+            nvec: &[10, 10, 6],
+        },
+        FactorSpec {
+            name: "date",
+            nvec: &[10, 10, 6],
+        },
     ],
-    action_names: &["left", "right", "forward", "open", "close", "toggle", "pickup", "drop_olive", "drop_fish", "drop_date"],
+    action_names: &[
+        "left",
+        "right",
+        "forward",
+        "open",
+        "close",
+        "toggle",
+        "pickup",
+        "drop_olive",
+        "drop_fish",
+        "drop_date",
+    ],
     horizon: 300,
-    tasks: &["thaw_all", "thaw_fish", "thaw_olive", "thaw_date", "thaw_any_two"],
+    tasks: &[
+        "thaw_all",
+        "thaw_fish",
+        "thaw_olive",
+        "thaw_date",
+        "thaw_any_two",
+    ],
 };
 
 const FOOD_STATES: &[StateSpec] = &[boolean("onfloor"), boolean("cookable"), level("freezable")];
@@ -57,7 +92,12 @@ pub static SCHEMA: EnvSchema = EnvSchema {
             dims: &[0],
             can_contain: &[0],
             can_seebehind: true,
-            states: &[boolean("onfloor"), boolean("dustyable"), boolean("stainable"), boolean("toggleable")],
+            states: &[
+                boolean("onfloor"),
+                boolean("dustyable"),
+                boolean("stainable"),
+                boolean("toggleable"),
+            ],
             open_state: None,
             properties: &[],
             actions: &["toggle"],
@@ -71,7 +111,12 @@ pub static SCHEMA: EnvSchema = EnvSchema {
             dims: &[0, 1, 2],
             can_contain: &[0, 1, 2],
             can_seebehind: false,
-            states: &[boolean("onfloor"), boolean("dustyable"), boolean("openable"), boolean("stainable")],
+            states: &[
+                boolean("onfloor"),
+                boolean("dustyable"),
+                boolean("openable"),
+                boolean("stainable"),
+            ],
             open_state: Some(2),
             properties: &["coldSource"],
             actions: &["open", "close"],
@@ -151,12 +196,14 @@ fn paper_layout() -> World {
 impl Thawing {
     /// A new env at the paper layout (room 10, horizon 300).
     pub fn new(seed: u64) -> Self {
-        Thawing { core: Core::new(&SPEC, paper_layout(), seed) }
+        Thawing {
+            core: Core::new(&SPEC, paper_layout(), seed),
+        }
     }
 
     fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         let c = &mut self.core;
-        c.begin_step();
+        c.begin_step::<18>();
         let w = &mut c.world;
         let mut prev = [0u8; 3];
         for (k, &f) in FOODS.iter().enumerate() {
@@ -179,7 +226,11 @@ impl Thawing {
         let mut dropped = NONE;
         match action {
             0 | 1 => {
-                w.agent_dir = if action == 0 { (w.agent_dir + 3) & 3 } else { (w.agent_dir + 1) & 3 };
+                w.agent_dir = if action == 0 {
+                    (w.agent_dir + 3) & 3
+                } else {
+                    (w.agent_dir + 1) & 3
+                };
                 g[2] |= ACT;
             }
             2 => {
@@ -225,7 +276,11 @@ impl Thawing {
                 let f = FOODS[action - 7];
                 if w.held(f) {
                     let inside = w.drop_in_layers();
-                    let plain = if inside.is_empty() { w.plain_drop_layers() } else { inside };
+                    let plain = if inside.is_empty() {
+                        w.plain_drop_layers()
+                    } else {
+                        inside
+                    };
                     if !plain.is_empty() {
                         let layer = c.draws.choose(plain)?;
                         if inside.is_empty() {
@@ -256,34 +311,37 @@ impl Thawing {
         }
 
         let frozen = FOODS.map(|f| w.objs[f as usize].states[FROZEN]);
-        let conds = [
-            w.objs[FRIG as usize].states[FRIG_OPEN] != 0,
-            w.objs[SINK as usize].states[SINK_ON] != 0,
-            w.held(FOODS[0]),
-            frozen[0] < 5,
-            w.held(FOODS[1]),
-            frozen[1] < 5,
-            w.held(FOODS[2]),
-            frozen[2] < 5,
-        ];
+        let held = FOODS.map(|f| w.held(f));
+        let mut world_conds = (w.objs[FRIG as usize].states[FRIG_OPEN] != 0) as u16
+            | ((w.objs[SINK as usize].states[SINK_ON] != 0) as u16) << 1;
+        for k in 0..3 {
+            world_conds |=
+                (held[k] as u16) << (2 + 2 * k) | ((frozen[k] < 5) as u16) << (3 + 2 * k);
+        }
         let all_thawed = frozen == [0; 3];
         let truncated = w.step_count >= SPEC.horizon;
         let mut tasks = [TaskOutcome::default(); MAX_TASKS];
         for (t, out) in tasks.iter_mut().enumerate().take(SPEC.tasks.len()) {
-            *out = c.ckpt.outcome(t, 9, false, |k, fl| {
-                if k < 8 {
-                    return conds[k];
-                }
-                match t {
-                    0 => all_thawed,
-                    1 => fl[5],
-                    2 => fl[3],
-                    3 => fl[7],
-                    _ => fl[3] as u8 + fl[5] as u8 + fl[7] as u8 >= 2,
-                }
-            });
+            // thaw flags: olive 3, fish 5, date 7 (read before this call's update)
+            let fl = c.ckpt.flags[t];
+            let thawed = |k: u16| fl >> k & 1;
+            let succeed = match t {
+                0 => all_thawed,
+                1 => thawed(5) == 1,
+                2 => thawed(3) == 1,
+                3 => thawed(7) == 1,
+                _ => thawed(3) + thawed(5) + thawed(7) >= 2,
+            };
+            *out = c
+                .ckpt
+                .outcome(t, 9, false, world_conds | (succeed as u16) << 8);
         }
-        Ok(StepInfo { graph: c.factor_graph(&STARTS), terminated: false, truncated, tasks })
+        Ok(StepInfo {
+            graph: c.factor_graph(&STARTS),
+            terminated: false,
+            truncated,
+            tasks,
+        })
     }
 }
 
@@ -298,18 +356,21 @@ impl FactoredEnv for Thawing {
 
     fn step(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         if action >= SPEC.action_names.len() {
-            return Err(EnvError::InvalidAction { env: SPEC.id, action, num_actions: SPEC.action_names.len() });
+            return Err(EnvError::InvalidAction {
+                env: SPEC.id,
+                action,
+                num_actions: SPEC.action_names.len(),
+            });
         }
-        let out = if self.core.has_forced() {
-            let saved = self.core.snapshot();
-            let out = self.step_inner(action);
-            if out.is_err() {
-                self.core.restore(&saved);
-            }
-            out
-        } else {
-            self.step_inner(action)
-        };
+        if !self.core.has_forced() {
+            return self.step_inner(action);
+        }
+        // replay path: forced draws apply to this step only; a bad one undoes the step
+        let saved = self.core.snapshot();
+        let out = self.step_inner(action);
+        if out.is_err() {
+            self.core.restore(&saved);
+        }
         self.core.end_step();
         out
     }

@@ -28,11 +28,20 @@ const GRID_LINE: [u8; 3] = [70, 70, 70];
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
     #[error("cannot create {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("cannot encode PNG {path}: {source}")]
-    Png { path: PathBuf, source: png::EncodingError },
+    Png {
+        path: PathBuf,
+        source: png::EncodingError,
+    },
     #[error("cannot encode GIF {path}: {source}")]
-    Gif { path: PathBuf, source: gif::EncodingError },
+    Gif {
+        path: PathBuf,
+        source: gif::EncodingError,
+    },
     #[error("no frames to write to {path}")]
     NoFrames { path: PathBuf },
     #[error("frame {width}×{height} px is larger than a GIF allows (65535)")]
@@ -42,14 +51,21 @@ pub enum FrameError {
 /// An RGB image, `pixels` of shape `(height, width, 3)`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RgbImage {
+    /// Pixels per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
+    /// Row-major RGB bytes, `(height, width, 3)`.
     pub pixels: Vec<u8>,
 }
 
 impl RgbImage {
     fn filled(width: usize, height: usize, color: [u8; 3]) -> Self {
-        RgbImage { width, height, pixels: color.repeat(width * height) }
+        RgbImage {
+            width,
+            height,
+            pixels: color.repeat(width * height),
+        }
     }
 
     /// Colour at (x, y).
@@ -71,7 +87,13 @@ impl RgbImage {
         for (row, bits) in glyph(c).iter().enumerate() {
             for col in 0..GLYPH_W {
                 if bits >> (GLYPH_W - 1 - col) & 1 == 1 {
-                    self.fill_rect(x0 + col * TEXT_SCALE, y0 + row * TEXT_SCALE, TEXT_SCALE, TEXT_SCALE, color);
+                    self.fill_rect(
+                        x0 + col * TEXT_SCALE,
+                        y0 + row * TEXT_SCALE,
+                        TEXT_SCALE,
+                        TEXT_SCALE,
+                        color,
+                    );
                 }
             }
         }
@@ -129,13 +151,39 @@ fn wrap(line: &str, max_chars: usize) -> Vec<String> {
 /// Draw a frame: grid, legend on the right, caption below.
 pub fn to_image(grid: &RenderGrid) -> RgbImage {
     let (gw, gh) = (grid.width * CELL_PX, grid.height * CELL_PX);
-    let legend_chars = grid.legend.iter().map(|(_, m)| m.chars().count()).max().unwrap_or(0);
-    let legend_w = if grid.legend.is_empty() { 0 } else { 2 * MARGIN + CELL_PX + MARGIN + legend_chars * CHAR_W };
+    let legend_chars = grid
+        .legend
+        .iter()
+        .map(|(_, m)| m.chars().count())
+        .max()
+        .unwrap_or(0);
+    let legend_w = if grid.legend.is_empty() {
+        0
+    } else {
+        2 * MARGIN + CELL_PX + MARGIN + legend_chars * CHAR_W
+    };
     let content_w = (gw + legend_w).max(MIN_CAPTION_CHARS * CHAR_W);
-    let caption: Vec<String> = grid.caption.iter().flat_map(|l| wrap(l, content_w / CHAR_W)).collect();
+    // Continuation lines of a wrapped caption line are indented by two spaces.
+    let caption: Vec<String> = grid
+        .caption
+        .iter()
+        .flat_map(|l| {
+            let lines = wrap(l, content_w / CHAR_W - 2);
+            lines
+                .into_iter()
+                .enumerate()
+                .map(|(i, w)| if i == 0 { w } else { format!("  {w}") })
+        })
+        .collect();
     let top_h = gh.max(grid.legend.len() * CELL_PX);
     let width = 2 * MARGIN + content_w;
-    let height = 2 * MARGIN + top_h + if caption.is_empty() { 0 } else { MARGIN + caption.len() * LINE_H };
+    let height = 2 * MARGIN
+        + top_h
+        + if caption.is_empty() {
+            0
+        } else {
+            MARGIN + caption.len() * LINE_H
+        };
     let mut img = RgbImage::filled(width, height, BACKGROUND);
 
     let glyph_dx = (CELL_PX - GLYPH_W * TEXT_SCALE) / 2;
@@ -156,7 +204,11 @@ pub fn to_image(grid: &RenderGrid) -> RgbImage {
     for (i, (c, meaning)) in grid.legend.iter().enumerate() {
         let y = MARGIN + i * CELL_PX;
         // Swatch in the colour the glyph has on the grid (if it is on the grid now).
-        let color = grid.cells.iter().find(|cell| cell.glyph == *c).map_or(BACKGROUND, |cell| cell.color);
+        let color = grid
+            .cells
+            .iter()
+            .find(|cell| cell.glyph == *c)
+            .map_or(BACKGROUND, |cell| cell.color);
         img.fill_rect(lx, y, CELL_PX - 1, CELL_PX - 1, GRID_LINE);
         img.fill_rect(lx + 1, y + 1, CELL_PX - 3, CELL_PX - 3, color);
         img.draw_char(lx + glyph_dx, y + glyph_dy, *c, ink_on(color));
@@ -171,13 +223,21 @@ pub fn to_image(grid: &RenderGrid) -> RgbImage {
 }
 
 fn create(path: &Path) -> Result<BufWriter<File>, FrameError> {
-    File::create(path).map(BufWriter::new).map_err(|source| FrameError::Io { path: path.to_path_buf(), source })
+    File::create(path)
+        .map(BufWriter::new)
+        .map_err(|source| FrameError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// Write one frame as an 8-bit RGB PNG.
 pub fn write_png(grid: &RenderGrid, path: &Path) -> Result<(), FrameError> {
     let img = to_image(grid);
-    let png_err = |source| FrameError::Png { path: path.to_path_buf(), source };
+    let png_err = |source| FrameError::Png {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut encoder = png::Encoder::new(create(path)?, img.width as u32, img.height as u32);
     encoder.set_color(png::ColorType::Rgb);
     encoder.set_depth(png::BitDepth::Eight);
@@ -190,7 +250,9 @@ pub fn write_png(grid: &RenderGrid, path: &Path) -> Result<(), FrameError> {
 /// different sizes are padded to the largest.
 pub fn write_gif(grids: &[RenderGrid], path: &Path, delay: Duration) -> Result<(), FrameError> {
     if grids.is_empty() {
-        return Err(FrameError::NoFrames { path: path.to_path_buf() });
+        return Err(FrameError::NoFrames {
+            path: path.to_path_buf(),
+        });
     }
     let images: Vec<RgbImage> = grids.iter().map(to_image).collect();
     let width = images.iter().map(|i| i.width).max().unwrap_or(0);
@@ -212,14 +274,21 @@ pub fn write_gif(grids: &[RenderGrid], path: &Path, delay: Duration) -> Result<(
         }
     }
     let exact = index.len() <= 256;
-    let gif_err = |source| FrameError::Gif { path: path.to_path_buf(), source };
+    let gif_err = |source| FrameError::Gif {
+        path: path.to_path_buf(),
+        source,
+    };
     let global: Vec<u8> = if exact { palette.concat() } else { Vec::new() };
     let mut encoder = gif::Encoder::new(create(path)?, w16, h16, &global).map_err(gif_err)?;
     encoder.set_repeat(gif::Repeat::Infinite).map_err(gif_err)?;
     let centis = (delay.as_millis() / 10).min(u16::MAX as u128) as u16;
     for img in &images {
         let mut frame = if exact {
-            let pixels: Vec<u8> = img.pixels.chunks_exact(3).map(|p| index[&[p[0], p[1], p[2]]]).collect();
+            let pixels: Vec<u8> = img
+                .pixels
+                .chunks_exact(3)
+                .map(|p| index[&[p[0], p[1], p[2]]])
+                .collect();
             gif::Frame::from_indexed_pixels(w16, h16, pixels, None)
         } else {
             gif::Frame::from_rgb_speed(w16, h16, &img.pixels, 10)
@@ -236,7 +305,10 @@ mod tests {
 
     #[test]
     fn wrap_keeps_words_and_cuts_long_ones() {
-        assert_eq!(wrap("inventory: wood 1, stick 2", 12), ["inventory:", "wood 1,", "stick 2"]);
+        assert_eq!(
+            wrap("inventory: wood 1, stick 2", 12),
+            ["inventory:", "wood 1,", "stick 2"]
+        );
         assert_eq!(wrap("abcdefghij", 4), ["abcd", "efgh", "ij"]);
         assert!(wrap("", 5).is_empty());
     }

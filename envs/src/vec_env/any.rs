@@ -5,6 +5,7 @@ use super::{FinishedEpisode, VecEnv};
 use crate::env::{EnvError, FactoredEnv};
 use crate::graph::Graph;
 use crate::minecraft2d::Minecraft2d;
+use crate::mini_behavior::{CleaningCar, InstallingPrinter, Thawing};
 use crate::registry::ENV_IDS;
 use crate::render::RenderGrid;
 use crate::spec::EnvSpec;
@@ -12,6 +13,12 @@ use crate::spec::EnvSpec;
 /// A batch of one env type, by id.
 #[derive(Debug, Clone)]
 pub enum AnyVecEnv {
+    /// `installing_printer`.
+    InstallingPrinter(VecEnv<InstallingPrinter>),
+    /// `thawing`.
+    Thawing(VecEnv<Thawing>),
+    /// `cleaning_car`.
+    CleaningCar(VecEnv<CleaningCar>),
     /// `minecraft2d`.
     Minecraft2d(VecEnv<Minecraft2d>),
 }
@@ -20,6 +27,9 @@ pub enum AnyVecEnv {
 macro_rules! each {
     ($self:expr, $v:ident => $body:expr) => {
         match $self {
+            AnyVecEnv::InstallingPrinter($v) => $body,
+            AnyVecEnv::Thawing($v) => $body,
+            AnyVecEnv::CleaningCar($v) => $body,
             AnyVecEnv::Minecraft2d($v) => $body,
         }
     };
@@ -29,8 +39,22 @@ impl AnyVecEnv {
     /// `batch` envs of type `id`, seeded as [`VecEnv::new`] does.
     pub fn new(id: &str, batch: usize, seed: u64) -> Result<Self, EnvError> {
         Ok(match id {
-            "minecraft2d" => AnyVecEnv::Minecraft2d(VecEnv::new(Minecraft2d::new(seed), batch, seed)),
-            _ => return Err(EnvError::UnknownEnv { name: id.to_string(), known: ENV_IDS.to_vec() }),
+            "installing_printer" => {
+                AnyVecEnv::InstallingPrinter(VecEnv::new(InstallingPrinter::new(seed), batch, seed))
+            }
+            "thawing" => AnyVecEnv::Thawing(VecEnv::new(Thawing::new(seed), batch, seed)),
+            "cleaning_car" => {
+                AnyVecEnv::CleaningCar(VecEnv::new(CleaningCar::new(seed), batch, seed))
+            }
+            "minecraft2d" => {
+                AnyVecEnv::Minecraft2d(VecEnv::new(Minecraft2d::new(seed), batch, seed))
+            }
+            _ => {
+                return Err(EnvError::UnknownEnv {
+                    name: id.to_string(),
+                    known: ENV_IDS.to_vec(),
+                })
+            }
         })
     }
 

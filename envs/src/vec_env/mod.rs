@@ -141,16 +141,23 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
         assert_eq!(actions.len(), self.envs.len(), "one action per env");
         let num_actions = self.spec.num_actions();
         if let Some(&a) = actions.iter().find(|&&a| a as usize >= num_actions) {
-            return Err(EnvError::InvalidAction { env: self.spec.id, action: a as usize, num_actions });
+            return Err(EnvError::InvalidAction {
+                env: self.spec.id,
+                action: a as usize,
+                num_actions,
+            });
         }
         std::mem::swap(&mut self.obs, &mut self.prev_obs);
         self.finished.clear();
         let (v, t) = (self.num_vars, self.num_tasks);
-        for k in 0..self.envs.len() {
-            let info = self.envs[k].step(actions[k] as usize)?;
-            let next = &mut self.next_obs[k * v..(k + 1) * v];
-            self.envs[k].observe(next);
-            self.obs[k * v..(k + 1) * v].copy_from_slice(next);
+        for (k, &action) in actions.iter().enumerate() {
+            // Borrow the result instead of moving it out with `?` (saves a 200-byte copy).
+            let result = self.envs[k].step(action as usize);
+            let info = match &result {
+                Ok(info) => info,
+                Err(e) => return Err(e.clone()),
+            };
+            self.envs[k].observe(&mut self.next_obs[k * v..(k + 1) * v]);
             for (j, task) in info.tasks[..t].iter().enumerate() {
                 self.rewards[k * t + j] = task.reward;
                 self.success[k * t + j] = task.success;
@@ -163,9 +170,18 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
                 let mut returns = [0.0; MAX_TASKS];
                 returns[..t].copy_from_slice(&self.running_returns[k * t..(k + 1) * t]);
                 let length = self.envs[k].step_count();
-                self.finished.push(FinishedEpisode { env: k, returns, length, success: info.tasks[0].success });
-                self.reset_env(k);
+                self.finished.push(FinishedEpisode {
+                    env: k,
+                    returns,
+                    length,
+                    success: info.tasks[0].success,
+                });
             }
+        }
+        // One bulk copy s' → obs, then the reset observations of finished envs on top.
+        self.obs.copy_from_slice(&self.next_obs);
+        for i in 0..self.finished.len() {
+            self.reset_env(self.finished[i].env);
         }
         Ok(())
     }
@@ -240,7 +256,11 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
 /// `(batch, D)` (gymnasium `flatten`, [`EnvSpec::one_hot_into`] per row).
 pub fn one_hot_batch(spec: &EnvSpec, vars: &[u8], out: &mut [f32]) {
     let (v, d) = (spec.num_vars(), spec.flat_dim());
-    assert_eq!(vars.len() * d, out.len() * v, "vars (batch, {v}) and out (batch, {d}) disagree on batch");
+    assert_eq!(
+        vars.len() * d,
+        out.len() * v,
+        "vars (batch, {v}) and out (batch, {d}) disagree on batch"
+    );
     for (row, o) in vars.chunks_exact(v).zip(out.chunks_exact_mut(d)) {
         spec.one_hot_into(row, o);
     }

@@ -13,17 +13,29 @@ use rand_chacha::ChaCha8Rng;
 
 /// Most variables of a mini-behavior env (thawing and cleaning car have 18).
 pub const MAX_VARS: usize = 18;
+/// The identity variable graph (rows beyond an env's V are never read).
+const IDENTITY: [u64; MAX_VARS] = {
+    let mut rows = [0u64; MAX_VARS];
+    let mut r = 0;
+    while r < MAX_VARS {
+        rows[r] = 1 << r;
+        r += 1;
+    }
+    rows
+};
 /// Capacity of the forced-draw queue (a step makes at most one draw).
 const MAX_FORCED: usize = 4;
 
 /// State and bookkeeping shared by the mini-behavior envs.
 #[derive(Debug, Clone)]
 pub struct Core {
+    /// The env's static spec.
     pub spec: &'static EnvSpec,
     /// Current state.
     pub world: World,
     /// The paper layout `reset` returns to.
     pub paper: World,
+    /// Stage checkpoints of every task.
     pub ckpt: Checkpoints,
     /// Printer: `[table_cleaned, printer_ready]`; unused otherwise.
     pub env_vars: [bool; 2],
@@ -67,7 +79,11 @@ impl Core {
                 forced: [0; MAX_FORCED],
                 n_forced: 0,
                 used_forced: 0,
-                record: [RngDraw { options: [0; 3], len: 0, result: 0 }],
+                record: [RngDraw {
+                    options: [0; 3],
+                    len: 0,
+                    result: 0,
+                }],
                 n_record: 0,
             },
         };
@@ -86,14 +102,12 @@ impl Core {
         self.draws.n_record = 0;
     }
 
-    /// Start a step: clear the draw record and the variable graph (identity).
+    /// Start a step: clear the draw record and the variable graph (identity over the env's
+    /// `V` variables; a compile-time count so the reset is a few register stores).
     #[inline]
-    pub fn begin_step(&mut self) {
+    pub fn begin_step<const V: usize>(&mut self) {
         self.draws.n_record = 0;
-        let v = self.spec.num_vars();
-        for (r, row) in self.vgraph.iter_mut().enumerate().take(v) {
-            *row = 1 << r;
-        }
+        self.vgraph[..V].copy_from_slice(&IDENTITY[..V]);
     }
 
     /// End a step: forced draws only ever apply to the step right after `force_draws`.
@@ -111,7 +125,11 @@ impl Core {
 
     /// Copy of everything a step changes.
     pub fn snapshot(&self) -> Snapshot {
-        Snapshot { world: self.world, ckpt: self.ckpt, env_vars: self.env_vars }
+        Snapshot {
+            world: self.world,
+            ckpt: self.ckpt,
+            env_vars: self.env_vars,
+        }
     }
 
     /// Undo a step.
@@ -173,14 +191,21 @@ impl Draws {
             let r = self.forced[self.used_forced as usize];
             self.used_forced += 1;
             if !opts.contains(&r) {
-                return Err(EnvError::BadForcedDraw { options: opts.to_vec(), result: r });
+                return Err(EnvError::BadForcedDraw {
+                    options: opts.to_vec(),
+                    result: r,
+                });
             }
             r
         } else {
             opts[self.rng.random_range(0..opts.len())]
         };
         if (self.n_record as usize) < self.record.len() {
-            self.record[self.n_record as usize] = RngDraw { options: options.list, len: options.len, result };
+            self.record[self.n_record as usize] = RngDraw {
+                options: options.list,
+                len: options.len,
+                result,
+            };
             self.n_record += 1;
         }
         Ok(result)

@@ -1,0 +1,629 @@
+//! Save / load of the whole lower replay (spec §2.6; design: a learner restart loses nothing
+//! that was acknowledged).
+//!
+//! File layout: the 8 magic bytes `SKILDRPL`, a little-endian `u64` header length, a JSON
+//! [`Header`] (format version, env, dims, layout, streams, graph counts, tree extremes and the
+//! list of blobs), then the blobs back to back: every column, every tree's stored p^α per slot,
+//! the PSER errors and the logs that rebuild the running windows. Loading checks the env, the
+//! dims and every blob's name and length, and names the first field that does not fit.
+//! Written to `<path>.tmp` and renamed, so an interrupted save keeps the previous file.
+
+use super::error::ReplayError;
+use super::settings::ReplaySettings;
+use super::store::{LowerReplay, StreamKey};
+use crate::algo::per::PrioritizedSampler;
+use crate::algo::ring::{RingFill, Rings};
+use crate::history::GraphCounts;
+use serde::{Deserialize, Serialize};
+use skild_envs::EnvSpec;
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::Path;
+
+/// Version of the file layout; bumped on any change.
+pub const FORMAT_VERSION: u32 = 1;
+const MAGIC: &[u8; 8] = b"SKILDRPL";
+
+/// Running extremes of one priority tree.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TreeExtremes {
+    /// `f64::to_bits` of the maximum (JSON floats need not round-trip exactly).
+    max_prio_bits: u64,
+    /// `f64::to_bits` of the minimum.
+    min_prio_bits: u64,
+}
+
+/// Name and byte length of one blob.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BlobInfo {
+    name: String,
+    bytes: u64,
+}
+
+/// The JSON header.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Header {
+    format_version: u32,
+    env: String,
+    num_factors: u8,
+    num_vars: u16,
+    num_tasks: u8,
+    capacity: usize,
+    max_streams: usize,
+    sub_size: usize,
+    streams: Vec<StreamKey>,
+    /// (len, insertion_pointer) per ring.
+    fills: Vec<(usize, usize)>,
+    ring_writes: Vec<u64>,
+    counts: GraphCounts,
+    dynamics_tree: TreeExtremes,
+    policy_trees: Vec<TreeExtremes>,
+    blobs: Vec<BlobInfo>,
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> ReplayError {
+    ReplayError::Io {
+        path: path.display().to_string(),
+        why: e.to_string(),
+    }
+}
+
+fn bad(field: impl Into<String>, why: impl Into<String>) -> ReplayError {
+    ReplayError::Checkpoint {
+        field: field.into(),
+        why: why.into(),
+    }
+}
+
+/// Little-endian bytes of fixed-width values.
+trait LeBytes: Sized + Copy {
+    const WIDTH: usize;
+    fn put(self, out: &mut Vec<u8>);
+    fn take(b: &[u8]) -> Self;
+}
+
+macro_rules! le_bytes {
+    ($($t:ty),*) => {$(
+        impl LeBytes for $t {
+            const WIDTH: usize = std::mem::size_of::<$t>();
+            fn put(self, out: &mut Vec<u8>) { out.extend_from_slice(&self.to_le_bytes()); }
+            fn take(b: &[u8]) -> Self { <$t>::from_le_bytes(b.try_into().expect("chunk of WIDTH bytes")) }
+        }
+    )*};
+}
+le_bytes!(u8, u16, u32, u64, f32, f64);
+
+fn to_bytes<T: LeBytes>(v: &[T]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(v.len() * T::WIDTH);
+    v.iter().for_each(|x| x.put(&mut out));
+    out
+}
+
+fn from_bytes<T: LeBytes>(b: &[u8]) -> Vec<T> {
+    b.chunks_exact(T::WIDTH).map(T::take).collect()
+}
+
+/// Fixed blobs before the per-factor ones.
+const FIXED_BLOBS: [&str; 18] = [
+    "obs",
+    "next_obs",
+    "action",
+    "skill_factor",
+    "skill_parents",
+    "skill_z",
+    "counter_before",
+    "counter_after",
+    "graph",
+    "true_graph",
+    "rewards",
+    "flags",
+    "task_success",
+    "episode",
+    "step",
+    "done",
+    "dynamics_tree",
+    "dynamics_stats_log",
+];
+/// Per-factor blobs (suffixed `_i`).
+const FACTOR_BLOBS: [&str; 3] = ["policy_tree", "pser_td_error", "pser_mean_log"];
+
+impl LowerReplay {
+    /// (name, bytes) of every blob in file order; the log lengths (entries) are given.
+    fn blob_layout(&self, dyn_log_rows: usize, pser_log_lens: &[usize]) -> Vec<(String, usize)> {
+        let s = self.num_slots();
+        let (v, n, t) = (
+            self.num_vars(),
+            self.num_factors(),
+            self.dims.num_tasks as usize,
+        );
+        let fixed = [
+            s * v,
+            s * v,
+            2 * s,
+            s,
+            4 * s,
+            s,
+            s,
+            s,
+            4 * s * n,
+            4 * s * n,
+            4 * s * t,
+            s,
+            s,
+            4 * s,
+            4 * s,
+            s,
+            8 * s,
+            8 * v * dyn_log_rows,
+        ];
+        let mut out: Vec<(String, usize)> = FIXED_BLOBS
+            .iter()
+            .zip(fixed)
+            .map(|(name, b)| (name.to_string(), b))
+            .collect();
+        for (i, &len) in pser_log_lens.iter().enumerate() {
+            for (name, b) in FACTOR_BLOBS.iter().zip([8 * s, 4 * s, 8 * len]) {
+                out.push((format!("{name}_{i}"), b));
+            }
+        }
+        out
+    }
+
+    /// The bytes of blob `k` of [`LowerReplay::blob_layout`].
+    fn blob_data(&self, k: usize) -> Vec<u8> {
+        let c = &self.cols;
+        let stored = |t: &PrioritizedSampler| {
+            to_bytes(&(0..t.capacity()).map(|s| t.stored(s)).collect::<Vec<f64>>())
+        };
+        match k {
+            0 => c.obs.clone(),
+            1 => c.next_obs.clone(),
+            2 => to_bytes(&c.action),
+            3 => c.skill_factor.clone(),
+            4 => to_bytes(&c.skill_parents),
+            5 => c.skill_z.clone(),
+            6 => c.counter_before.clone(),
+            7 => c.counter_after.clone(),
+            8 => to_bytes(&c.graph),
+            9 => to_bytes(&c.true_graph),
+            10 => to_bytes(&c.rewards),
+            11 => c.flags.clone(),
+            12 => c.task_success.clone(),
+            13 => to_bytes(&c.episode),
+            14 => to_bytes(&c.step),
+            15 => c.done.iter().map(|&d| d as u8).collect(),
+            16 => stored(&self.dynamics_tree),
+            17 => to_bytes(
+                &self
+                    .dynamics_stats_log
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .collect::<Vec<f64>>(),
+            ),
+            _ => {
+                let (i, which) = ((k - FIXED_BLOBS.len()) / 3, (k - FIXED_BLOBS.len()) % 3);
+                match which {
+                    0 => stored(&self.policy_trees[i]),
+                    1 => to_bytes(&self.pser[i].td_error),
+                    _ => to_bytes(&self.pser_mean_log[i].iter().copied().collect::<Vec<f64>>()),
+                }
+            }
+        }
+    }
+
+    /// Write the whole store to `path` (via `<path>.tmp` and a rename), one blob at a time.
+    pub fn save(&self, path: &Path) -> Result<(), ReplayError> {
+        let pser_lens: Vec<usize> = self.pser_mean_log.iter().map(|l| l.len()).collect();
+        let layout = self.blob_layout(self.dynamics_stats_log.len(), &pser_lens);
+        let extremes = |t: &PrioritizedSampler| TreeExtremes {
+            max_prio_bits: t.max_prio().to_bits(),
+            min_prio_bits: t.min_prio().to_bits(),
+        };
+        let header = Header {
+            format_version: FORMAT_VERSION,
+            env: self.spec.id.to_string(),
+            num_factors: self.dims.num_factors,
+            num_vars: self.dims.num_vars,
+            num_tasks: self.dims.num_tasks,
+            capacity: self.settings.capacity,
+            max_streams: self.settings.max_streams,
+            sub_size: self.sub_size,
+            streams: self.streams.clone(),
+            fills: self
+                .fills
+                .iter()
+                .map(|f| (f.len, f.insertion_pointer))
+                .collect(),
+            ring_writes: self.ring_writes.clone(),
+            counts: self.counts.clone(),
+            dynamics_tree: extremes(&self.dynamics_tree),
+            policy_trees: self.policy_trees.iter().map(extremes).collect(),
+            blobs: layout
+                .iter()
+                .map(|(name, b)| BlobInfo {
+                    name: name.clone(),
+                    bytes: *b as u64,
+                })
+                .collect(),
+        };
+        let json = serde_json::to_vec(&header).map_err(|e| io_err(path, e))?;
+        let tmp = path.with_extension("tmp");
+        let file = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
+        let mut w = BufWriter::new(file);
+        let write = |w: &mut BufWriter<std::fs::File>, b: &[u8]| {
+            w.write_all(b).map_err(|e| io_err(&tmp, e))
+        };
+        write(&mut w, MAGIC)?;
+        write(&mut w, &(json.len() as u64).to_le_bytes())?;
+        write(&mut w, &json)?;
+        for k in 0..layout.len() {
+            write(&mut w, &self.blob_data(k))?;
+        }
+        w.into_inner()
+            .map_err(|e| io_err(&tmp, e))?
+            .sync_all()
+            .map_err(|e| io_err(&tmp, e))?;
+        std::fs::rename(&tmp, path).map_err(|e| io_err(path, e))
+    }
+
+    /// Read a store saved by [`LowerReplay::save`]; `spec` and `settings` must describe the
+    /// same env and layout (the first mismatching field is named in the error).
+    pub fn load(
+        path: &Path,
+        spec: &'static EnvSpec,
+        settings: ReplaySettings,
+    ) -> Result<Self, ReplayError> {
+        let mut store = LowerReplay::new(spec, settings)?;
+        let file = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
+        let mut r = BufReader::new(file);
+        let mut magic = [0u8; 8];
+        r.read_exact(&mut magic)
+            .map_err(|e| bad("magic", format!("cannot read the file start: {e}")))?;
+        if &magic != MAGIC {
+            return Err(bad(
+                "magic",
+                format!("{magic:?} is not a skild replay file"),
+            ));
+        }
+        let mut len = [0u8; 8];
+        r.read_exact(&mut len)
+            .map_err(|e| bad("header_length", e.to_string()))?;
+        let len = u64::from_le_bytes(len);
+        if len > 1 << 32 {
+            return Err(bad("header_length", format!("{len} bytes is implausible")));
+        }
+        let mut json = vec![0u8; len as usize];
+        r.read_exact(&mut json)
+            .map_err(|e| bad("header", format!("truncated file: {e}")))?;
+        let header: Header =
+            serde_json::from_slice(&json).map_err(|e| bad("header", e.to_string()))?;
+        store.check_header(&header)?;
+        let layout = store.expected_layout(&header)?;
+        for (k, (info, (name, bytes))) in header.blobs.iter().zip(&layout).enumerate() {
+            if &info.name != name || info.bytes != *bytes as u64 {
+                return Err(bad(
+                    name.clone(),
+                    format!(
+                        "file has blob `{}` of {} bytes; expected `{name}` of {bytes}",
+                        info.name, info.bytes
+                    ),
+                ));
+            }
+            let mut b = vec![0u8; *bytes];
+            r.read_exact(&mut b)
+                .map_err(|e| bad(name.clone(), format!("truncated file: {e}")))?;
+            store.apply_blob(k, b, &header)?;
+        }
+        store.finish_restore(header)?;
+        Ok(store)
+    }
+
+    /// The layout a file with this header must have (log lengths from the header's list).
+    fn expected_layout(&self, h: &Header) -> Result<Vec<(String, usize)>, ReplayError> {
+        let n = self.num_factors();
+        if h.blobs.len() != FIXED_BLOBS.len() + 3 * n {
+            return Err(bad(
+                "blobs",
+                format!(
+                    "{} blobs; this layout has {}",
+                    h.blobs.len(),
+                    FIXED_BLOBS.len() + 3 * n
+                ),
+            ));
+        }
+        let entries = |k: usize, width: usize, window: usize| -> Result<usize, ReplayError> {
+            let b = h.blobs[k].bytes as usize;
+            if b % width != 0 || b / width > window {
+                return Err(bad(
+                    h.blobs[k].name.clone(),
+                    format!("{b} bytes is not up to {window} entries of {width} bytes"),
+                ));
+            }
+            Ok(b / width)
+        };
+        let dyn_rows = entries(
+            FIXED_BLOBS.len() - 1,
+            8 * self.num_vars(),
+            crate::algo::dynamics_priority::PRED_ERROR_WINDOW,
+        )?;
+        let pser = (0..n)
+            .map(|i| {
+                entries(
+                    FIXED_BLOBS.len() + 3 * i + 2,
+                    8,
+                    crate::algo::pser::TD_MEAN_WINDOW,
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(self.blob_layout(dyn_rows, &pser))
+    }
+
+    /// Put blob `k` (already length-checked) into place.
+    fn apply_blob(&mut self, k: usize, b: Vec<u8>, h: &Header) -> Result<(), ReplayError> {
+        let c = &mut self.cols;
+        let beta = self.settings.beta;
+        match k {
+            0 => c.obs = b,
+            1 => c.next_obs = b,
+            2 => c.action = from_bytes(&b),
+            3 => c.skill_factor = b,
+            4 => c.skill_parents = from_bytes(&b),
+            5 => c.skill_z = b,
+            6 => c.counter_before = b,
+            7 => c.counter_after = b,
+            8 => c.graph = from_bytes(&b),
+            9 => c.true_graph = from_bytes(&b),
+            10 => c.rewards = from_bytes(&b),
+            11 => c.flags = b,
+            12 => c.task_success = b,
+            13 => c.episode = from_bytes(&b),
+            14 => c.step = from_bytes(&b),
+            15 => c.done = b.into_iter().map(|x| x != 0).collect(),
+            16 => {
+                let stored: Vec<f64> = from_bytes(&b);
+                self.dynamics_tree = restore_tree(
+                    "dynamics_tree",
+                    &stored,
+                    self.settings.dynamics_alpha,
+                    beta,
+                    h.dynamics_tree,
+                )?;
+            }
+            17 => {
+                for row in from_bytes::<f64>(&b).chunks_exact(self.dims.num_vars as usize) {
+                    self.dynamics_stats.add(row);
+                    self.dynamics_stats_log.push_back(row.to_vec());
+                }
+            }
+            _ => {
+                let (i, which) = ((k - FIXED_BLOBS.len()) / 3, (k - FIXED_BLOBS.len()) % 3);
+                match which {
+                    0 => {
+                        let stored: Vec<f64> = from_bytes(&b);
+                        let field = format!("policy_tree_{i}");
+                        self.policy_trees[i] = restore_tree(
+                            &field,
+                            &stored,
+                            self.settings.pser.alpha,
+                            beta,
+                            h.policy_trees[i],
+                        )?;
+                    }
+                    1 => self.pser[i].td_error = from_bytes(&b),
+                    _ => {
+                        for x in from_bytes::<f64>(&b) {
+                            self.pser[i].td_mean.add(&[x]);
+                            self.pser_mean_log[i].push_back(x);
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Layout state from the header, after every blob is in place; value checks.
+    fn finish_restore(&mut self, h: Header) -> Result<(), ReplayError> {
+        let fills: Vec<RingFill> = h
+            .fills
+            .iter()
+            .map(|&(len, insertion_pointer)| RingFill {
+                len,
+                insertion_pointer,
+            })
+            .collect();
+        Rings::new(self.sub_size, fills.clone(), &self.cols.done)
+            .map_err(|e| bad("fills", e.to_string()))?;
+        for (r, (f, &w)) in fills.iter().zip(&h.ring_writes).enumerate() {
+            if (w % self.sub_size as u64) as usize != f.insertion_pointer || (w as usize) < f.len {
+                return Err(bad(
+                    "ring_writes",
+                    format!("ring {r}: {w} writes do not fit fill {f:?}"),
+                ));
+            }
+        }
+        self.check_restored_values()?;
+        self.stream_index = h.streams.iter().enumerate().map(|(k, &s)| (s, k)).collect();
+        if self.stream_index.len() != h.streams.len() {
+            return Err(bad("streams", "a stream is listed twice"));
+        }
+        self.fills = fills;
+        self.ring_writes = h.ring_writes;
+        self.streams = h.streams;
+        self.counts = h.counts;
+        Ok(())
+    }
+
+    fn check_header(&self, h: &Header) -> Result<(), ReplayError> {
+        let mismatch = |field: &str, got: String, want: String| {
+            bad(field, format!("file has {got}; this replay has {want}"))
+        };
+        if h.format_version != FORMAT_VERSION {
+            return Err(mismatch(
+                "format_version",
+                h.format_version.to_string(),
+                FORMAT_VERSION.to_string(),
+            ));
+        }
+        let checks = [
+            ("env", h.env.clone(), self.spec.id.to_string()),
+            (
+                "num_factors",
+                h.num_factors.to_string(),
+                self.dims.num_factors.to_string(),
+            ),
+            (
+                "num_vars",
+                h.num_vars.to_string(),
+                self.dims.num_vars.to_string(),
+            ),
+            (
+                "num_tasks",
+                h.num_tasks.to_string(),
+                self.dims.num_tasks.to_string(),
+            ),
+            (
+                "capacity",
+                h.capacity.to_string(),
+                self.settings.capacity.to_string(),
+            ),
+            (
+                "max_streams",
+                h.max_streams.to_string(),
+                self.settings.max_streams.to_string(),
+            ),
+            (
+                "sub_size",
+                h.sub_size.to_string(),
+                self.sub_size.to_string(),
+            ),
+            (
+                "fills",
+                h.fills.len().to_string(),
+                self.fills.len().to_string(),
+            ),
+            (
+                "ring_writes",
+                h.ring_writes.len().to_string(),
+                self.ring_writes.len().to_string(),
+            ),
+            (
+                "policy_trees",
+                h.policy_trees.len().to_string(),
+                self.policy_trees.len().to_string(),
+            ),
+            (
+                "counts.num_factors",
+                h.counts.num_factors().to_string(),
+                self.num_factors().to_string(),
+            ),
+        ];
+        for (field, got, want) in checks {
+            if got != want {
+                return Err(mismatch(field, got, want));
+            }
+        }
+        if h.streams.len() > h.max_streams {
+            return Err(bad(
+                "streams",
+                format!(
+                    "{} streams exceed max_streams {}",
+                    h.streams.len(),
+                    h.max_streams
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Values that index tables must be in range (a corrupted file must not panic later).
+    fn check_restored_values(&self) -> Result<(), ReplayError> {
+        let n = self.num_factors();
+        let mask = (1u64 << (n + 1)) - 1;
+        if let Some((s, &f)) = self
+            .cols
+            .skill_factor
+            .iter()
+            .enumerate()
+            .find(|(_, &f)| f as usize >= n)
+        {
+            return Err(bad(
+                "skill_factor",
+                format!("slot {s}: factor {f} ≥ N = {n}"),
+            ));
+        }
+        for (field, col) in [
+            ("skill_parents", &self.cols.skill_parents),
+            ("graph", &self.cols.graph),
+            ("true_graph", &self.cols.true_graph),
+        ] {
+            if let Some((k, &row)) = col.iter().enumerate().find(|(_, &r)| r as u64 & !mask != 0) {
+                return Err(bad(
+                    field,
+                    format!("entry {k}: row {row:#x} has bits beyond column N = {n}"),
+                ));
+            }
+        }
+        let k = self.settings.num_classes;
+        if let Some((s, &z)) = self
+            .cols
+            .skill_z
+            .iter()
+            .enumerate()
+            .find(|(_, &z)| z as usize >= k)
+        {
+            return Err(bad("skill_z", format!("slot {s}: z {z} ≥ K = {k}")));
+        }
+        Ok(())
+    }
+}
+
+/// Rebuild a tree from its stored p^α values and running extremes.
+fn restore_tree(
+    field: &str,
+    stored: &[f64],
+    alpha: f64,
+    beta: f64,
+    ext: TreeExtremes,
+) -> Result<PrioritizedSampler, ReplayError> {
+    if let Some((s, v)) = stored
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+    {
+        return Err(bad(
+            field,
+            format!("slot {s}: stored priority {v} is not a finite non-negative number"),
+        ));
+    }
+    let (max_prio, min_prio) = (
+        f64::from_bits(ext.max_prio_bits),
+        f64::from_bits(ext.min_prio_bits),
+    );
+    if !(min_prio.is_finite() && max_prio.is_finite() && 0.0 <= min_prio && min_prio <= max_prio) {
+        return Err(bad(
+            field,
+            format!(
+                "running extremes {} / {} are not 0 ≤ min ≤ max",
+                min_prio, max_prio
+            ),
+        ));
+    }
+    let mut tree = PrioritizedSampler::new(stored.len(), alpha, beta);
+    let (slots, prios): (Vec<usize>, Vec<f64>) = stored
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| **v > 0.0)
+        // Clamped so that round-off cannot move the running extremes.
+        .map(|(s, v)| (s, v.powf(1.0 / alpha).clamp(min_prio, max_prio)))
+        .unzip();
+    if let Some(&s0) = slots.first() {
+        // Writing the extremes first restores them; the real value of s0 follows.
+        tree.update(&[s0, s0], &[max_prio, min_prio]);
+    }
+    tree.update(&slots, &prios);
+    Ok(tree)
+}

@@ -1,0 +1,157 @@
+//! Dynamics-learner side of the replay (spec §4A.1, §2.6): PER batches of (s, a, s'), graph
+//! write-back after re-inference (counts −old +new) and the dynamics priority update.
+
+use super::error::ReplayError;
+use super::store::{graph_at, LowerReplay, SampledSlots};
+use crate::algo::dynamics_priority::{dynamics_priorities, PRED_ERROR_WINDOW};
+use rand::Rng;
+use skild_envs::Graph;
+
+/// A dynamics batch in compact form.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DynamicsBatch {
+    /// Sampled slots (pass back to the write-back calls).
+    pub sampled: SampledSlots,
+    /// IS weights (batch,) — the dynamics loss ignores them in the reference.
+    pub weights: Vec<f32>,
+    /// Compact s, (batch, V).
+    pub obs: Vec<u8>,
+    /// Primitive actions, (batch,).
+    pub action: Vec<u16>,
+    /// Compact s', (batch, V).
+    pub next_obs: Vec<u8>,
+    /// Stored graphs (collection time or the last re-inference), (batch,).
+    pub graphs: Vec<Graph>,
+}
+
+impl LowerReplay {
+    /// Sample `batch` slots with P ∝ dynamics priority^0.6.
+    pub fn sample_dynamics<R: Rng + ?Sized>(
+        &self,
+        batch: usize,
+        rng: &mut R,
+    ) -> Result<DynamicsBatch, ReplayError> {
+        let slots = self.filled_only(self.dynamics_tree.sample(batch, rng));
+        if slots.is_empty() && batch > 0 {
+            return Err(ReplayError::Empty {
+                what: "a dynamics batch",
+            });
+        }
+        let weights = self.dynamics_tree.is_weights(&slots);
+        let v = self.num_vars();
+        let mut obs = Vec::with_capacity(slots.len() * v);
+        let mut next_obs = Vec::with_capacity(slots.len() * v);
+        for &s in &slots {
+            obs.extend_from_slice(self.obs(s));
+            next_obs.extend_from_slice(self.next_obs(s));
+        }
+        let action = slots.iter().map(|&s| self.cols.action[s]).collect();
+        let graphs = slots.iter().map(|&s| self.graph(s)).collect();
+        Ok(DynamicsBatch {
+            sampled: self.stamp(slots),
+            weights,
+            obs,
+            action,
+            next_obs,
+            graphs,
+        })
+    }
+
+    /// Overwrite the stored graphs of sampled slots with re-inferred ones (counts −old +new).
+    /// Slots overwritten by ingest since sampling are skipped; returns how many were written.
+    pub fn write_back_graphs(
+        &mut self,
+        sampled: &SampledSlots,
+        graphs: &[Graph],
+    ) -> Result<usize, ReplayError> {
+        if graphs.len() != sampled.len() {
+            return Err(ReplayError::LengthMismatch {
+                field: "graphs",
+                got: graphs.len(),
+                expected: sampled.len(),
+            });
+        }
+        let n = self.num_factors();
+        let mask = (1u64 << (n + 1)) - 1;
+        for (index, g) in graphs.iter().enumerate() {
+            if g.num_factors() != n {
+                return Err(ReplayError::BadGraph {
+                    index,
+                    value: g.num_factors() as u64,
+                    why: "wrong number of factors",
+                });
+            }
+            if let Some(&row) = g.rows().iter().find(|&&r| r as u64 & !mask != 0) {
+                return Err(ReplayError::BadGraph {
+                    index,
+                    value: row as u64,
+                    why: "row has bits beyond column N",
+                });
+            }
+        }
+        let mut written = 0;
+        for (k, new) in graphs.iter().enumerate() {
+            if !self.is_current(sampled, k) {
+                continue;
+            }
+            let slot = sampled.slots[k];
+            let old = graph_at(&self.cols.graph, n, slot);
+            // Both graphs have N rows (checked above).
+            let _ = self.counts.replace(&old, new);
+            self.cols.graph[slot * n..(slot + 1) * n].copy_from_slice(new.rows());
+            written += 1;
+        }
+        Ok(written)
+    }
+
+    /// Dynamics priority update from the per-variable unmasked NLLs `pred_error`, (batch, V):
+    /// Σ_v 1/(1 − Φ((e_v − μ_v)/σ_v)) with the running statistics (window 20 000).
+    pub fn update_dynamics_priorities(
+        &mut self,
+        sampled: &SampledSlots,
+        pred_error: &[Vec<f32>],
+    ) -> Result<(), ReplayError> {
+        if pred_error.len() != sampled.len() {
+            return Err(ReplayError::LengthMismatch {
+                field: "pred_error",
+                got: pred_error.len(),
+                expected: sampled.len(),
+            });
+        }
+        let v = self.num_vars();
+        if let Some(row) = pred_error.iter().find(|r| r.len() != v) {
+            return Err(ReplayError::LengthMismatch {
+                field: "pred_error row",
+                got: row.len(),
+                expected: v,
+            });
+        }
+        if pred_error.is_empty() {
+            return Ok(());
+        }
+        // The batch mean dynamics_priorities adds to the window, kept to rebuild it on load.
+        let mut mean = vec![0.0; v];
+        for row in pred_error {
+            for (m, e) in mean.iter_mut().zip(row) {
+                *m += e.abs() as f64 / pred_error.len() as f64;
+            }
+        }
+        push_bounded(&mut self.dynamics_stats_log, mean, PRED_ERROR_WINDOW);
+        let buffer_len = self.num_slots();
+        let prios = dynamics_priorities(pred_error, &mut self.dynamics_stats, buffer_len);
+        let (slots, prios): (Vec<usize>, Vec<f64>) = (0..sampled.len())
+            .filter(|&k| self.is_current(sampled, k))
+            .map(|k| (sampled.slots[k], prios[k]))
+            .unzip();
+        self.dynamics_tree.update(&slots, &prios);
+        Ok(())
+    }
+}
+
+/// Append to a log that keeps the last `cap` entries.
+pub(crate) fn push_bounded<T>(log: &mut std::collections::VecDeque<T>, x: T, cap: usize) {
+    if log.len() == cap {
+        log.pop_front();
+    }
+    log.push_back(x);
+}

@@ -1,0 +1,402 @@
+//! Lower-policy side of the replay (spec §4A.2, §3.4, §3.3, §2.6): PER batches for factor
+//! policy i with HER relabelling, n-step windows inside the stream and, for every window step,
+//! what the lower reward needs; plus the PSER + graph-count priority update.
+//!
+//! HER and the n-step windows run through [`crate::algo::her::relabel`] and
+//! [`crate::algo::nstep::nstep_windows`] on a [`LocalSegments`] copy of the sampled
+//! neighbourhoods (HER horizon back and forward), then are mapped back to global slots.
+
+use super::dynamics::push_bounded;
+use super::error::ReplayError;
+use super::segments::LocalSegments;
+use super::store::{graph_at, make_rings, LowerReplay, SampledSlots};
+use crate::algo::goal::SkillGoal;
+use crate::algo::her::{relabel, HerRelabelling, HerSlots, RelabelledGroup};
+use crate::algo::nstep::{nstep_windows, NstepWindow};
+use crate::algo::pser::{graph_count_weight, PserState, TD_MEAN_WINDOW};
+use crate::algo::running_window::RunningWindow;
+use crate::transition::TransitionFlags;
+use rand::Rng;
+use skild_envs::GraphRow;
+use std::collections::HashMap;
+
+/// One step of an n-step window, with everything the lower reward and the C51 target need.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyStep {
+    /// Global slot.
+    pub slot: usize,
+    /// Compact s (V values).
+    pub obs: Vec<u8>,
+    /// Compact s' (V values); s'^i is `spec.var_range(i)` of it.
+    pub next_obs: Vec<u8>,
+    /// Primitive action.
+    pub action: u16,
+    /// Desired goal (i, p, z) after HER (factor = the policy's factor when relabelled).
+    pub desired: SkillGoal,
+    /// Was the desired goal replaced by HER?
+    pub relabelled: bool,
+    /// Stored skill factor (option choice) of the step.
+    pub skill_factor: u8,
+    /// Achieved row: current graph row of the policy's factor at this step.
+    pub achieved_parents: u32,
+    /// Sub-graph index c^i used for counts (HER may replace it by the goal's, temporarily).
+    pub count_index: u32,
+    /// Reached counter of s (network input).
+    pub counter_before: f32,
+    /// Sticky reached counter of s' after HER's recomputation (reward's give_t, target input).
+    pub counter_after: f32,
+    /// Env terminated at this step (stops the bootstrap).
+    pub terminated: bool,
+    /// A skill segment ends here (lower done, or the stream's unfinished newest row).
+    pub segment_end: bool,
+}
+
+/// A batch for factor policy i.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyBatch {
+    /// The policy's factor i.
+    pub factor: usize,
+    /// Sampled slots (pass back to [`LowerReplay::update_policy_priorities`]).
+    pub sampled: SampledSlots,
+    /// IS weights (batch,): (min_batch p^α / p^α)^β.
+    pub weights: Vec<f32>,
+    /// Index into `steps` of each sampled slot, (batch,).
+    pub sample_steps: Vec<usize>,
+    /// Distinct steps of all windows.
+    pub steps: Vec<PolicyStep>,
+    /// n-step window of each sample, (batch,): chains are indices into `steps`; the reward
+    /// sums are 0 here — call [`PolicyBatch::nstep_returns`] with the step rewards.
+    pub windows: Vec<NstepWindow>,
+    /// HER's outcome on global slots (groups, overrides, priority raises already applied).
+    pub her: HerRelabelling,
+    local: LocalSegments,
+    terminated_local: Vec<bool>,
+    step_local: Vec<usize>,
+    sample_local: Vec<usize>,
+    n_step: usize,
+    gamma: f64,
+}
+
+impl PolicyBatch {
+    /// n-step windows with the rewards of the steps, `step_rewards` (steps,): Σ_{k<m} γ^k r,
+    /// bootstrap through truncation, none after termination (chains index `steps`).
+    pub fn nstep_returns(&self, step_rewards: &[f32]) -> Result<Vec<NstepWindow>, ReplayError> {
+        if step_rewards.len() != self.steps.len() {
+            return Err(ReplayError::LengthMismatch {
+                field: "step_rewards",
+                got: step_rewards.len(),
+                expected: self.steps.len(),
+            });
+        }
+        let mut rew = vec![0.0f32; self.local.num_slots()];
+        for (&l, &r) in self.step_local.iter().zip(step_rewards) {
+            rew[l] = r;
+        }
+        let rings = self.local.rings();
+        let mut windows = nstep_windows(
+            &rings,
+            &rew,
+            &self.terminated_local,
+            &self.sample_local,
+            self.n_step,
+            self.gamma,
+        );
+        let step_of: HashMap<usize, usize> = self
+            .step_local
+            .iter()
+            .enumerate()
+            .map(|(k, &l)| (l, k))
+            .collect();
+        for w in &mut windows {
+            for l in &mut w.chain {
+                *l = step_of[&*l];
+            }
+        }
+        Ok(windows)
+    }
+}
+
+impl LowerReplay {
+    /// Sample `batch` slots for factor policy `i` (P ∝ prio_i^0.4), relabel with HER, and build
+    /// the n-step windows. HER's priority raises are written into tree i.
+    pub fn sample_policy<R: Rng + ?Sized>(
+        &mut self,
+        i: usize,
+        batch: usize,
+        rng: &mut R,
+    ) -> Result<PolicyBatch, ReplayError> {
+        let n = self.num_factors();
+        if i >= n {
+            return Err(ReplayError::FactorOutOfRange {
+                factor: i,
+                num_factors: n,
+            });
+        }
+        let slots = self.filled_only(self.policy_trees[i].sample(batch, rng));
+        if slots.is_empty() && batch > 0 {
+            return Err(ReplayError::Empty {
+                what: "a policy batch",
+            });
+        }
+        let weights = self.policy_trees[i].is_weights(&slots);
+        self.refresh_valid();
+        let her_cfg = self.settings.her;
+        let (n_step, gamma) = (self.settings.n_step, self.settings.gamma);
+        let rings = self.rings();
+        let local =
+            LocalSegments::around(&rings, &slots, her_cfg.horizon, her_cfg.horizon.max(n_step));
+        let lrings = local.rings();
+        let sample_local: Vec<usize> = slots
+            .iter()
+            .map(|&s| local.local(s).expect("samples are copied"))
+            .collect();
+
+        let pad = SkillGoal {
+            row: GraphRow {
+                factor: 0,
+                parents: 0,
+            },
+            z: 0,
+        };
+        let graphs = local.gather(skild_envs::Graph::empty(n), |g| {
+            graph_at(&self.cols.graph, n, g)
+        });
+        let option_choice = local.gather(0, |g| self.cols.skill_factor[g] as usize);
+        let desired = local.gather(pad, |g| self.stored_goal(g));
+        let pser_local = (self.pser[i].mean() != 0.0).then(|| {
+            // HER reads only e and μ_i of the PSER state.
+            let mut td_mean = RunningWindow::new(2, 1);
+            td_mean.mean[0] = self.pser[i].mean();
+            PserState {
+                td_error: local.gather(0.0, |g| self.pser[i].td_error[g]),
+                td_mean,
+            }
+        });
+        let her_slots = HerSlots {
+            rings: &lrings,
+            graphs: &graphs,
+            option_choice: &option_choice,
+            desired: &desired,
+        };
+        let mut draw = || rng.random::<f64>();
+        let mut her_local = relabel(
+            &her_slots,
+            &sample_local,
+            i,
+            &self.valid,
+            pser_local.as_ref(),
+            &her_cfg,
+            &mut draw,
+        );
+        if self.settings.her_recompute_all_counters {
+            let extra = window_counters(&her_local, &lrings, &graphs, i);
+            her_local.counter_overrides.extend(extra);
+        }
+
+        // Temporary overrides for this batch (later writes win, as sequential rewriting).
+        let goal_of: HashMap<usize, SkillGoal> = her_local.goal_overrides().collect();
+        let counter_of: HashMap<usize, f32> = her_local.counter_overrides.iter().copied().collect();
+        let count_idx_of: HashMap<usize, u32> =
+            her_local.count_idx_overrides.iter().copied().collect();
+        let terminated_local = local.gather(false, |g| self.flags(g).terminated);
+        let windows_local = nstep_windows(
+            &lrings,
+            &vec![0.0; local.num_slots()],
+            &terminated_local,
+            &sample_local,
+            n_step,
+            gamma,
+        );
+
+        let mut step_of: HashMap<usize, usize> = HashMap::new();
+        let mut step_local = Vec::new();
+        let mut steps = Vec::new();
+        for w in &windows_local {
+            for &l in &w.chain {
+                if step_of.contains_key(&l) {
+                    continue;
+                }
+                let g = local.global(l).expect("chains stay on copied slots");
+                step_of.insert(l, steps.len());
+                step_local.push(l);
+                let flags: TransitionFlags = self.flags(g);
+                let c_i = self.cols.graph[g * n + i];
+                steps.push(PolicyStep {
+                    slot: g,
+                    obs: self.obs(g).to_vec(),
+                    next_obs: self.next_obs(g).to_vec(),
+                    action: self.cols.action[g],
+                    desired: goal_of.get(&l).copied().unwrap_or(desired[l]),
+                    relabelled: goal_of.contains_key(&l),
+                    skill_factor: self.cols.skill_factor[g],
+                    achieved_parents: c_i,
+                    count_index: count_idx_of.get(&l).copied().unwrap_or(c_i),
+                    counter_before: self.cols.counter_before[g] as f32,
+                    counter_after: counter_of
+                        .get(&l)
+                        .copied()
+                        .unwrap_or(self.cols.counter_after[g] as f32),
+                    terminated: flags.terminated,
+                    segment_end: lrings.is_segment_end(l),
+                });
+            }
+        }
+        let windows = windows_local
+            .into_iter()
+            .map(|mut w| {
+                w.chain.iter_mut().for_each(|l| *l = step_of[&*l]);
+                w
+            })
+            .collect();
+        let sample_steps = sample_local.iter().map(|l| step_of[l]).collect();
+        let her = her_to_global(&her_local, &local);
+        drop(lrings);
+        let (raise_slots, raise_prios): (Vec<usize>, Vec<f64>) =
+            her.priority_updates.iter().copied().unzip();
+        self.policy_trees[i].update(&raise_slots, &raise_prios);
+        Ok(PolicyBatch {
+            factor: i,
+            sampled: self.stamp(slots),
+            weights,
+            sample_steps,
+            steps,
+            windows,
+            her,
+            local,
+            terminated_local,
+            step_local,
+            sample_local,
+            n_step,
+            gamma,
+        })
+    }
+
+    /// Priority update of tree i after a learn step with per-sample CE `td_errors`, (batch,):
+    /// PSER decay over the segment's previous steps and the graph-count weight (§2.6).
+    /// Slots overwritten since sampling are skipped.
+    pub fn update_policy_priorities(
+        &mut self,
+        i: usize,
+        sampled: &SampledSlots,
+        td_errors: &[f32],
+    ) -> Result<(), ReplayError> {
+        let n = self.num_factors();
+        if i >= n {
+            return Err(ReplayError::FactorOutOfRange {
+                factor: i,
+                num_factors: n,
+            });
+        }
+        if td_errors.len() != sampled.len() {
+            return Err(ReplayError::LengthMismatch {
+                field: "td_errors",
+                got: td_errors.len(),
+                expected: sampled.len(),
+            });
+        }
+        let (slots, td): (Vec<usize>, Vec<f32>) = (0..sampled.len())
+            .filter(|&k| self.is_current(sampled, k))
+            .map(|k| (sampled.slots[k], td_errors[k]))
+            .unzip();
+        if slots.is_empty() {
+            return Ok(());
+        }
+        let cfg = self.settings.pser;
+        // The batch mean PserState::update adds to μ_i's window, kept to rebuild it on load.
+        let rho = cfg.max_prev_decay as f32;
+        let mean = slots
+            .iter()
+            .zip(&td)
+            .map(|(&s, d)| d.abs().max(rho * self.pser[i].td_error[s]) as f64)
+            .sum::<f64>()
+            / slots.len() as f64;
+        push_bounded(&mut self.pser_mean_log[i], mean, TD_MEAN_WINDOW);
+        let rings = make_rings(self.sub_size, &self.fills, &self.cols.done);
+        let (counts, graph) = (&self.counts, &self.cols.graph);
+        let weight = |s: usize| {
+            graph_count_weight(
+                counts.valid_count(i, graph[s * n + i]).max(0) as u64,
+                cfg.graph_count_power,
+            )
+        };
+        let writes = self.pser[i].update(&rings, &slots, &td, &cfg, weight);
+        let (w_slots, w_prios): (Vec<usize>, Vec<f64>) = writes.into_iter().unzip();
+        self.policy_trees[i].update(&w_slots, &w_prios);
+        Ok(())
+    }
+
+    /// Stored desired goal of a slot.
+    pub(crate) fn stored_goal(&self, g: usize) -> SkillGoal {
+        SkillGoal {
+            row: GraphRow {
+                factor: self.cols.skill_factor[g],
+                parents: self.cols.skill_parents[g],
+            },
+            z: self.cols.skill_z[g] as usize,
+        }
+    }
+}
+
+/// Clean-form counters (§3.4): for every relabelled window, the sticky counter of each step is
+/// min(1, number of steps from the segment start up to it whose row i equals the goal row).
+fn window_counters(
+    her: &HerRelabelling,
+    rings: &crate::algo::ring::Rings,
+    graphs: &[skild_envs::Graph],
+    i: usize,
+) -> Vec<(usize, f32)> {
+    let mut out = Vec::new();
+    for group in &her.groups {
+        let goal = group.goal.row.parents;
+        let Some(&first) = group.window.first() else {
+            continue;
+        };
+        let mut reached = 0usize;
+        let mut s = first;
+        while rings.prev(s) != s {
+            s = rings.prev(s);
+            reached += usize::from(graphs[s].row(i) == goal);
+        }
+        for (k, &s) in group.window.iter().enumerate() {
+            if k > 0 && group.window[k - 1] == s {
+                continue;
+            }
+            reached += usize::from(graphs[s].row(i) == goal);
+            out.push((s, reached.min(1) as f32));
+        }
+    }
+    out
+}
+
+/// Map every slot of a local HER result to its global slot.
+fn her_to_global(h: &HerRelabelling, local: &LocalSegments) -> HerRelabelling {
+    let g = |l: usize| local.global(l).expect("HER stays on copied slots");
+    HerRelabelling {
+        sorted_samples: h.sorted_samples.iter().map(|&l| g(l)).collect(),
+        sample_windows: h
+            .sample_windows
+            .iter()
+            .map(|w| w.iter().map(|&l| g(l)).collect())
+            .collect(),
+        groups: h
+            .groups
+            .iter()
+            .map(|r| RelabelledGroup {
+                window: r.window.iter().map(|&l| g(l)).collect(),
+                goal_slot: g(r.goal_slot),
+                goal: r.goal,
+            })
+            .collect(),
+        count_idx_overrides: h
+            .count_idx_overrides
+            .iter()
+            .map(|&(l, c)| (g(l), c))
+            .collect(),
+        counter_overrides: h
+            .counter_overrides
+            .iter()
+            .map(|&(l, c)| (g(l), c))
+            .collect(),
+        priority_updates: h.priority_updates.iter().map(|&(l, p)| (g(l), p)).collect(),
+    }
+}

@@ -1,0 +1,369 @@
+//! Checkpoints: `checkpoints/<env_step, 12 digits>/` with `weights.safetensors`, `state.json`,
+//! `config.toml` and named extra blobs, plus a `latest` pointer file.
+//!
+//! A checkpoint is written into a hidden temp folder, every file fsynced, then renamed into place
+//! (one atomic step), and only then is `latest` replaced (write `latest.tmp`, fsync, rename). A
+//! crash at any point leaves `latest` naming a complete checkpoint; half-written folders are
+//! hidden (`.tmp-*`) and removed by the next save. After each save the numbered folders beyond the
+//! newest K are deleted. The schedule (every `train.checkpoint_every_env_steps`, keep
+//! `train.keep_checkpoints`) is the config's (`shared/spec/skild.md` §1.1 "checkpoint").
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use skild_core::config::SkildConfig;
+
+use super::checkpoint_state::{
+    config_changes, config_hash, config_mismatch, ConfigChange, StateFile, TrainingState,
+    CHECKPOINT_FORMAT_VERSION,
+};
+use super::error::{io_err, Result, RunDirError};
+use super::metrics::unix_now;
+
+/// The tensors of a checkpoint.
+pub const WEIGHTS_FILE: &str = "weights.safetensors";
+/// The metadata of a checkpoint.
+pub const STATE_FILE: &str = "state.json";
+/// The config the checkpoint was trained with.
+pub const CONFIG_FILE: &str = "config.toml";
+/// The pointer to the newest complete checkpoint (holds its folder name).
+pub const LATEST_FILE: &str = "latest";
+
+/// An extra blob to store beside the weights (replay contents, graph history JSON, …).
+pub struct Extra<'a> {
+    name: String,
+    write: Box<dyn FnOnce(&mut dyn Write) -> std::io::Result<()> + 'a>,
+}
+
+impl<'a> Extra<'a> {
+    /// A blob already in memory.
+    pub fn bytes(name: impl Into<String>, bytes: &'a [u8]) -> Self {
+        Extra {
+            name: name.into(),
+            write: Box::new(move |w: &mut dyn Write| w.write_all(bytes)),
+        }
+    }
+
+    /// A blob streamed by `write` (for large ones such as replay, without an in-memory copy).
+    pub fn streamed(
+        name: impl Into<String>,
+        write: impl FnOnce(&mut dyn Write) -> std::io::Result<()> + 'a,
+    ) -> Self {
+        Extra {
+            name: name.into(),
+            write: Box::new(write),
+        }
+    }
+}
+
+/// Check an extra's name: a plain file name that does not shadow the checkpoint's own files.
+fn check_extra_name(name: &str) -> Result<()> {
+    let bad = |why| {
+        Err(RunDirError::ExtraName {
+            name: name.to_string(),
+            why,
+        })
+    };
+    if name.is_empty() || name.starts_with('.') {
+        return bad("must be non-empty and not start with `.`");
+    }
+    if !name
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+    {
+        return bad("use only ASCII letters, digits and _ - .");
+    }
+    if [WEIGHTS_FILE, STATE_FILE, CONFIG_FILE].contains(&name) {
+        return bad("is the name of a checkpoint file");
+    }
+    Ok(())
+}
+
+/// The folder name of the checkpoint at `env_step`.
+pub fn checkpoint_folder_name(env_step: u64) -> String {
+    format!("{env_step:012}")
+}
+
+/// Writes and finds the checkpoints of one run (its `checkpoints/` folder).
+#[derive(Debug, Clone)]
+pub struct CheckpointStore {
+    dir: PathBuf,
+    keep: usize,
+}
+
+/// A checkpoint read back from disk, config already checked.
+#[derive(Debug)]
+pub struct LoadedCheckpoint {
+    /// The checkpoint's folder.
+    pub folder: PathBuf,
+    /// The trainer's state.
+    pub state: TrainingState,
+    /// Every tensor of weights.safetensors, on the requested device.
+    pub tensors: HashMap<String, Tensor>,
+    /// Names of the extra blobs.
+    pub extras: Vec<String>,
+    /// Config keys that differ from the checkpoint's (non-empty only with the override flag).
+    pub config_changes: Vec<ConfigChange>,
+}
+
+impl CheckpointStore {
+    /// The store in `dir` keeping the newest `keep` numbered checkpoints (at least one).
+    pub fn new(dir: impl Into<PathBuf>, keep: usize) -> Self {
+        CheckpointStore {
+            dir: dir.into(),
+            keep: keep.max(1),
+        }
+    }
+
+    /// The `checkpoints/` folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Write a checkpoint atomically, point `latest` at it and prune old ones; returns its folder.
+    /// Saving the same env step twice (e.g. Ctrl-C right after a periodic save) replaces it.
+    pub fn save(
+        &self,
+        state: &TrainingState,
+        tensors: &HashMap<String, Tensor>,
+        extras: Vec<Extra<'_>>,
+        config: &SkildConfig,
+    ) -> Result<PathBuf> {
+        for extra in &extras {
+            check_extra_name(&extra.name)?;
+        }
+        std::fs::create_dir_all(&self.dir).map_err(io_err("create", &self.dir))?;
+        let name = checkpoint_folder_name(state.env_step);
+        let tmp = self.dir.join(format!(".tmp-{name}-{}", std::process::id()));
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).map_err(io_err("remove", &tmp))?;
+        }
+        std::fs::create_dir(&tmp).map_err(io_err("create", &tmp))?;
+
+        let weights = tmp.join(WEIGHTS_FILE);
+        candle_core::safetensors::save(tensors, &weights).map_err(|e| RunDirError::Tensors {
+            path: weights.clone(),
+            msg: e.to_string(),
+        })?;
+        fsync_file(&weights)?;
+        let config_toml = config.to_toml();
+        write_synced(&tmp.join(CONFIG_FILE), |w| {
+            w.write_all(config_toml.as_bytes())
+        })?;
+        let mut extra_names = Vec::with_capacity(extras.len());
+        for extra in extras {
+            write_synced(&tmp.join(&extra.name), extra.write)?;
+            extra_names.push(extra.name);
+        }
+        let state_file = StateFile {
+            format_version: CHECKPOINT_FORMAT_VERSION,
+            config_hash: config_hash(&config_toml),
+            wall_time: unix_now(),
+            extras: extra_names,
+            training: state.clone(),
+        };
+        let json = serde_json::to_vec_pretty(&state_file).expect("state serialises");
+        // state.json last: a folder without it was never finished.
+        write_synced(&tmp.join(STATE_FILE), |w| w.write_all(&json))?;
+        fsync_dir(&tmp)?;
+
+        let folder = self.dir.join(&name);
+        if folder.exists() {
+            let old = self.dir.join(format!(".old-{name}-{}", std::process::id()));
+            std::fs::rename(&folder, &old).map_err(io_err("rename", &folder))?;
+            std::fs::rename(&tmp, &folder).map_err(io_err("rename", &tmp))?;
+            std::fs::remove_dir_all(&old).map_err(io_err("remove", &old))?;
+        } else {
+            std::fs::rename(&tmp, &folder).map_err(io_err("rename", &tmp))?;
+        }
+        fsync_dir(&self.dir)?;
+        self.point_latest_at(&name)?;
+        self.prune(&name)?;
+        Ok(folder)
+    }
+
+    /// Replace `latest` atomically with one naming `name`.
+    fn point_latest_at(&self, name: &str) -> Result<()> {
+        let tmp = self.dir.join(format!("{LATEST_FILE}.tmp"));
+        write_synced(&tmp, |w| writeln!(w, "{name}"))?;
+        let latest = self.dir.join(LATEST_FILE);
+        std::fs::rename(&tmp, &latest).map_err(io_err("rename", &tmp))?;
+        fsync_dir(&self.dir)
+    }
+
+    /// Every finished numbered checkpoint, oldest first.
+    pub fn numbered(&self) -> Result<Vec<(u64, PathBuf)>> {
+        let mut found = Vec::new();
+        if !self.dir.exists() {
+            return Ok(found);
+        }
+        for entry in std::fs::read_dir(&self.dir).map_err(io_err("list", &self.dir))? {
+            let entry = entry.map_err(io_err("list", &self.dir))?;
+            let name = entry.file_name();
+            let Some(step) = name.to_str().and_then(parse_folder_name) else {
+                continue;
+            };
+            if entry.path().join(STATE_FILE).is_file() {
+                found.push((step, entry.path()));
+            }
+        }
+        found.sort();
+        Ok(found)
+    }
+
+    /// The folder `latest` names, or `None` if the run has no checkpoint yet. Without a `latest`
+    /// file (a crash between the rename and the pointer), the newest finished folder is used.
+    pub fn latest(&self) -> Result<Option<PathBuf>> {
+        let latest = self.dir.join(LATEST_FILE);
+        let text = match std::fs::read_to_string(&latest) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Ok(self.numbered()?.pop().map(|(_, path)| path));
+            }
+            Err(e) => {
+                return Err(RunDirError::Io {
+                    op: "read",
+                    path: latest,
+                    source: e,
+                })
+            }
+        };
+        let name = text.trim();
+        let why = if parse_folder_name(name).is_none() {
+            format!("holds {name:?}, not a checkpoint folder name")
+        } else if !self.dir.join(name).join(STATE_FILE).is_file() {
+            format!("names {name}, which is not a complete checkpoint (no {STATE_FILE})")
+        } else {
+            return Ok(Some(self.dir.join(name)));
+        };
+        Err(RunDirError::Latest { path: latest, why })
+    }
+
+    /// Delete numbered checkpoints beyond the newest `keep` (never `current`) and leftover temp
+    /// folders of earlier crashed saves.
+    fn prune(&self, current: &str) -> Result<()> {
+        let numbered = self.numbered()?;
+        let excess = numbered.len().saturating_sub(self.keep);
+        for (_, path) in numbered.into_iter().take(excess) {
+            if path.file_name().and_then(|n| n.to_str()) != Some(current) {
+                std::fs::remove_dir_all(&path).map_err(io_err("remove", &path))?;
+            }
+        }
+        for entry in std::fs::read_dir(&self.dir).map_err(io_err("list", &self.dir))? {
+            let entry = entry.map_err(io_err("list", &self.dir))?;
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if (name.starts_with(".tmp-") || name.starts_with(".old-")) && entry.path().is_dir() {
+                std::fs::remove_dir_all(entry.path()).map_err(io_err("remove", &entry.path()))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Load the checkpoint `latest` names (see [`CheckpointStore::load`]); `None` if there is none.
+    pub fn load_latest(
+        &self,
+        config: &SkildConfig,
+        allow_config_change: bool,
+        device: &Device,
+    ) -> Result<Option<LoadedCheckpoint>> {
+        match self.latest()? {
+            Some(folder) => load_checkpoint(&folder, config, allow_config_change, device).map(Some),
+            None => Ok(None),
+        }
+    }
+}
+
+/// Load one checkpoint folder: check the format version, then the config (a different config is
+/// an error naming the first differing key unless `allow_config_change`), then read the tensors.
+pub fn load_checkpoint(
+    folder: &Path,
+    config: &SkildConfig,
+    allow_config_change: bool,
+    device: &Device,
+) -> Result<LoadedCheckpoint> {
+    let state_path = folder.join(STATE_FILE);
+    let text = std::fs::read_to_string(&state_path).map_err(io_err("read", &state_path))?;
+    let state = StateFile::parse(&text, &state_path)?;
+
+    let current_toml = config.to_toml();
+    let mut changes = Vec::new();
+    if state.config_hash != config_hash(&current_toml) {
+        let saved_path = folder.join(CONFIG_FILE);
+        let saved_toml =
+            std::fs::read_to_string(&saved_path).map_err(io_err("read", &saved_path))?;
+        changes = config_changes(&saved_toml, &current_toml, &saved_path)?;
+        if !allow_config_change {
+            if let Some(err) = config_mismatch(folder, &changes) {
+                return Err(err);
+            }
+        }
+        for c in &changes {
+            tracing::warn!(key = %c.key, saved = %c.saved, current = %c.current, "resuming with a changed config key");
+        }
+    }
+
+    for name in &state.extras {
+        if !folder.join(name).is_file() {
+            return Err(RunDirError::ExtraMissing {
+                path: folder.to_path_buf(),
+                name: name.clone(),
+            });
+        }
+    }
+    let weights = folder.join(WEIGHTS_FILE);
+    let tensors =
+        candle_core::safetensors::load(&weights, device).map_err(|e| RunDirError::Tensors {
+            path: weights.clone(),
+            msg: e.to_string(),
+        })?;
+    Ok(LoadedCheckpoint {
+        folder: folder.to_path_buf(),
+        state: state.training,
+        tensors,
+        extras: state.extras,
+        config_changes: changes,
+    })
+}
+
+/// `000000050000` → 50000; anything else (temp folders, `latest`) → None.
+fn parse_folder_name(name: &str) -> Option<u64> {
+    if name.len() == 12 && name.bytes().all(|b| b.is_ascii_digit()) {
+        name.parse().ok()
+    } else {
+        None
+    }
+}
+
+/// Create `path`, fill it with `write`, fsync it.
+fn write_synced(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<()> {
+    let file = File::create(path).map_err(io_err("create", path))?;
+    let mut out = BufWriter::new(file);
+    write(&mut out).map_err(io_err("write", path))?;
+    let file = out.into_inner().map_err(|e| RunDirError::Io {
+        op: "write",
+        path: path.to_path_buf(),
+        source: e.into_error(),
+    })?;
+    file.sync_all().map_err(io_err("fsync", path))
+}
+
+/// fsync a file written by someone else (candle's safetensors writer).
+fn fsync_file(path: &Path) -> Result<()> {
+    File::open(path)
+        .and_then(|f| f.sync_all())
+        .map_err(io_err("fsync", path))
+}
+
+/// fsync a directory so the renames and creations inside it survive a power loss.
+fn fsync_dir(path: &Path) -> Result<()> {
+    File::open(path)
+        .and_then(|f| f.sync_all())
+        .map_err(io_err("fsync", path))
+}

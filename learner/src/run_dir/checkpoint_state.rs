@@ -1,0 +1,259 @@
+//! A checkpoint's small metadata (`state.json`) and the config comparison done on resume.
+//!
+//! state.json holds what a resumed run needs besides the weights: env step, update counters and
+//! the words that rebuild each RNG stream (so a resumed single-process run continues the same
+//! random sequence, design.md "Determinism"), plus the format version and a hash of the config
+//! the run was trained with. The config itself is copied beside it (`config.toml`) so a mismatch
+//! can name the differing key.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use rand_chacha::rand_core::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::error::{Result, RunDirError};
+
+/// The checkpoint layout this code writes and reads; bump it when the layout changes.
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+
+/// What the trainer saves besides tensors.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingState {
+    /// Env steps taken when the checkpoint was written (names the folder).
+    pub env_step: u64,
+    /// Update counters by name (e.g. `dynamics_updates`, `rainbow_updates/printer`, `ppo_updates`).
+    #[serde(default)]
+    pub counters: BTreeMap<String, u64>,
+    /// RNG streams by name, each as the words of [`rng_words`].
+    #[serde(default)]
+    pub rng: BTreeMap<String, Vec<u64>>,
+}
+
+/// The full state.json document.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct StateFile {
+    /// [`CHECKPOINT_FORMAT_VERSION`] of the writer.
+    pub format_version: u32,
+    /// [`config_hash`] of the run's config.
+    pub config_hash: String,
+    /// Seconds since the Unix epoch when written.
+    pub wall_time: f64,
+    /// Names of the extra blobs in the folder.
+    pub extras: Vec<String>,
+    /// The trainer's state.
+    pub training: TrainingState,
+}
+
+impl StateFile {
+    /// Parse state.json: the format version is checked before the rest, so a checkpoint of
+    /// another version gives a version error rather than a confusing field error.
+    pub(crate) fn parse(text: &str, path: &Path) -> Result<Self> {
+        let json_err = |msg: String| RunDirError::Json {
+            path: path.to_path_buf(),
+            msg,
+        };
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| json_err(e.to_string()))?;
+        let found = value
+            .get("format_version")
+            .and_then(serde_json::Value::as_u64)
+            .ok_or_else(|| json_err("`format_version` is missing or not an integer".into()))?;
+        if found != u64::from(CHECKPOINT_FORMAT_VERSION) {
+            return Err(RunDirError::FormatVersion {
+                path: path.to_path_buf(),
+                found: found.min(u64::from(u32::MAX)) as u32,
+                expected: CHECKPOINT_FORMAT_VERSION,
+            });
+        }
+        serde_path_to_error::deserialize(value)
+            .map_err(|e| json_err(format!("`{}`: {}", e.path(), e.inner())))
+    }
+}
+
+/// The words that rebuild a ChaCha8 stream exactly: 4 seed words, the stream id, and the 128-bit
+/// word position as (low, high).
+pub fn rng_words(rng: &ChaCha8Rng) -> Vec<u64> {
+    let seed = rng.get_seed();
+    let mut words: Vec<u64> = seed
+        .chunks_exact(8)
+        .map(|c| u64::from_le_bytes(c.try_into().expect("8-byte chunk")))
+        .collect();
+    let pos = rng.get_word_pos();
+    words.extend([rng.get_stream(), pos as u64, (pos >> 64) as u64]);
+    words
+}
+
+/// Rebuild a ChaCha8 stream from [`rng_words`]; `name` labels the error.
+pub fn rng_from_words(name: &str, words: &[u64]) -> Result<ChaCha8Rng> {
+    let [s0, s1, s2, s3, stream, pos_lo, pos_hi] = words[..] else {
+        return Err(RunDirError::Json {
+            path: "state.json".into(),
+            msg: format!(
+                "`training.rng.{name}`: expected 7 words, found {}",
+                words.len()
+            ),
+        });
+    };
+    let mut seed = [0u8; 32];
+    for (chunk, w) in seed.chunks_exact_mut(8).zip([s0, s1, s2, s3]) {
+        chunk.copy_from_slice(&w.to_le_bytes());
+    }
+    let mut rng = ChaCha8Rng::from_seed(seed);
+    rng.set_stream(stream);
+    rng.set_word_pos(u128::from(pos_lo) | (u128::from(pos_hi) << 64));
+    Ok(rng)
+}
+
+/// A stable 64-bit FNV-1a hash of a config's TOML text, as 16 hex digits.
+pub fn config_hash(config_toml: &str) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in config_toml.bytes() {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// One key whose value differs between two configs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigChange {
+    /// Dotted key, e.g. `lower.gamma`.
+    pub key: String,
+    /// Value in the checkpoint's config (`<absent>` if the key is new).
+    pub saved: String,
+    /// Value in the current config (`<absent>` if the key was removed).
+    pub current: String,
+}
+
+/// Every key whose value differs between two TOML configs, sorted by key. `label` names the
+/// saved document in parse errors.
+pub fn config_changes(
+    saved_toml: &str,
+    current_toml: &str,
+    label: &Path,
+) -> Result<Vec<ConfigChange>> {
+    let parse = |text: &str| {
+        text.parse::<toml::Table>().map_err(|e| RunDirError::Toml {
+            path: label.to_path_buf(),
+            msg: e.to_string(),
+        })
+    };
+    let (mut saved, mut current) = (BTreeMap::new(), BTreeMap::new());
+    flatten("", &toml::Value::Table(parse(saved_toml)?), &mut saved);
+    flatten("", &toml::Value::Table(parse(current_toml)?), &mut current);
+    let absent = || "<absent>".to_string();
+    let keys: std::collections::BTreeSet<&String> = saved.keys().chain(current.keys()).collect();
+    Ok(keys
+        .into_iter()
+        .filter(|k| saved.get(*k) != current.get(*k))
+        .map(|k| ConfigChange {
+            key: k.clone(),
+            saved: saved.get(k).cloned().unwrap_or_else(absent),
+            current: current.get(k).cloned().unwrap_or_else(absent),
+        })
+        .collect())
+}
+
+/// The error for resuming with `changes` against the config saved at `path` (`None` if there are
+/// no changes): it names the first differing key with both values, and lists the others.
+pub fn config_mismatch(path: &Path, changes: &[ConfigChange]) -> Option<RunDirError> {
+    let (first, others) = changes.split_first()?;
+    let more = match others {
+        [] => String::new(),
+        _ => {
+            let keys: Vec<&str> = others.iter().map(|c| c.key.as_str()).collect();
+            format!(" (also differing: {})", keys.join(", "))
+        }
+    };
+    Some(RunDirError::ConfigMismatch {
+        path: path.to_path_buf(),
+        key: first.key.clone(),
+        saved: first.saved.clone(),
+        current: first.current.clone(),
+        more,
+    })
+}
+
+/// Dotted key → rendered leaf value.
+fn flatten(prefix: &str, value: &toml::Value, out: &mut BTreeMap<String, String>) {
+    match value {
+        toml::Value::Table(table) => {
+            for (k, v) in table {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(&key, v, out);
+            }
+        }
+        leaf => {
+            out.insert(prefix.to_string(), leaf.to_string());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_chacha::rand_core::RngCore;
+
+    #[test]
+    fn rng_words_resume_the_same_sequence() {
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        rng.set_stream(3);
+        for _ in 0..37 {
+            rng.next_u32();
+        }
+        let words = rng_words(&rng);
+        let mut back = rng_from_words("actor", &words).unwrap();
+        let expected: Vec<u64> = (0..5).map(|_| rng.next_u64()).collect();
+        let got: Vec<u64> = (0..5).map(|_| back.next_u64()).collect();
+        assert_eq!(got, expected);
+        let err = rng_from_words("actor", &words[..3])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("training.rng.actor") && err.contains("found 3"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn config_changes_name_the_keys() {
+        let saved = "[lower]\ngamma = 0.9\nlr = 0.0003\n[train]\nseed = 0\n";
+        let current = "[lower]\ngamma = 0.95\nlr = 0.0003\n[train]\nseed = 0\nextra = 1\n";
+        let changes = config_changes(saved, current, Path::new("c.toml")).unwrap();
+        let keys: Vec<&str> = changes.iter().map(|c| c.key.as_str()).collect();
+        assert_eq!(keys, ["lower.gamma", "train.extra"]);
+        assert_eq!(
+            (changes[0].saved.as_str(), changes[0].current.as_str()),
+            ("0.9", "0.95")
+        );
+        assert_eq!(changes[1].saved, "<absent>");
+        assert!(config_changes(saved, saved, Path::new("c.toml"))
+            .unwrap()
+            .is_empty());
+        assert_ne!(config_hash(saved), config_hash(current));
+    }
+
+    #[test]
+    fn state_file_version_is_checked_first_and_fields_are_named() {
+        let err = StateFile::parse(r#"{"format_version": 99, "other": 1}"#, Path::new("s.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("format version 99") && err.contains("reads version 1"),
+            "{err}"
+        );
+        let text = r#"{"format_version":1,"config_hash":"x","wall_time":1.0,"extras":[],
+                       "training":{"env_step":"ten"}}"#;
+        let err = StateFile::parse(text, Path::new("s.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("training.env_step"), "{err}");
+    }
+}
