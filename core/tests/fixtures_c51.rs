@@ -23,11 +23,7 @@ fn tables(ids: &Value, probs: &Value) -> HashMap<u64, Vec<f32>> {
         .map(|(id, t)| {
             (
                 *id as u64,
-                t.as_array()
-                    .unwrap()
-                    .iter()
-                    .flat_map(|row| f32s(row))
-                    .collect(),
+                t.as_array().unwrap().iter().flat_map(f32s).collect(),
             )
         })
         .collect()

@@ -29,7 +29,7 @@ type AckPublisher = iceoryx2::port::publisher::Publisher<Ipc, ShmAck, ()>;
 type AckSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, ShmAck, ()>;
 
 /// Header of a data sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("skild::ShmBatchHeader")]
 pub struct ShmBatchHeader {

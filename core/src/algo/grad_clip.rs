@@ -47,11 +47,11 @@ mod tests {
         let loss = v.as_tensor().sum_all().unwrap();
         let mut grads = loss.backward().unwrap();
         // d(sum)/dv = (1, 1): norm √2 > 1 → scaled to norm ≈ 1.
-        let before = clip_grad_norm(&mut grads, &[v.clone()], 1.0).unwrap();
+        let before = clip_grad_norm(&mut grads, std::slice::from_ref(&v), 1.0).unwrap();
         assert!((before - 2f64.sqrt()).abs() < 1e-6);
-        assert!((grad_norm(&grads, &[v.clone()]).unwrap() - 1.0).abs() < 1e-5);
+        assert!((grad_norm(&grads, std::slice::from_ref(&v)).unwrap() - 1.0).abs() < 1e-5);
         let mut grads = loss.backward().unwrap();
-        clip_grad_norm(&mut grads, &[v.clone()], 10.0).unwrap();
+        clip_grad_norm(&mut grads, std::slice::from_ref(&v), 10.0).unwrap();
         assert_eq!(
             grads.get(v.as_tensor()).unwrap().to_vec1::<f32>().unwrap(),
             vec![1.0, 1.0]

@@ -12,7 +12,9 @@ use std::sync::Mutex;
 pub const SN_EPS: f64 = 1e-12;
 
 /// A linear layer whose weight is divided by its largest singular value, estimated by power
-/// iteration on a persistent vector u (keys `weight_orig`, `bias`, `weight_u`).
+/// iteration on a vector u (keys `weight_orig`, `bias`, `weight_u`). `weight_u` holds the
+/// initial u; the iterated u lives in memory (after loading a checkpoint the estimate
+/// re-converges within a few training forwards).
 #[derive(Debug)]
 pub struct SpectralNormLinear {
     weight: Tensor,
