@@ -1,7 +1,9 @@
 //! Dynamics throughput at the paper envs' dimensions (until `skild bench dynamics` exists):
 //! `cargo run --release -p skild-core --example bench_dynamics [seconds] [batch]`.
 
-use skild_core::dynamics::bench::{bench_dynamics, CLEANING_CAR_DIMS, MINECRAFT_DIMS, PRINTER_DIMS};
+use skild_core::dynamics::bench::{
+    bench_dynamics, CLEANING_CAR_DIMS, MINECRAFT_DIMS, PRINTER_DIMS,
+};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

@@ -316,6 +316,7 @@ pub struct SkildConfig {
     pub upper: UpperConfig,
     pub diayn: DiaynConfig,
     pub replay: ReplayConfig,
+    pub dynamics: crate::dynamics::DynamicsConfig,
 }
 
 impl SkildConfig {
@@ -390,6 +391,9 @@ impl SkildConfig {
         }
         if self.replay.capacity < self.lower.batch_size.max(self.diayn.batch_size) {
             return invalid("replay.capacity", self.replay.capacity.to_string(), "smaller than a batch");
+        }
+        if let Err(e) = self.dynamics.validate() {
+            return invalid("dynamics", e.to_string(), "invalid dynamics config");
         }
         if self.replay.her_future_k < 1.0 {
             return invalid("replay.her_future_k", self.replay.her_future_k.to_string(), "must be ≥ 1");

@@ -54,7 +54,10 @@ struct CountsState {
 impl GraphCounts {
     /// Empty counts over `num_factors` factors with the validity threshold (reference: 20).
     pub fn new(num_factors: usize, threshold: i64) -> Self {
-        assert!((1..=MAX_FACTORS).contains(&num_factors), "graph counts over {num_factors} factors");
+        assert!(
+            (1..=MAX_FACTORS).contains(&num_factors),
+            "graph counts over {num_factors} factors"
+        );
         GraphCounts {
             num_factors,
             threshold,
@@ -71,7 +74,10 @@ impl GraphCounts {
 
     fn check(&self, g: &Graph) -> Result<(), HistoryError> {
         if g.num_factors() != self.num_factors {
-            return Err(HistoryError::FactorMismatch { got: g.num_factors(), expected: self.num_factors });
+            return Err(HistoryError::FactorMismatch {
+                got: g.num_factors(),
+                expected: self.num_factors,
+            });
         }
         Ok(())
     }
@@ -133,12 +139,21 @@ impl From<GraphCounts> for CountsState {
             .counts
             .iter()
             .map(|m| {
-                let mut v: Vec<(u32, i64)> = m.iter().filter(|(_, &n)| n != 0).map(|(&k, &n)| (k, n)).collect();
+                let mut v: Vec<(u32, i64)> = m
+                    .iter()
+                    .filter(|(_, &n)| n != 0)
+                    .map(|(&k, &n)| (k, n))
+                    .collect();
                 v.sort_unstable();
                 v
             })
             .collect();
-        CountsState { num_factors: c.num_factors, threshold: c.threshold, counts, seen: c.seen }
+        CountsState {
+            num_factors: c.num_factors,
+            threshold: c.threshold,
+            counts,
+            seen: c.seen,
+        }
     }
 }
 
@@ -147,23 +162,35 @@ impl TryFrom<CountsState> for GraphCounts {
     fn try_from(s: CountsState) -> Result<Self, HistoryError> {
         let bad = |field, why: String| HistoryError::BadCheckpoint { field, why };
         if !(1..=MAX_FACTORS).contains(&s.num_factors) {
-            return Err(bad("num_factors", format!("{} not in 1..={MAX_FACTORS}", s.num_factors)));
+            return Err(bad(
+                "num_factors",
+                format!("{} not in 1..={MAX_FACTORS}", s.num_factors),
+            ));
         }
         if s.counts.len() != s.num_factors || s.seen.len() != s.num_factors {
-            return Err(bad("counts/seen", format!("need {} per-factor lists", s.num_factors)));
+            return Err(bad(
+                "counts/seen",
+                format!("need {} per-factor lists", s.num_factors),
+            ));
         }
         let limit = 1u64 << (s.num_factors + 1);
         let mut out = GraphCounts::new(s.num_factors, s.threshold);
         for i in 0..s.num_factors {
             for &(c, n) in &s.counts[i] {
                 if c as u64 >= limit {
-                    return Err(bad("counts", format!("factor {i}: sub-graph index {c} ≥ {limit}")));
+                    return Err(bad(
+                        "counts",
+                        format!("factor {i}: sub-graph index {c} ≥ {limit}"),
+                    ));
                 }
                 out.counts[i].insert(c, n);
             }
             for &c in &s.seen[i] {
                 if c as u64 >= limit || !out.seen_set[i].insert(c) {
-                    return Err(bad("seen", format!("factor {i}: index {c} out of range or repeated")));
+                    return Err(bad(
+                        "seen",
+                        format!("factor {i}: index {c} out of range or repeated"),
+                    ));
                 }
                 out.seen[i].push(c);
             }
@@ -198,7 +225,11 @@ impl Default for GraphHistory {
 impl GraphHistory {
     /// Empty table with `capacity` ids.
     pub fn new(capacity: usize) -> Self {
-        GraphHistory { capacity, entries: Vec::new(), index: HashMap::new() }
+        GraphHistory {
+            capacity,
+            entries: Vec::new(),
+            index: HashMap::new(),
+        }
     }
 
     /// Append every non-trivial row seen in `counts` that is not yet in the table (factor order,
@@ -208,12 +239,18 @@ impl GraphHistory {
         let mut added = 0;
         for i in 0..counts.num_factors() {
             for &parents in counts.seen(i) {
-                let row = GraphRow { factor: i as u8, parents };
+                let row = GraphRow {
+                    factor: i as u8,
+                    parents,
+                };
                 if !row.is_nontrivial() || self.index.contains_key(&row) {
                     continue;
                 }
                 if self.entries.len() == self.capacity {
-                    return Err(HistoryError::Full { capacity: self.capacity, row });
+                    return Err(HistoryError::Full {
+                        capacity: self.capacity,
+                        row,
+                    });
                 }
                 self.index.insert(row, self.entries.len());
                 self.entries.push(row);
@@ -255,13 +292,18 @@ impl GraphHistory {
 
     /// Action mask over the `capacity` ids: true for every id with an entry.
     pub fn action_mask(&self) -> Vec<bool> {
-        (0..self.capacity).map(|id| id < self.entries.len()).collect()
+        (0..self.capacity)
+            .map(|id| id < self.entries.len())
+            .collect()
     }
 }
 
 impl From<GraphHistory> for HistoryState {
     fn from(h: GraphHistory) -> Self {
-        HistoryState { capacity: h.capacity, entries: h.entries }
+        HistoryState {
+            capacity: h.capacity,
+            entries: h.entries,
+        }
     }
 }
 
@@ -270,12 +312,18 @@ impl TryFrom<HistoryState> for GraphHistory {
     fn try_from(s: HistoryState) -> Result<Self, HistoryError> {
         let bad = |field, why: String| HistoryError::BadCheckpoint { field, why };
         if s.entries.len() > s.capacity {
-            return Err(bad("entries", format!("{} entries exceed capacity {}", s.entries.len(), s.capacity)));
+            return Err(bad(
+                "entries",
+                format!("{} entries exceed capacity {}", s.entries.len(), s.capacity),
+            ));
         }
         let mut h = GraphHistory::new(s.capacity);
         for row in s.entries {
             if row.factor as usize >= MAX_FACTORS || !row.is_nontrivial() {
-                return Err(bad("entries", format!("row {row:?} is trivial or out of range")));
+                return Err(bad(
+                    "entries",
+                    format!("row {row:?} is trivial or out of range"),
+                ));
             }
             if h.index.insert(row, h.entries.len()).is_some() {
                 return Err(bad("entries", format!("row {row:?} listed twice")));
@@ -310,15 +358,20 @@ mod tests {
         assert_eq!(c.valid_count(1, 0b010), 0);
         assert_eq!(c.count(0, 0), 0);
         assert_eq!(c.seen(0), &[0b001, 0b000]);
-        c.replace(&graph(&[0b001, 0b110]), &graph(&[0b101, 0b110])).unwrap();
-        assert_eq!((c.count(0, 0b001), c.count(0, 0b101), c.count(1, 0b110)), (24, 1, 25));
+        c.replace(&graph(&[0b001, 0b110]), &graph(&[0b101, 0b110]))
+            .unwrap();
+        assert_eq!(
+            (c.count(0, 0b001), c.count(0, 0b101), c.count(1, 0b110)),
+            (24, 1, 25)
+        );
         assert_eq!(c.seen(0), &[0b001, 0b000, 0b101]);
         assert!(c.add(&graph(&[1, 2, 4])).is_err());
         c.reset();
         assert_eq!(c.count(0, 0b001), 0);
         assert!(c.seen(0).is_empty());
         // After a reset, re-inferring an old transition can drive a count negative (§7.1).
-        c.replace(&graph(&[0b011, 0b010]), &graph(&[0b001, 0b010])).unwrap();
+        c.replace(&graph(&[0b011, 0b010]), &graph(&[0b001, 0b010]))
+            .unwrap();
         assert_eq!(c.count(0, 0b011), -1);
         assert_eq!(c.valid_count(0, 0b011), 0);
         assert_eq!(c.seen(0), &[0b011, 0b001]);
@@ -332,20 +385,47 @@ mod tests {
         let mut h = GraphHistory::new(3);
         assert_eq!(h.update_from(&c).unwrap(), 3);
         let expect = [
-            GraphRow { factor: 0, parents: 0b1001 },
-            GraphRow { factor: 1, parents: 0b0011 },
-            GraphRow { factor: 2, parents: 0b1100 },
+            GraphRow {
+                factor: 0,
+                parents: 0b1001,
+            },
+            GraphRow {
+                factor: 1,
+                parents: 0b0011,
+            },
+            GraphRow {
+                factor: 2,
+                parents: 0b1100,
+            },
         ];
         assert_eq!(h.entries(), &expect);
         assert_eq!(h.action_mask(), vec![true, true, true]);
-        assert_eq!(h.update_from(&c).unwrap(), 0, "entries are never duplicated");
+        assert_eq!(
+            h.update_from(&c).unwrap(),
+            0,
+            "entries are never duplicated"
+        );
         c.add(&graph(&[0b0011, 0b0010, 0b0100])).unwrap();
         let err = h.update_from(&c).unwrap_err();
         assert!(matches!(err, HistoryError::Full { capacity: 3, .. }));
         let mut big = GraphHistory::default();
         big.update_from(&c).unwrap();
         assert_eq!(big.len(), 4);
-        assert_eq!(big.id_of(&GraphRow { factor: 0, parents: 0b0011 }), Some(3));
+        // A fresh table lists factor by factor, each in first-seen order.
+        assert_eq!(
+            big.id_of(&GraphRow {
+                factor: 0,
+                parents: 0b0011
+            }),
+            Some(1)
+        );
+        assert_eq!(
+            big.id_of(&GraphRow {
+                factor: 2,
+                parents: 0b1100
+            }),
+            Some(3)
+        );
         assert_eq!(big.action_mask().iter().filter(|&&m| m).count(), 4);
         assert_eq!(big.action_mask().len(), HISTORY_CAPACITY);
     }
@@ -362,10 +442,15 @@ mod tests {
         let (c2, h2): (GraphCounts, GraphHistory) = serde_json::from_str(&json).unwrap();
         assert_eq!((c2, h2), (c.clone(), h.clone()));
         let bad = r#"{"num_factors":2,"threshold":20,"counts":[[[9,1]],[]],"seen":[[],[]]}"#;
-        let err = serde_json::from_str::<GraphCounts>(bad).unwrap_err().to_string();
+        let err = serde_json::from_str::<GraphCounts>(bad)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("counts") && err.contains('9'), "{err}");
         let bad = r#"{"capacity":1,"entries":[{"factor":0,"parents":1}]}"#;
-        assert!(serde_json::from_str::<GraphHistory>(bad).unwrap_err().to_string().contains("trivial"));
+        assert!(serde_json::from_str::<GraphHistory>(bad)
+            .unwrap_err()
+            .to_string()
+            .contains("trivial"));
         let bad = r#"{"capacity":2,"entries":[],"extra":1}"#;
         assert!(serde_json::from_str::<GraphHistory>(bad).is_err());
     }

@@ -6,6 +6,7 @@
 //! - [`config`]: every hyperparameter with the spec's default, loaded from TOML.
 //! - [`algo`]: C51/n-step targets, GAE and PPO losses, SkiLD rewards, HER, prioritised sampling.
 //! - [`dynamics`]: the attention dynamics model and pCMI graph inference (spec §2.1).
+//! - [`graph_eval`]: inferred graphs measured against ground truth (precision, recall, confusion).
 //! - [`history`]: graph counts and the history of seen sub-graphs (spec §2.2).
 //! - [`nets`]: NoisyLinear, the wide Rainbow skill network, discriminator, PPO actor-critic.
 //! - [`replay`]: the lower replay — per-stream rings, PER trees, HER/n-step sampling (spec §2.6).
@@ -15,6 +16,7 @@
 pub mod algo;
 pub mod config;
 pub mod dynamics;
+pub mod graph_eval;
 pub mod history;
 pub mod nets;
 pub mod replay;

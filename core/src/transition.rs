@@ -20,31 +20,73 @@ use std::mem::MaybeUninit;
 pub enum BatchError {
     /// Header dimensions that no env can have.
     #[error("batch header field `{field}` = {value}: {why}")]
-    BadDims { field: &'static str, value: u64, why: &'static str },
+    BadDims {
+        field: &'static str,
+        value: u64,
+        why: &'static str,
+    },
     /// A column whose byte length is not `len × width`.
     #[error("column `{column}` has {got} bytes; expected {expected} ({len} transitions × {width} bytes)")]
-    ColumnLength { column: &'static str, got: usize, expected: usize, len: usize, width: usize },
+    ColumnLength {
+        column: &'static str,
+        got: usize,
+        expected: usize,
+        len: usize,
+        width: usize,
+    },
     /// A contiguous payload whose size is not the sum of its columns.
     #[error("concatenated payload has {got} bytes; expected {expected} for {len} transitions")]
-    PayloadLength { got: usize, expected: usize, len: usize },
+    PayloadLength {
+        got: usize,
+        expected: usize,
+        len: usize,
+    },
     /// A skill factor id ≥ N.
     #[error("transition {index}: `skill_factor` = {value} is out of range (N = {num_factors})")]
-    FactorOutOfRange { index: usize, value: u8, num_factors: u8 },
+    FactorOutOfRange {
+        index: usize,
+        value: u8,
+        num_factors: u8,
+    },
     /// Parent bits beyond column N in a skill row or a graph row.
     #[error("transition {index}: column `{column}` value {value:#x} has bits beyond column N = {num_factors}")]
-    RowBitsOutOfRange { column: &'static str, index: usize, value: u32, num_factors: u8 },
+    RowBitsOutOfRange {
+        column: &'static str,
+        index: usize,
+        value: u32,
+        num_factors: u8,
+    },
     /// Bits set that no flag or task owns.
     #[error("transition {index}: column `{column}` value {value:#x} has unknown bits")]
-    UnknownBits { column: &'static str, index: usize, value: u8 },
+    UnknownBits {
+        column: &'static str,
+        index: usize,
+        value: u8,
+    },
     /// A value slice handed to `push` with the wrong length.
     #[error("push: field `{field}` has {got} values; expected {expected}")]
-    PushLength { field: &'static str, got: usize, expected: usize },
+    PushLength {
+        field: &'static str,
+        got: usize,
+        expected: usize,
+    },
     /// A value that breaks the env spec (observation ≥ cardinality, action ≥ A).
     #[error("transition {index}: `{field}`[{position}] = {value} is out of range (< {limit} for env {env})")]
-    OutOfSpec { env: &'static str, field: &'static str, index: usize, position: usize, value: u32, limit: u32 },
+    OutOfSpec {
+        env: &'static str,
+        field: &'static str,
+        index: usize,
+        position: usize,
+        value: u32,
+        limit: u32,
+    },
     /// Header dimensions that do not match the env the receiver runs.
     #[error("batch dims {got:?} do not match env {env} ({expected:?})")]
-    DimsMismatch { env: &'static str, got: BatchDims, expected: BatchDims },
+    DimsMismatch {
+        env: &'static str,
+        got: BatchDims,
+        expected: BatchDims,
+    },
 }
 
 /// Shape of every transition in a batch: fixed by the env spec.
@@ -80,7 +122,11 @@ impl BatchDims {
             return bad("num_factors", self.num_factors as u64, "must be in 1..=31");
         }
         if (self.num_vars as usize) < self.num_factors as usize {
-            return bad("num_vars", self.num_vars as u64, "must be at least num_factors");
+            return bad(
+                "num_vars",
+                self.num_vars as u64,
+                "must be at least num_factors",
+            );
         }
         if self.num_tasks as usize > MAX_TASKS {
             return bad("num_tasks", self.num_tasks as u64, "must be at most 5");
@@ -184,7 +230,11 @@ impl Column {
 
     /// Bytes per transition in this column.
     pub fn width(self, dims: &BatchDims) -> usize {
-        let (v, n, t) = (dims.num_vars as usize, dims.num_factors as usize, dims.num_tasks as usize);
+        let (v, n, t) = (
+            dims.num_vars as usize,
+            dims.num_factors as usize,
+            dims.num_tasks as usize,
+        );
         match self {
             Column::Obs | Column::NextObs => v,
             Column::Graph | Column::TrueGraph => 4 * n,
@@ -314,17 +364,36 @@ impl TransitionBatch {
     /// An empty batch with room for `capacity` transitions in every column.
     pub fn with_capacity(actor_id: u32, dims: BatchDims, capacity: usize) -> Self {
         let cols = Column::ALL.map(|c| Vec::with_capacity(capacity * c.width(&dims)));
-        let header = BatchHeader { actor_id, sender_epoch: 0, seq: 0, dims };
-        TransitionBatch { header, len: 0, cols }
+        let header = BatchHeader {
+            actor_id,
+            sender_epoch: 0,
+            seq: 0,
+            dims,
+        };
+        TransitionBatch {
+            header,
+            len: 0,
+            cols,
+        }
     }
 
     /// Build from decoded columns, validating lengths and value ranges (used by every decoder).
-    pub fn from_columns(header: BatchHeader, len: usize, cols: [Vec<u8>; NUM_COLUMNS]) -> Result<Self, BatchError> {
+    pub fn from_columns(
+        header: BatchHeader,
+        len: usize,
+        cols: [Vec<u8>; NUM_COLUMNS],
+    ) -> Result<Self, BatchError> {
         header.dims.validate()?;
         for (c, col) in Column::ALL.iter().zip(&cols) {
             let width = c.width(&header.dims);
             if col.len() != len * width {
-                return Err(BatchError::ColumnLength { column: c.name(), got: col.len(), expected: len * width, len, width });
+                return Err(BatchError::ColumnLength {
+                    column: c.name(),
+                    got: col.len(),
+                    expected: len * width,
+                    len,
+                    width,
+                });
             }
         }
         let batch = TransitionBatch { header, len, cols };
@@ -333,11 +402,19 @@ impl TransitionBatch {
     }
 
     /// Build from the concatenated layout (columns back to back in [`Column::ALL`] order).
-    pub fn from_concatenated(header: BatchHeader, len: usize, bytes: &[u8]) -> Result<Self, BatchError> {
+    pub fn from_concatenated(
+        header: BatchHeader,
+        len: usize,
+        bytes: &[u8],
+    ) -> Result<Self, BatchError> {
         header.dims.validate()?;
         let expected = len * header.dims.bytes_per_transition();
         if bytes.len() != expected {
-            return Err(BatchError::PayloadLength { got: bytes.len(), expected, len });
+            return Err(BatchError::PayloadLength {
+                got: bytes.len(),
+                expected,
+                len,
+            });
         }
         let mut offset = 0;
         let cols = Column::ALL.map(|c| {
@@ -353,13 +430,23 @@ impl TransitionBatch {
     /// e.g. straight into an iceoryx2 shared-memory sample. Every byte of `out` is initialised.
     pub fn write_concatenated(&self, out: &mut [MaybeUninit<u8>]) -> Result<(), BatchError> {
         if out.len() != self.byte_size() {
-            return Err(BatchError::PayloadLength { got: out.len(), expected: self.byte_size(), len: self.len });
+            return Err(BatchError::PayloadLength {
+                got: out.len(),
+                expected: self.byte_size(),
+                len: self.len,
+            });
         }
         let mut offset = 0;
         for col in &self.cols {
             let dst = &mut out[offset..offset + col.len()];
             // SAFETY: MaybeUninit<u8> has the layout of u8; writing initialised bytes is sound.
-            unsafe { std::ptr::copy_nonoverlapping(col.as_ptr(), dst.as_mut_ptr().cast::<u8>(), col.len()) };
+            unsafe {
+                std::ptr::copy_nonoverlapping(
+                    col.as_ptr(),
+                    dst.as_mut_ptr().cast::<u8>(),
+                    col.len(),
+                )
+            };
             offset += col.len();
         }
         Ok(())
@@ -370,7 +457,11 @@ impl TransitionBatch {
         let mask = dims.row_mask();
         for (index, &f) in self.col(Column::SkillFactor).iter().enumerate() {
             if f >= dims.num_factors {
-                return Err(BatchError::FactorOutOfRange { index, value: f, num_factors: dims.num_factors });
+                return Err(BatchError::FactorOutOfRange {
+                    index,
+                    value: f,
+                    num_factors: dims.num_factors,
+                });
             }
         }
         let n = dims.num_factors as usize;
@@ -378,14 +469,31 @@ impl TransitionBatch {
             let per = if column == Column::SkillParents { 1 } else { n };
             for (k, v) in u32s(self.col(column)).enumerate() {
                 if v & !mask != 0 {
-                    return Err(BatchError::RowBitsOutOfRange { column: column.name(), index: k / per, value: v, num_factors: dims.num_factors });
+                    return Err(BatchError::RowBitsOutOfRange {
+                        column: column.name(),
+                        index: k / per,
+                        value: v,
+                        num_factors: dims.num_factors,
+                    });
                 }
             }
         }
         let task_mask = ((1u16 << dims.num_tasks) - 1) as u8;
-        for (column, known) in [(Column::Flags, TransitionFlags::KNOWN), (Column::TaskSuccess, task_mask)] {
-            if let Some((index, &value)) = self.col(column).iter().enumerate().find(|(_, &b)| b & !known != 0) {
-                return Err(BatchError::UnknownBits { column: column.name(), index, value });
+        for (column, known) in [
+            (Column::Flags, TransitionFlags::KNOWN),
+            (Column::TaskSuccess, task_mask),
+        ] {
+            if let Some((index, &value)) = self
+                .col(column)
+                .iter()
+                .enumerate()
+                .find(|(_, &b)| b & !known != 0)
+            {
+                return Err(BatchError::UnknownBits {
+                    column: column.name(),
+                    index,
+                    value,
+                });
             }
         }
         Ok(())
@@ -395,19 +503,45 @@ impl TransitionBatch {
     pub fn check_spec(&self, spec: &EnvSpec) -> Result<(), BatchError> {
         let expected = BatchDims::of(spec);
         if self.header.dims != expected {
-            return Err(BatchError::DimsMismatch { env: spec.id, got: self.header.dims, expected });
+            return Err(BatchError::DimsMismatch {
+                env: spec.id,
+                got: self.header.dims,
+                expected,
+            });
         }
         let cards = spec.var_cardinalities();
         for (field, column) in [("obs", Column::Obs), ("next_obs", Column::NextObs)] {
             for (index, row) in self.col(column).chunks_exact(cards.len()).enumerate() {
-                if let Some((position, (&value, &limit))) = row.iter().zip(&cards).enumerate().find(|(_, (v, c))| v >= c) {
-                    return Err(BatchError::OutOfSpec { env: spec.id, field, index, position, value: value as u32, limit: limit as u32 });
+                if let Some((position, (&value, &limit))) = row
+                    .iter()
+                    .zip(&cards)
+                    .enumerate()
+                    .find(|(_, (v, c))| v >= c)
+                {
+                    return Err(BatchError::OutOfSpec {
+                        env: spec.id,
+                        field,
+                        index,
+                        position,
+                        value: value as u32,
+                        limit: limit as u32,
+                    });
                 }
             }
         }
         let limit = spec.num_actions() as u32;
-        if let Some((index, a)) = u16s(self.col(Column::Action)).enumerate().find(|(_, a)| *a as u32 >= limit) {
-            return Err(BatchError::OutOfSpec { env: spec.id, field: "action", index, position: 0, value: a as u32, limit });
+        if let Some((index, a)) = u16s(self.col(Column::Action))
+            .enumerate()
+            .find(|(_, a)| *a as u32 >= limit)
+        {
+            return Err(BatchError::OutOfSpec {
+                env: spec.id,
+                field: "action",
+                index,
+                position: 0,
+                value: a as u32,
+                limit,
+            });
         }
         Ok(())
     }
@@ -418,12 +552,20 @@ impl TransitionBatch {
         let v = dims.num_vars as usize;
         for (field, got) in [("obs", t.obs.len()), ("next_obs", t.next_obs.len())] {
             if got != v {
-                return Err(BatchError::PushLength { field, got, expected: v });
+                return Err(BatchError::PushLength {
+                    field,
+                    got,
+                    expected: v,
+                });
             }
         }
         for (field, g) in [("graph", &t.graph), ("true_graph", &t.true_graph)] {
             if g.num_factors() != dims.num_factors as usize {
-                return Err(BatchError::PushLength { field, got: g.num_factors(), expected: dims.num_factors as usize });
+                return Err(BatchError::PushLength {
+                    field,
+                    got: g.num_factors(),
+                    expected: dims.num_factors as usize,
+                });
             }
         }
         let [env, obs, next_obs, action, factor, parents, z, cb, ca, graph, true_graph, rewards, flags, success, episode, step] =
@@ -500,7 +642,8 @@ impl TransitionBatch {
 }
 
 fn u32s(b: &[u8]) -> impl Iterator<Item = u32> + '_ {
-    b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+    b.chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
 }
 
 fn u16s(b: &[u8]) -> impl Iterator<Item = u16> + '_ {
@@ -564,7 +707,11 @@ impl<'a> TransitionView<'a> {
         let one = |c| self.field(c)[0];
         let word = |c| u32s(self.field(c)).next().unwrap_or_default();
         let mut rewards = [0.0; MAX_TASKS];
-        for (t, r) in rewards.iter_mut().enumerate().take(self.batch.header.dims.num_tasks as usize) {
+        for (t, r) in rewards
+            .iter_mut()
+            .enumerate()
+            .take(self.batch.header.dims.num_tasks as usize)
+        {
             *r = self.reward(t);
         }
         TransitionRecord {
@@ -572,7 +719,11 @@ impl<'a> TransitionView<'a> {
             obs: self.obs(),
             next_obs: self.next_obs(),
             action: self.action(),
-            skill: Skill { factor: one(Column::SkillFactor), parents: word(Column::SkillParents), z: one(Column::SkillZ) },
+            skill: Skill {
+                factor: one(Column::SkillFactor),
+                parents: word(Column::SkillParents),
+                z: one(Column::SkillZ),
+            },
             counter_before: one(Column::CounterBefore),
             counter_after: one(Column::CounterAfter),
             graph: self.graph(),
@@ -596,7 +747,9 @@ pub fn synthetic_batch(actor_id: u32, dims: BatchDims, len: usize, salt: u32) ->
     let mut batch = TransitionBatch::with_capacity(actor_id, dims, len);
     let n = dims.num_factors as usize;
     let mask = dims.row_mask();
-    let obs: Vec<u8> = (0..dims.num_vars as usize).map(|v| (v as u32 + salt) as u8 % 2).collect();
+    let obs: Vec<u8> = (0..dims.num_vars as usize)
+        .map(|v| (v as u32 + salt) as u8 % 2)
+        .collect();
     for k in 0..len as u32 {
         let x = k.wrapping_mul(2_654_435_761).wrapping_add(salt);
         let mut graph = Graph::identity(n);
@@ -608,7 +761,11 @@ pub fn synthetic_batch(actor_id: u32, dims: BatchDims, len: usize, salt: u32) ->
             obs: &obs,
             next_obs: &obs,
             action: (x % 3) as u16,
-            skill: Skill { factor: (x % n as u32) as u8, parents: x.rotate_left(7) & mask, z: (x % 4) as u8 },
+            skill: Skill {
+                factor: (x % n as u32) as u8,
+                parents: x.rotate_left(7) & mask,
+                z: (x % 4) as u8,
+            },
             counter_before: (x % 2) as u8,
             counter_after: 1,
             graph,

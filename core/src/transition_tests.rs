@@ -7,14 +7,40 @@ use skild_envs::FactorSpec;
 static CAR: EnvSpec = EnvSpec {
     id: "cleaning_car_test",
     factors: &[
-        FactorSpec { name: "agent", nvec: &[10, 10, 4] },
-        FactorSpec { name: "car", nvec: &[10, 10, 2] },
-        FactorSpec { name: "bucket", nvec: &[10, 10, 2] },
-        FactorSpec { name: "soap", nvec: &[10, 10] },
-        FactorSpec { name: "sink", nvec: &[10, 10, 2] },
-        FactorSpec { name: "rag", nvec: &[10, 10, 6, 6] },
+        FactorSpec {
+            name: "agent",
+            nvec: &[10, 10, 4],
+        },
+        FactorSpec {
+            name: "car",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "bucket",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "soap",
+            nvec: &[10, 10],
+        },
+        FactorSpec {
+            name: "sink",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "rag",
+            nvec: &[10, 10, 6, 6],
+        },
     ],
-    action_names: &["left", "right", "forward", "pickup", "toggle", "drop_soap", "drop_rag"],
+    action_names: &[
+        "left",
+        "right",
+        "forward",
+        "pickup",
+        "toggle",
+        "drop_soap",
+        "drop_rag",
+    ],
     horizon: 300,
     tasks: &["soak_rag", "clean_car", "clean_rag"],
 };
@@ -28,14 +54,23 @@ fn record<'a>(obs: &'a [u8], next: &'a [u8], k: u32) -> TransitionRecord<'a> {
         obs,
         next_obs: next,
         action: 6,
-        skill: Skill { factor: 5, parents: 0b110_0001, z: 3 },
+        skill: Skill {
+            factor: 5,
+            parents: 0b110_0001,
+            z: 3,
+        },
         counter_before: 0,
         counter_after: 1,
         graph,
         true_graph: Graph::identity(6),
         rewards: [-1.0, 0.5, 2.0, 0.0, 0.0],
         task_success: 0b101,
-        flags: TransitionFlags { terminated: false, truncated: k % 2 == 1, skill_done: true, option_resample: k == 0 },
+        flags: TransitionFlags {
+            terminated: false,
+            truncated: k % 2 == 1,
+            skill_done: true,
+            option_resample: k == 0,
+        },
         episode: 41,
         step: k,
     }
@@ -46,7 +81,14 @@ fn bytes_per_transition_matches_the_formula() {
     // 2V + 8N + 4T + 22 = 36 + 48 + 12 + 22.
     assert_eq!(bytes_per_transition(&CAR), 118);
     let dims = BatchDims::of(&CAR);
-    assert_eq!(dims, BatchDims { num_factors: 6, num_vars: 18, num_tasks: 3 });
+    assert_eq!(
+        dims,
+        BatchDims {
+            num_factors: 6,
+            num_vars: 18,
+            num_tasks: 3
+        }
+    );
 }
 
 #[test]
@@ -72,7 +114,14 @@ fn push_rejects_wrong_lengths_and_leaves_the_batch_unchanged() {
     let obs = [0u8; 17];
     let mut batch = TransitionBatch::new(1, BatchDims::of(&CAR));
     let err = batch.push(&record(&obs, &obs, 0)).unwrap_err();
-    assert_eq!(err, BatchError::PushLength { field: "obs", got: 17, expected: 18 });
+    assert_eq!(
+        err,
+        BatchError::PushLength {
+            field: "obs",
+            got: 17,
+            expected: 18
+        }
+    );
     assert!(batch.is_empty() && batch.byte_size() == 0);
 }
 
@@ -85,7 +134,10 @@ fn concatenated_layout_round_trips() {
     let back = TransitionBatch::from_concatenated(*batch.header(), 33, &bytes).unwrap();
     assert_eq!(back, batch);
     let short = TransitionBatch::from_concatenated(*batch.header(), 34, &bytes).unwrap_err();
-    assert!(matches!(short, BatchError::PayloadLength { len: 34, .. }), "{short}");
+    assert!(
+        matches!(short, BatchError::PayloadLength { len: 34, .. }),
+        "{short}"
+    );
 }
 
 #[test]
@@ -96,27 +148,71 @@ fn decoding_rejects_bad_columns_naming_the_field() {
     let mut short = cols.clone();
     short[Column::Action as usize].pop();
     let err = TransitionBatch::from_columns(header, len, short).unwrap_err();
-    assert!(matches!(err, BatchError::ColumnLength { column: "action", got: 7, expected: 8, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            BatchError::ColumnLength {
+                column: "action",
+                got: 7,
+                expected: 8,
+                ..
+            }
+        ),
+        "{err}"
+    );
 
     let mut bad_factor = cols.clone();
     bad_factor[Column::SkillFactor as usize][2] = 6;
     let err = TransitionBatch::from_columns(header, len, bad_factor).unwrap_err();
-    assert_eq!(err, BatchError::FactorOutOfRange { index: 2, value: 6, num_factors: 6 });
+    assert_eq!(
+        err,
+        BatchError::FactorOutOfRange {
+            index: 2,
+            value: 6,
+            num_factors: 6
+        }
+    );
 
     let mut bad_row = cols.clone();
     bad_row[Column::Graph as usize][4 * 6 + 3] = 0x80; // transition 1, row 0, bit 31
     let err = TransitionBatch::from_columns(header, len, bad_row).unwrap_err();
-    assert!(matches!(err, BatchError::RowBitsOutOfRange { column: "graph", index: 1, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            BatchError::RowBitsOutOfRange {
+                column: "graph",
+                index: 1,
+                ..
+            }
+        ),
+        "{err}"
+    );
 
     let mut bad_flags = cols.clone();
     bad_flags[Column::Flags as usize][0] = 0x10;
     let err = TransitionBatch::from_columns(header, len, bad_flags).unwrap_err();
-    assert_eq!(err, BatchError::UnknownBits { column: "flags", index: 0, value: 0x10 });
+    assert_eq!(
+        err,
+        BatchError::UnknownBits {
+            column: "flags",
+            index: 0,
+            value: 0x10
+        }
+    );
 
     let mut bad_dims = header;
     bad_dims.dims.num_factors = 0;
     let err = TransitionBatch::from_columns(bad_dims, len, cols).unwrap_err();
-    assert!(matches!(err, BatchError::BadDims { field: "num_factors", .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            BatchError::BadDims {
+                field: "num_factors",
+                ..
+            }
+        ),
+        "{err}"
+    );
 }
 
 #[test]
@@ -127,10 +223,32 @@ fn check_spec_rejects_out_of_range_values() {
     let mut batch = TransitionBatch::new(1, BatchDims::of(&CAR));
     batch.push(&record(&obs, &next, 0)).unwrap();
     let err = batch.check_spec(&CAR).unwrap_err();
-    assert!(matches!(err, BatchError::OutOfSpec { field: "next_obs", position: 17, value: 6, limit: 6, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            BatchError::OutOfSpec {
+                field: "next_obs",
+                position: 17,
+                value: 6,
+                limit: 6,
+                ..
+            }
+        ),
+        "{err}"
+    );
 
-    let other = TransitionBatch::new(1, BatchDims { num_factors: 3, num_vars: 9, num_tasks: 1 });
-    assert!(matches!(other.check_spec(&CAR), Err(BatchError::DimsMismatch { .. })));
+    let other = TransitionBatch::new(
+        1,
+        BatchDims {
+            num_factors: 3,
+            num_vars: 9,
+            num_tasks: 1,
+        },
+    );
+    assert!(matches!(
+        other.check_spec(&CAR),
+        Err(BatchError::DimsMismatch { .. })
+    ));
 }
 
 #[test]

@@ -43,7 +43,11 @@ pub struct BatchId {
 impl BatchId {
     /// The id of a received batch.
     pub fn of(header: &BatchHeader) -> Self {
-        BatchId { actor_id: header.actor_id, sender_epoch: header.sender_epoch, seq: header.seq }
+        BatchId {
+            actor_id: header.actor_id,
+            sender_epoch: header.sender_epoch,
+            seq: header.seq,
+        }
     }
 }
 
@@ -110,7 +114,11 @@ impl SenderConfig {
 
 impl Default for SenderConfig {
     fn default() -> Self {
-        SenderConfig { window: 8, ack_timeout: Duration::from_secs(5), epoch: Self::fresh_epoch() }
+        SenderConfig {
+            window: 8,
+            ack_timeout: Duration::from_secs(5),
+            epoch: Self::fresh_epoch(),
+        }
     }
 }
 
@@ -136,7 +144,10 @@ pub trait TransitionReceiver: Send {
     /// The next new batch; blocks. `Closed` once no sender can send any more.
     fn recv(&mut self) -> Result<TransitionBatch, TransportError>;
     /// The next new batch, waiting at most `timeout`.
-    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<TransitionBatch>, TransportError>;
+    fn recv_timeout(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<TransitionBatch>, TransportError>;
     /// The next new batch if one is waiting.
     fn try_recv(&mut self) -> Result<Option<TransitionBatch>, TransportError>;
     /// Acknowledge `id` and every earlier batch of its stream (call after storing them).

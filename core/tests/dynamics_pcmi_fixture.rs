@@ -14,7 +14,9 @@ use candle_nn::VarBuilder;
 use serde_json::Value;
 use skild_core::dynamics::model::positional_encoding;
 use skild_core::dynamics::pcmi::{graphs_from_nll, GraphThresholds};
-use skild_core::dynamics::{infer_graphs, DynamicsBatch, DynamicsConfig, DynamicsModel, TokenLayout, TokenMask};
+use skild_core::dynamics::{
+    infer_graphs, DynamicsBatch, DynamicsConfig, DynamicsModel, TokenLayout, TokenMask,
+};
 
 struct Fixture {
     json: Value,
@@ -41,11 +43,23 @@ fn load() -> Fixture {
         .as_array()
         .unwrap()
         .iter()
-        .map(|f| f.as_array().unwrap().iter().map(|n| n.as_u64().unwrap() as usize).collect())
+        .map(|f| {
+            f.as_array()
+                .unwrap()
+                .iter()
+                .map(|n| n.as_u64().unwrap() as usize)
+                .collect()
+        })
         .collect();
     let layout = TokenLayout::from_nvecs(&nvecs, inputs["num_actions"].as_u64().unwrap() as usize);
     let c = &inputs["config"];
-    let dims = |v: &Value| v.as_array().unwrap().iter().map(|d| d.as_u64().unwrap() as usize).collect::<Vec<_>>();
+    let dims = |v: &Value| {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|d| d.as_u64().unwrap() as usize)
+            .collect::<Vec<_>>()
+    };
     let cfg = DynamicsConfig {
         feature_fc_dims: dims(&c["feature_fc_dims"]),
         attn_dim: c["attn"]["attn_dim"].as_u64().unwrap() as usize,
@@ -54,21 +68,33 @@ fn load() -> Fixture {
         post_fc_dims: dims(&c["attn"]["post_fc_dims"]),
         predictor_fc_dims: dims(&c["predictor_fc_dims"]),
         cmi_threshold: c["cmi_threshold"].as_f64().unwrap() as f32,
-        classification_correct_threshold: c["classification_correct_threshold"].as_f64().unwrap() as f32,
+        classification_correct_threshold: c["classification_correct_threshold"].as_f64().unwrap()
+            as f32,
         ..DynamicsConfig::default()
     };
-    let path = common::shared_dir().join("fixtures").join(inputs["weights_file"].as_str().unwrap());
+    let path = common::shared_dir()
+        .join("fixtures")
+        .join(inputs["weights_file"].as_str().unwrap());
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
     let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, &Device::Cpu).unwrap();
-    let pe_rows = vb.pp("attns.0.q_pos_enc").get((4, 1, 32), "pe_first_rows").unwrap();
+    let pe_rows = vb
+        .pp("attns.0.q_pos_enc")
+        .get((4, 1, 32), "pe_first_rows")
+        .unwrap();
     let pe_ref: Vec<f32> = pe_rows.flatten_all().unwrap().to_vec1().unwrap();
     for (a, b) in positional_encoding(4, 32).iter().zip(&pe_ref) {
-        assert!((a - b).abs() < 1e-6, "positional encoding {a} vs reference {b}");
+        assert!(
+            (a - b).abs() < 1e-6,
+            "positional encoding {a} vs reference {b}"
+        );
     }
     let model = DynamicsModel::new(vb, &cfg, &layout).unwrap();
 
     let tr = &inputs["transitions"];
-    let obs: Vec<u8> = f64s(&tr["factor_values"]).iter().map(|&x| x as u8).collect();
+    let obs: Vec<u8> = f64s(&tr["factor_values"])
+        .iter()
+        .map(|&x| x as u8)
+        .collect();
     let actions: Vec<u8> = f64s(&tr["act"]).iter().map(|&x| x as u8).collect();
     // obs_next is given as the flat one-hot: decode each variable's block.
     let flat = f64s(&tr["obs_next"]);
@@ -83,31 +109,60 @@ fn load() -> Fixture {
         }
     }
     assert_eq!(next_obs.len(), obs.len());
-    Fixture { json, layout, model, obs, actions, next_obs }
+    Fixture {
+        json,
+        layout,
+        model,
+        obs,
+        actions,
+        next_obs,
+    }
 }
 
 fn assert_close(what: &str, got: &[f32], want: &[f64], tol: f64) {
     assert_eq!(got.len(), want.len(), "{what}: length");
     for (k, (&g, &w)) in got.iter().zip(want).enumerate() {
-        assert!((g as f64 - w).abs() <= tol, "{what}[{k}]: got {g}, reference {w}");
+        assert!(
+            (g as f64 - w).abs() <= tol,
+            "{what}[{k}]: got {g}, reference {w}"
+        );
     }
 }
 
 #[test]
 fn reference_weights_reproduce_nlls_cmi_flags_and_graphs() {
     let fx = load();
-    let batch = DynamicsBatch { obs: &fx.obs, actions: &fx.actions, next_obs: &fx.next_obs };
-    let thresholds = GraphThresholds { cmi: 0.02, correct: 0.05 };
+    let batch = DynamicsBatch {
+        obs: &fx.obs,
+        actions: &fx.actions,
+        next_obs: &fx.next_obs,
+    };
+    let thresholds = GraphThresholds {
+        cmi: 0.02,
+        correct: 0.05,
+    };
     let inf = infer_graphs(&fx.model, &batch, thresholds).unwrap();
     let out = &fx.json["outputs"];
     assert_close("nll_full", &inf.nll_full, &f64s(&out["nll_full"]), 1e-4);
-    assert_close("nll_masked_by_input", &inf.nll_masked, &f64s(&out["nll_masked_by_input"]), 1e-4);
+    assert_close(
+        "nll_masked_by_input",
+        &inf.nll_masked,
+        &f64s(&out["nll_masked_by_input"]),
+        1e-4,
+    );
     assert_close("cmi_factor", &inf.cmi, &f64s(&out["cmi_factor"]), 1e-4);
     let flags = |v: &Vec<bool>| v.iter().map(|&b| b as u8 as f64).collect::<Vec<_>>();
-    assert_eq!(flags(&inf.pred_correct), f64s(&out["pred_correct"]), "pred_correct");
+    assert_eq!(
+        flags(&inf.pred_correct),
+        f64s(&out["pred_correct"]),
+        "pred_correct"
+    );
     assert_eq!(flags(&inf.changed), f64s(&out["changed"]), "changed");
-    let graphs: Vec<f64> =
-        inf.graphs.iter().flat_map(|g| g.to_matrix().into_iter().flatten().map(|b| b as f64)).collect();
+    let graphs: Vec<f64> = inf
+        .graphs
+        .iter()
+        .flat_map(|g| g.to_matrix().into_iter().flatten().map(|b| b as f64))
+        .collect();
     assert_eq!(graphs, f64s(&out["graph"]), "graph");
 }
 
@@ -117,16 +172,30 @@ fn batched_masked_inference_equals_one_forward_per_transition_and_mask() {
     let (layout, dev) = (&fx.layout, Device::Cpu);
     let (n, t, v) = (layout.num_factors, layout.num_tokens(), layout.num_vars());
     // The fixture's 10 transitions plus every action from a few more states.
-    let (mut obs, mut actions, mut next_obs) = (fx.obs.clone(), fx.actions.clone(), fx.next_obs.clone());
+    let (mut obs, mut actions, mut next_obs) =
+        (fx.obs.clone(), fx.actions.clone(), fx.next_obs.clone());
     for s in 0..6u8 {
         for a in 0..4u8 {
             obs.extend([s % 3, s % 2, s / 2 % 2, (s / 2) % 2, (s + a) % 3]);
-            next_obs.extend([(s + 1) % 3, s % 2, (s / 2 + a) % 2, (s / 2) % 2, (s + 2 * a) % 3]);
+            next_obs.extend([
+                (s + 1) % 3,
+                s % 2,
+                (s / 2 + a) % 2,
+                (s / 2) % 2,
+                (s + 2 * a) % 3,
+            ]);
             actions.push(a);
         }
     }
-    let batch = DynamicsBatch { obs: &obs, actions: &actions, next_obs: &next_obs };
-    let thresholds = GraphThresholds { cmi: 0.02, correct: 0.05 };
+    let batch = DynamicsBatch {
+        obs: &obs,
+        actions: &actions,
+        next_obs: &next_obs,
+    };
+    let thresholds = GraphThresholds {
+        cmi: 0.02,
+        correct: 0.05,
+    };
     let batched = infer_graphs(&fx.model, &batch, thresholds).unwrap();
     for s in 0..batch.len() {
         let one = DynamicsBatch {
@@ -143,13 +212,23 @@ fn batched_masked_inference_equals_one_forward_per_transition_and_mask() {
         for pass in std::iter::once(None).chain((0..t).map(Some)) {
             let mask = TokenMask::single(n, t, pass, &dev).unwrap();
             let logits = fx.model.forward(&tokens, &mask).unwrap();
-            let ce = fx.model.cross_entropy(&fx.model.log_probs(&logits).unwrap(), &targets).unwrap();
+            let ce = fx
+                .model
+                .cross_entropy(&fx.model.log_probs(&logits).unwrap(), &targets)
+                .unwrap();
             nll.extend(ce.flatten_all().unwrap().to_vec1::<f32>().unwrap());
         }
         let single = graphs_from_nll(layout, &one, &nll, thresholds);
         assert_eq!(single.graphs[0], batched.graphs[s], "transition {s}");
-        for (a, b) in single.nll_masked.iter().zip(&batched.nll_masked[s * v * t..(s + 1) * v * t]) {
-            assert!((a - b).abs() < 1e-5, "transition {s}: masked NLL {a} vs batched {b}");
+        for (a, b) in single
+            .nll_masked
+            .iter()
+            .zip(&batched.nll_masked[s * v * t..(s + 1) * v * t])
+        {
+            assert!(
+                (a - b).abs() < 1e-5,
+                "transition {s}: masked NLL {a} vs batched {b}"
+            );
         }
     }
 }

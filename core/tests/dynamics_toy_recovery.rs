@@ -6,6 +6,7 @@
 //! - f0' = f0 + 1 mod 3 if a = 0, else f0         → changed rows: {f0, action}
 //! - f1' = 1 − f1 if f0 = 2, else f1             → changed rows: {f0, f1}
 //! - f2' = f1 if a = 1, else f2                  → changed rows: {f1, action}
+//!
 //! Unchanged factors get the self-only row.
 
 use skild_core::dynamics::{DynamicsBatch, DynamicsConfig, DynamicsTrainer, TokenLayout};
@@ -60,21 +61,39 @@ fn training_recovers_the_toy_local_dependencies_exactly() {
         ..DynamicsConfig::default()
     };
     let mut trainer = DynamicsTrainer::new(layout, cfg, 7).unwrap();
-    let batch = DynamicsBatch { obs: &obs, actions: &actions, next_obs: &next_obs };
+    let batch = DynamicsBatch {
+        obs: &obs,
+        actions: &actions,
+        next_obs: &next_obs,
+    };
     // Every update sees each transition 4 times, each copy with its own random input mask.
     let (obs4, actions4, next4) = (obs.repeat(4), actions.repeat(4), next_obs.repeat(4));
-    let train = DynamicsBatch { obs: &obs4, actions: &actions4, next_obs: &next4 };
+    let train = DynamicsBatch {
+        obs: &obs4,
+        actions: &actions4,
+        next_obs: &next4,
+    };
     let first = trainer.update(&train).unwrap();
     let mut last = first.clone();
     for _ in 0..400 {
         last = trainer.update(&train).unwrap();
         assert!(!last.skipped);
     }
-    assert!(last.loss < first.loss / 2.0, "loss {} → {}", first.loss, last.loss);
+    assert!(
+        last.loss < first.loss / 2.0,
+        "loss {} → {}",
+        first.loss,
+        last.loss
+    );
     let inferred = trainer.infer(&batch).unwrap();
     let wrong: Vec<(usize, Graph, Graph)> = (0..truth.len())
         .filter(|&k| inferred.graphs[k] != truth[k])
         .map(|k| (k, inferred.graphs[k], truth[k]))
         .collect();
-    assert!(wrong.is_empty(), "{} of {} graphs wrong (index, inferred, truth): {wrong:?}", wrong.len(), truth.len());
+    assert!(
+        wrong.is_empty(),
+        "{} of {} graphs wrong (index, inferred, truth): {wrong:?}",
+        wrong.len(),
+        truth.len()
+    );
 }

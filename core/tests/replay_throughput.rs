@@ -42,13 +42,23 @@ fn ingest_and_sample_rates_for_cleaning_car() {
             .unwrap();
     }
     let dynamics = reps as f64 / t.elapsed().as_secs_f64();
-    let t = Instant::now();
+    let (mut sample_s, mut update_s) = (0.0, 0.0);
     for k in 0..reps {
+        let t = Instant::now();
         let b = st.sample_policy(k % 6, 64, &mut rng).unwrap();
+        sample_s += t.elapsed().as_secs_f64();
+        let t = Instant::now();
         st.update_policy_priorities(k % 6, &b.sampled, &[0.3; 64])
             .unwrap();
+        update_s += t.elapsed().as_secs_f64();
     }
-    let policy = reps as f64 / t.elapsed().as_secs_f64();
+    let policy = reps as f64 / (sample_s + update_s);
+    let per_batch_ms = |s: f64| 1e3 * s / reps as f64;
+    println!(
+        "policy: sample {:.2} ms + PSER update {:.2} ms per batch",
+        per_batch_ms(sample_s),
+        per_batch_ms(update_s)
+    );
     let t = Instant::now();
     for _ in 0..reps {
         st.sample_uniform(128, true, &mut rng).unwrap();

@@ -16,7 +16,8 @@ pub mod v1 {
 }
 
 /// Encoded `FileDescriptorSet` of `skild.proto` (register with tonic-reflection).
-pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/skild_descriptor.bin"));
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/skild_descriptor.bin"));
 
 /// The protocol version this build speaks; every message carries it in `protocol_version`.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -40,8 +41,13 @@ mod tests {
 
     #[test]
     fn descriptor_set_names_every_service() {
-        let fds = prost_types::FileDescriptorSet::decode(FILE_DESCRIPTOR_SET).expect("valid descriptor set");
-        let file = fds.file.iter().find(|f| f.name() == "skild.proto").expect("skild.proto in the set");
+        let fds = prost_types::FileDescriptorSet::decode(FILE_DESCRIPTOR_SET)
+            .expect("valid descriptor set");
+        let file = fds
+            .file
+            .iter()
+            .find(|f| f.name() == "skild.proto")
+            .expect("skild.proto in the set");
         let services: Vec<&str> = file.service.iter().map(|s| s.name()).collect();
         assert_eq!(services, ["TransitionIngest", "ModelServer", "Stats"]);
     }
@@ -51,6 +57,10 @@ mod tests {
         assert!(check_version("ShipRequest", PROTOCOL_VERSION).is_ok());
         let err = check_version("ShipRequest", 7).unwrap_err();
         assert_eq!(err.code(), tonic::Code::FailedPrecondition);
-        assert!(err.message().contains("ShipRequest.protocol_version = 7"), "{}", err.message());
+        assert!(
+            err.message().contains("ShipRequest.protocol_version = 7"),
+            "{}",
+            err.message()
+        );
     }
 }

@@ -9,7 +9,9 @@
 use crate::grpc::{GrpcIngest, GrpcSender, IngestConfig};
 use crate::iceoryx::{ShmConfig, ShmReceiver, ShmSender};
 use skild_core::transition::{synthetic_batch, BatchDims, TransitionBatch};
-use skild_core::transport::{in_process, BatchId, SenderConfig, TransitionReceiver, TransitionSender, TransportError};
+use skild_core::transport::{
+    in_process, BatchId, SenderConfig, TransitionReceiver, TransitionSender, TransportError,
+};
 use std::time::{Duration, Instant};
 
 /// What to measure.
@@ -25,7 +27,11 @@ pub struct BenchConfig {
 
 impl Default for BenchConfig {
     fn default() -> Self {
-        BenchConfig { batch_bytes: vec![16 << 10, 64 << 10, 256 << 10, 1 << 20], total_bytes: 64 << 20, window: 8 }
+        BenchConfig {
+            batch_bytes: vec![16 << 10, 64 << 10, 256 << 10, 1 << 20],
+            total_bytes: 64 << 20,
+            window: 8,
+        }
     }
 }
 
@@ -59,7 +65,11 @@ impl BenchRow {
 }
 
 /// The shape the benchmark ships (Cleaning Car, spec §4B).
-pub const BENCH_DIMS: BatchDims = BatchDims { num_factors: 6, num_vars: 18, num_tasks: 3 };
+pub const BENCH_DIMS: BatchDims = BatchDims {
+    num_factors: 6,
+    num_vars: 18,
+    num_tasks: 3,
+};
 
 fn pool(batch_len: usize, batches: usize) -> Vec<TransitionBatch> {
     let proto = synthetic_batch(0, BENCH_DIMS, batch_len, 1);
@@ -83,7 +93,11 @@ fn time_memcpy(batches: &[TransitionBatch]) -> f64 {
 }
 
 /// Ship `batches` from a sender thread to `rx` on this thread, acking each one; seconds taken.
-fn time_link<S, R>(mut tx: S, rx: &mut R, batches: Vec<TransitionBatch>) -> Result<f64, TransportError>
+fn time_link<S, R>(
+    mut tx: S,
+    rx: &mut R,
+    batches: Vec<TransitionBatch>,
+) -> Result<f64, TransportError>
 where
     S: TransitionSender + 'static,
     R: TransitionReceiver,
@@ -98,20 +112,39 @@ where
         Ok(tx)
     });
     for _ in 0..n {
-        let b = rx.recv_timeout(Duration::from_secs(60))?.ok_or(TransportError::Timeout(Duration::from_secs(60), "a bench batch"))?;
+        let b = rx
+            .recv_timeout(Duration::from_secs(60))?
+            .ok_or(TransportError::Timeout(
+                Duration::from_secs(60),
+                "a bench batch",
+            ))?;
         rx.ack(BatchId::of(b.header()))?;
     }
     let secs = start.elapsed().as_secs_f64();
-    let _tx = producer.join().map_err(|_| TransportError::Closed("bench sender thread panicked".into()))??;
+    let _tx = producer
+        .join()
+        .map_err(|_| TransportError::Closed("bench sender thread panicked".into()))??;
     Ok(secs)
 }
 
 /// Run every case; rows grouped by batch size, memcpy first.
 pub fn run(config: &BenchConfig) -> Result<Vec<BenchRow>, TransportError> {
     let per = BENCH_DIMS.bytes_per_transition();
-    let sender = |epoch| SenderConfig { window: config.window, ack_timeout: Duration::from_secs(30), epoch };
-    let run_name = format!("bench-{}-{}", std::process::id(), SenderConfig::fresh_epoch() % 1_000_000);
-    let shm = ShmConfig { max_window: config.window, payload_capacity: *config.batch_bytes.iter().max().unwrap_or(&(1 << 20)), ..ShmConfig::new(&run_name) };
+    let sender = |epoch| SenderConfig {
+        window: config.window,
+        ack_timeout: Duration::from_secs(30),
+        epoch,
+    };
+    let run_name = format!(
+        "bench-{}-{}",
+        std::process::id(),
+        SenderConfig::fresh_epoch() % 1_000_000
+    );
+    let shm = ShmConfig {
+        max_window: config.window,
+        payload_capacity: *config.batch_bytes.iter().max().unwrap_or(&(1 << 20)),
+        ..ShmConfig::new(&run_name)
+    };
     let mut shm_rx = ShmReceiver::bind(&shm)?;
     let mut grpc_rx = GrpcIngest::bind(([127, 0, 0, 1], 0).into(), IngestConfig::default())?;
     let url = format!("http://{}", grpc_rx.local_addr());
@@ -120,16 +153,35 @@ pub fn run(config: &BenchConfig) -> Result<Vec<BenchRow>, TransportError> {
         let batch_len = (target / per).max(1);
         let batch_bytes = batch_len * per;
         let batches = (config.total_bytes / batch_bytes).max(config.window * 2);
-        let row = |transport, seconds, memcpy: f64| BenchRow { transport, batch_bytes, batch_len, batches, seconds, vs_memcpy: seconds / memcpy };
+        let row = |transport, seconds, memcpy: f64| BenchRow {
+            transport,
+            batch_bytes,
+            batch_len,
+            batches,
+            seconds,
+            vs_memcpy: seconds / memcpy,
+        };
         let memcpy = time_memcpy(&pool(batch_len, batches));
         rows.push(row("memcpy", memcpy, memcpy));
         let epoch = 1 + case as u64;
         let (connect, mut local_rx) = in_process(config.window);
-        let secs = time_link(connect.sender(0, sender(epoch)), &mut local_rx, pool(batch_len, batches))?;
+        let secs = time_link(
+            connect.sender(0, sender(epoch)),
+            &mut local_rx,
+            pool(batch_len, batches),
+        )?;
         rows.push(row("in-process", secs, memcpy));
-        let secs = time_link(ShmSender::connect(&shm, 0, sender(epoch))?, &mut shm_rx, pool(batch_len, batches))?;
+        let secs = time_link(
+            ShmSender::connect(&shm, 0, sender(epoch))?,
+            &mut shm_rx,
+            pool(batch_len, batches),
+        )?;
         rows.push(row("iceoryx2", secs, memcpy));
-        let secs = time_link(GrpcSender::connect(&url, 0, sender(epoch))?, &mut grpc_rx, pool(batch_len, batches))?;
+        let secs = time_link(
+            GrpcSender::connect(&url, 0, sender(epoch))?,
+            &mut grpc_rx,
+            pool(batch_len, batches),
+        )?;
         rows.push(row("grpc", secs, memcpy));
     }
     Ok(rows)
@@ -163,11 +215,26 @@ mod tests {
 
     #[test]
     fn small_bench_ships_every_batch_over_every_transport() {
-        let config = BenchConfig { batch_bytes: vec![4 << 10], total_bytes: 64 << 10, window: 4 };
+        let config = BenchConfig {
+            batch_bytes: vec![4 << 10],
+            total_bytes: 64 << 10,
+            window: 4,
+        };
         let rows = run(&config).unwrap();
         let names: Vec<&str> = rows.iter().map(|r| r.transport).collect();
         assert_eq!(names, ["memcpy", "in-process", "iceoryx2", "grpc"]);
-        assert!(rows.iter().all(|r| r.batches == 16 && r.batch_len == 34 && r.seconds > 0.0));
+        assert!(rows
+            .iter()
+            .all(|r| r.batches == 16 && r.batch_len == 34 && r.seconds > 0.0));
         assert!(render(&rows).contains("iceoryx2"));
     }
+}
+
+/// The full measurement, printed (run with `--ignored --nocapture`; numbers, not assertions).
+#[cfg(test)]
+#[test]
+#[ignore]
+fn full_bench_prints_the_table() {
+    let rows = run(&BenchConfig::default()).unwrap();
+    println!("{}", render(&rows));
 }

@@ -8,21 +8,24 @@
 //! - `skild/transitions/<run>/acks`: payload [`ShmAck`] (`#[repr(C)]`), learner → actors:
 //!   cumulative acks, also the answer to a hello (a header-only sample with `kind = HELLO`).
 //!
-//! Every subscriber buffer holds `max_window` samples and senders keep at most that many
-//! unacknowledged batches, so a sample is never overwritten (`safe_overflow` is off for data;
+//! Every subscriber buffer holds `max_window` (+ 2 for hellos) samples and senders keep at most
+//! `max_window` unacknowledged batches, so a sample is never overwritten (`safe_overflow` is off for data;
 //! acks are cumulative, so the ack service may overwrite old ones).
-//! Waiting is by polling with a short spin, then yields, then sleeps of at most 1 ms.
+//! Waiting is by polling: a short spin, then yields (a few ms), then sleeps of 100 µs.
 
 use iceoryx2::prelude::*;
 use skild_core::transition::{BatchDims, BatchHeader, TransitionBatch};
 use skild_core::transport::{
-    Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver, TransitionSender, TransportError,
-    TrySendError,
+    Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
+    TransitionSender, TransportError, TrySendError,
 };
 use skild_proto::PROTOCOL_VERSION;
 use std::time::{Duration, Instant};
 
 type Ipc = ipc_threadsafe::Service;
+
+/// Subscriber buffer slots beyond the window, for hellos (a hello is a sample too).
+const HELLO_SLOTS: usize = 2;
 type DataPublisher = iceoryx2::port::publisher::Publisher<Ipc, [u8], ShmBatchHeader>;
 type DataSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, [u8], ShmBatchHeader>;
 type AckPublisher = iceoryx2::port::publisher::Publisher<Ipc, ShmAck, ()>;
@@ -93,7 +96,12 @@ pub struct ShmConfig {
 impl ShmConfig {
     /// Defaults for run `run`: 1 MiB payloads, windows up to 8, 64 actors.
     pub fn new(run: &str) -> Self {
-        ShmConfig { run: run.to_string(), payload_capacity: 1 << 20, max_window: 8, max_senders: 64 }
+        ShmConfig {
+            run: run.to_string(),
+            payload_capacity: 1 << 20,
+            max_window: 8,
+            max_senders: 64,
+        }
     }
 
     fn data_service(&self) -> String {
@@ -106,34 +114,42 @@ impl ShmConfig {
 }
 
 fn link(service: &str, what: &str, e: impl std::fmt::Debug) -> TransportError {
-    TransportError::Link { peer: format!("iceoryx2 service {service}"), why: format!("{what}: {e:?}") }
+    TransportError::Link {
+        peer: format!("iceoryx2 service {service}"),
+        why: format!("{what}: {e:?}"),
+    }
 }
 
 struct Ports {
     node: Node<Ipc>,
-    data: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ShmBatchHeader>,
+    data:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ShmBatchHeader>,
     acks: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, ShmAck, ()>,
 }
 
 impl std::fmt::Debug for Ports {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Ports").field("node", self.node.name()).finish()
+        f.debug_struct("Ports")
+            .field("node", self.node.name())
+            .finish()
     }
 }
 
 impl Ports {
     fn open(config: &ShmConfig) -> Result<Self, TransportError> {
-        set_log_level_from_env_or(LogLevel::Warn);
+        set_log_level_from_env_or(LogLevel::Error);
         let data_name = config.data_service();
         let ack_name = config.ack_service();
-        let node = NodeBuilder::new().create::<Ipc>().map_err(|e| link(&data_name, "node", e))?;
+        let node = NodeBuilder::new()
+            .create::<Ipc>()
+            .map_err(|e| link(&data_name, "node", e))?;
         let name = ServiceName::new(&data_name).map_err(|e| link(&data_name, "service name", e))?;
         let data = node
             .service_builder(&name)
             .publish_subscribe::<[u8]>()
             .user_header::<ShmBatchHeader>()
             .enable_safe_overflow(false)
-            .subscriber_max_buffer_size(config.max_window)
+            .subscriber_max_buffer_size(config.max_window + HELLO_SLOTS)
             .subscriber_max_borrowed_samples(2)
             .history_size(0)
             .max_publishers(config.max_senders)
@@ -155,8 +171,11 @@ impl Ports {
     }
 }
 
-/// Poll `f` until it yields, spinning first, then yielding, then sleeping ≤ 1 ms; `None` at deadline.
-fn poll_until<T>(deadline: Option<Instant>, mut f: impl FnMut() -> Result<Option<T>, TransportError>) -> Result<Option<T>, TransportError> {
+/// Poll `f` until it yields, spinning first, then yielding, then sleeping 100 µs; `None` at deadline.
+fn poll_until<T>(
+    deadline: Option<Instant>,
+    mut f: impl FnMut() -> Result<Option<T>, TransportError>,
+) -> Result<Option<T>, TransportError> {
     let mut round = 0u32;
     loop {
         if let Some(v) = f()? {
@@ -165,11 +184,12 @@ fn poll_until<T>(deadline: Option<Instant>, mut f: impl FnMut() -> Result<Option
         if deadline.is_some_and(|d| Instant::now() >= d) {
             return Ok(None);
         }
-        round += 1;
+        round = round.saturating_add(1);
         match round {
-            0..=200 => std::hint::spin_loop(),
-            201..=400 => std::thread::yield_now(),
-            _ => std::thread::sleep(Duration::from_micros(50 * (round as u64 - 400).min(20))),
+            0..=100 => std::hint::spin_loop(),
+            // Yielding keeps latency in microseconds while the peer is busy on the other core.
+            101..=20_000 => std::thread::yield_now(),
+            _ => std::thread::sleep(Duration::from_micros(100)),
         }
     }
 }
@@ -190,10 +210,23 @@ pub struct ShmSender {
 impl ShmSender {
     /// Open (or create) the services of `config.run` and publish as actor `actor_id`.
     /// The window is capped at `config.max_window`.
-    pub fn connect(config: &ShmConfig, actor_id: u32, sender: SenderConfig) -> Result<Self, TransportError> {
+    pub fn connect(
+        config: &ShmConfig,
+        actor_id: u32,
+        sender: SenderConfig,
+    ) -> Result<Self, TransportError> {
         let ports = Ports::open(config)?;
         let window = SendWindow::new(sender.window.min(config.max_window));
-        let mut s = ShmSender { config: config.clone(), sender, actor_id, ports, publisher: None, ack_rx: None, window, resent: 0 };
+        let mut s = ShmSender {
+            config: config.clone(),
+            sender,
+            actor_id,
+            ports,
+            publisher: None,
+            ack_rx: None,
+            window,
+            resent: 0,
+        };
         s.reconnect()?;
         Ok(s)
     }
@@ -219,11 +252,20 @@ impl ShmSender {
     }
 
     /// Write one sample straight into shared memory.
-    fn publish(&self, header: ShmBatchHeader, batch: Option<&TransitionBatch>) -> Result<(), TransportError> {
+    fn publish(
+        &self,
+        header: ShmBatchHeader,
+        batch: Option<&TransitionBatch>,
+    ) -> Result<(), TransportError> {
         let service = self.config.data_service();
-        let publisher = self.publisher.as_ref().ok_or_else(|| link(&service, "publish", "not connected"))?;
+        let publisher = self
+            .publisher
+            .as_ref()
+            .ok_or_else(|| link(&service, "publish", "not connected"))?;
         let size = batch.map_or(0, TransitionBatch::byte_size);
-        let mut sample = publisher.loan_slice_uninit(size).map_err(|e| link(&service, "loan", e))?;
+        let mut sample = publisher
+            .loan_slice_uninit(size)
+            .map_err(|e| link(&service, "loan", e))?;
         *sample.user_header_mut() = header;
         if let Some(b) = batch {
             b.write_concatenated(sample.payload_mut())?;
@@ -235,10 +277,18 @@ impl ShmSender {
     }
 
     fn take_acks(&mut self) -> Result<(), TransportError> {
-        let Some(rx) = &self.ack_rx else { return Ok(()) };
-        while let Some(ack) = rx.receive().map_err(|e| link(&self.config.ack_service(), "receive", e))? {
+        let Some(rx) = &self.ack_rx else {
+            return Ok(());
+        };
+        while let Some(ack) = rx
+            .receive()
+            .map_err(|e| link(&self.config.ack_service(), "receive", e))?
+        {
             let a = *ack.payload();
-            if a.protocol_version == PROTOCOL_VERSION && a.actor_id == self.actor_id && a.sender_epoch == self.sender.epoch {
+            if a.protocol_version == PROTOCOL_VERSION
+                && a.actor_id == self.actor_id
+                && a.sender_epoch == self.sender.epoch
+            {
                 self.window.ack(a.acked_through);
             }
         }
@@ -249,11 +299,18 @@ impl ShmSender {
 impl TransitionSender for ShmSender {
     fn try_send(&mut self, mut batch: TransitionBatch) -> Result<u64, TrySendError> {
         if batch.byte_size() > self.config.payload_capacity {
-            return Err(TransportError::TooLarge { bytes: batch.byte_size(), capacity: self.config.payload_capacity }.into());
+            return Err(TransportError::TooLarge {
+                bytes: batch.byte_size(),
+                capacity: self.config.payload_capacity,
+            }
+            .into());
         }
         self.take_acks()?;
         if !self.window.has_room() {
-            return Err(TrySendError::Full { batch: Box::new(batch), in_flight: self.window.len() });
+            return Err(TrySendError::Full {
+                batch: Box::new(batch),
+                in_flight: self.window.len(),
+            });
         }
         let seq = self.window.next_seq();
         let h = batch.header_mut();
@@ -308,7 +365,13 @@ impl TransitionSender for ShmSender {
         self.publisher = None;
         self.ack_rx = None;
         let (data, acks) = (self.config.data_service(), self.config.ack_service());
-        self.ack_rx = Some(self.ports.acks.subscriber_builder().create().map_err(|e| link(&acks, "subscriber", e))?);
+        self.ack_rx = Some(
+            self.ports
+                .acks
+                .subscriber_builder()
+                .create()
+                .map_err(|e| link(&acks, "subscriber", e))?,
+        );
         let publisher = self
             .ports
             .data
@@ -320,7 +383,11 @@ impl TransitionSender for ShmSender {
             .create()
             .map_err(|e| link(&data, "publisher", e))?;
         self.publisher = Some(publisher);
-        let dims = BatchDims { num_factors: 1, num_vars: 1, num_tasks: 0 };
+        let dims = BatchDims {
+            num_factors: 1,
+            num_vars: 1,
+            num_tasks: 0,
+        };
         self.publish(self.header(ShmBatchHeader::HELLO, 0, 0, dims), None)?;
         // Without an answer (no learner yet) everything unacknowledged is resent anyway.
         let (actor_id, epoch) = (self.actor_id, self.sender.epoch);
@@ -340,7 +407,10 @@ impl TransitionSender for ShmSender {
         })?;
         let mut n = 0;
         for (seq, batch) in self.window.unacked() {
-            self.publish(self.header(ShmBatchHeader::BATCH, seq, batch.len(), batch.header().dims), Some(batch))?;
+            self.publish(
+                self.header(ShmBatchHeader::BATCH, seq, batch.len(), batch.header().dims),
+                Some(batch),
+            )?;
             n += 1;
         }
         self.resent += n as u64;
@@ -371,9 +441,25 @@ impl ShmReceiver {
     pub fn bind(config: &ShmConfig) -> Result<Self, TransportError> {
         let ports = Ports::open(config)?;
         let (data, acks) = (config.data_service(), config.ack_service());
-        let data_rx = ports.data.subscriber_builder().buffer_size(config.max_window).create().map_err(|e| link(&data, "subscriber", e))?;
-        let ack_tx = ports.acks.publisher_builder().max_loaned_samples(2).create().map_err(|e| link(&acks, "publisher", e))?;
-        Ok(ShmReceiver { config: config.clone(), _ports: ports, data_rx, ack_tx, ledger: ReceiveLedger::new() })
+        let data_rx = ports
+            .data
+            .subscriber_builder()
+            .buffer_size(config.max_window + HELLO_SLOTS)
+            .create()
+            .map_err(|e| link(&data, "subscriber", e))?;
+        let ack_tx = ports
+            .acks
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| link(&acks, "publisher", e))?;
+        Ok(ShmReceiver {
+            config: config.clone(),
+            _ports: ports,
+            data_rx,
+            ack_tx,
+            ledger: ReceiveLedger::new(),
+        })
     }
 
     /// The dedup/ack ledger (duplicate and gap counts for stats).
@@ -381,21 +467,42 @@ impl ShmReceiver {
         &self.ledger
     }
 
-    fn publish_ack(&self, actor_id: u32, sender_epoch: u64, acked_through: u64) -> Result<(), TransportError> {
-        let ack = ShmAck { protocol_version: PROTOCOL_VERSION, actor_id, sender_epoch, acked_through };
-        self.ack_tx.send_copy(ack).map_err(|e| link(&self.config.ack_service(), "send ack", e))?;
+    fn publish_ack(
+        &self,
+        actor_id: u32,
+        sender_epoch: u64,
+        acked_through: u64,
+    ) -> Result<(), TransportError> {
+        let ack = ShmAck {
+            protocol_version: PROTOCOL_VERSION,
+            actor_id,
+            sender_epoch,
+            acked_through,
+        };
+        self.ack_tx
+            .send_copy(ack)
+            .map_err(|e| link(&self.config.ack_service(), "send ack", e))?;
         Ok(())
     }
 
     /// Take one sample: `Some(batch)` for a new batch, `None` for nothing new (empty, hello, dup).
     fn take_one(&mut self) -> Result<Option<Option<TransitionBatch>>, TransportError> {
         let service = self.config.data_service();
-        let Some(sample) = self.data_rx.receive().map_err(|e| link(&service, "receive", e))? else { return Ok(None) };
+        let Some(sample) = self
+            .data_rx
+            .receive()
+            .map_err(|e| link(&service, "receive", e))?
+        else {
+            return Ok(None);
+        };
         let h = *sample.user_header();
         if h.protocol_version != PROTOCOL_VERSION {
             return Err(TransportError::Protocol {
                 field: "ShmBatchHeader.protocol_version",
-                why: format!("{} from actor {}; this build speaks {PROTOCOL_VERSION}", h.protocol_version, h.actor_id),
+                why: format!(
+                    "{} from actor {}; this build speaks {PROTOCOL_VERSION}",
+                    h.protocol_version, h.actor_id
+                ),
             });
         }
         match h.kind {
@@ -405,17 +512,35 @@ impl ShmReceiver {
                 Ok(Some(None))
             }
             ShmBatchHeader::BATCH => {
-                let dims = BatchDims { num_factors: h.num_factors, num_vars: h.num_vars, num_tasks: h.num_tasks };
-                let header = BatchHeader { actor_id: h.actor_id, sender_epoch: h.sender_epoch, seq: h.seq, dims };
-                let batch = TransitionBatch::from_concatenated(header, h.len as usize, sample.payload())?;
+                let dims = BatchDims {
+                    num_factors: h.num_factors,
+                    num_vars: h.num_vars,
+                    num_tasks: h.num_tasks,
+                };
+                let header = BatchHeader {
+                    actor_id: h.actor_id,
+                    sender_epoch: h.sender_epoch,
+                    seq: h.seq,
+                    dims,
+                };
+                let batch =
+                    TransitionBatch::from_concatenated(header, h.len as usize, sample.payload())?;
                 drop(sample);
-                Ok(Some((self.ledger.admit(&header) == Admission::Deliver).then_some(batch)))
+                Ok(Some(
+                    (self.ledger.admit(&header) == Admission::Deliver).then_some(batch),
+                ))
             }
-            other => Err(TransportError::Protocol { field: "ShmBatchHeader.kind", why: format!("unknown kind {other}") }),
+            other => Err(TransportError::Protocol {
+                field: "ShmBatchHeader.kind",
+                why: format!("unknown kind {other}"),
+            }),
         }
     }
 
-    fn next(&mut self, deadline: Option<Instant>) -> Result<Option<TransitionBatch>, TransportError> {
+    fn next(
+        &mut self,
+        deadline: Option<Instant>,
+    ) -> Result<Option<TransitionBatch>, TransportError> {
         poll_until(deadline, || {
             while let Some(got) = self.take_one()? {
                 if let Some(batch) = got {
@@ -436,7 +561,10 @@ impl TransitionReceiver for ShmReceiver {
         }
     }
 
-    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<TransitionBatch>, TransportError> {
+    fn recv_timeout(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<TransitionBatch>, TransportError> {
         self.next(Some(Instant::now() + timeout))
     }
 

@@ -3,15 +3,28 @@
 use super::*;
 use skild_core::transition::synthetic_batch;
 
-const DIMS: BatchDims = BatchDims { num_factors: 6, num_vars: 18, num_tasks: 3 };
+const DIMS: BatchDims = BatchDims {
+    num_factors: 6,
+    num_vars: 18,
+    num_tasks: 3,
+};
 const WAIT: Duration = Duration::from_secs(10);
 
 fn shm(test: &str) -> ShmConfig {
-    ShmConfig { payload_capacity: 64 << 10, max_window: 4, max_senders: 4, ..ShmConfig::new(&format!("test-{}-{test}", std::process::id())) }
+    ShmConfig {
+        payload_capacity: 64 << 10,
+        max_window: 4,
+        max_senders: 4,
+        ..ShmConfig::new(&format!("test-{}-{test}", std::process::id()))
+    }
 }
 
 fn config(window: usize) -> SenderConfig {
-    SenderConfig { window, ack_timeout: Duration::from_secs(30), epoch: 21 }
+    SenderConfig {
+        window,
+        ack_timeout: Duration::from_secs(30),
+        epoch: 21,
+    }
 }
 
 fn batch(k: u32) -> TransitionBatch {
@@ -19,7 +32,9 @@ fn batch(k: u32) -> TransitionBatch {
 }
 
 fn recv(rx: &mut ShmReceiver) -> TransitionBatch {
-    rx.recv_timeout(WAIT).unwrap().expect("a batch within the wait")
+    rx.recv_timeout(WAIT)
+        .unwrap()
+        .expect("a batch within the wait")
 }
 
 #[test]
@@ -54,13 +69,24 @@ fn full_window_returns_full_and_too_large_is_refused() {
     for k in 0..4 {
         tx.try_send(batch(k)).unwrap();
     }
-    assert!(matches!(tx.try_send(batch(4)), Err(TrySendError::Full { in_flight: 4, .. })));
+    assert!(matches!(
+        tx.try_send(batch(4)),
+        Err(TrySendError::Full { in_flight: 4, .. })
+    ));
     let big = synthetic_batch(0, DIMS, 1000, 0); // 118 kB > 64 KiB
-    assert!(matches!(tx.try_send(big), Err(TrySendError::Transport(TransportError::TooLarge { .. }))));
+    assert!(matches!(
+        tx.try_send(big),
+        Err(TrySendError::Transport(TransportError::TooLarge { .. }))
+    ));
     let seqs: Vec<u64> = (0..4).map(|_| recv(&mut rx).header().seq).collect();
     assert_eq!(seqs, [1, 2, 3, 4]);
     assert!(rx.try_recv().unwrap().is_none());
-    rx.ack(BatchId { actor_id: 1, sender_epoch: 21, seq: 4 }).unwrap();
+    rx.ack(BatchId {
+        actor_id: 1,
+        sender_epoch: 21,
+        seq: 4,
+    })
+    .unwrap();
     tx.flush(WAIT).unwrap();
     assert_eq!(tx.try_send(batch(5)).unwrap(), 5);
 }
@@ -93,8 +119,16 @@ fn reconnected_sender_resends_exactly_the_unacknowledged_batches() {
     let (resent, mut tx) = reconnecting.join().unwrap();
     assert_eq!(resent, 3, "seqs 2..=4 were unacknowledged");
     assert_eq!(seqs, [2, 3, 4], "each batch delivered exactly once");
-    assert!(rx.ledger().duplicates() >= 1, "the resent seq 2 was dropped");
-    rx.ack(BatchId { actor_id: 2, sender_epoch: 21, seq: 4 }).unwrap();
+    assert!(
+        rx.ledger().duplicates() >= 1,
+        "the resent seq 2 was dropped"
+    );
+    rx.ack(BatchId {
+        actor_id: 2,
+        sender_epoch: 21,
+        seq: 4,
+    })
+    .unwrap();
     tx.flush(WAIT).unwrap();
     assert_eq!(tx.in_flight(), 0);
 }

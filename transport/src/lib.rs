@@ -16,5 +16,7 @@ pub mod grpc;
 pub mod iceoryx;
 pub mod wire;
 
-pub use grpc::{ingest_service, GrpcIngest, GrpcSender, IngestConfig, IngestReceiver, IngestService};
+pub use grpc::{
+    ingest_service, GrpcIngest, GrpcSender, IngestConfig, IngestReceiver, IngestService,
+};
 pub use iceoryx::{ShmConfig, ShmReceiver, ShmSender};

@@ -3,14 +3,18 @@
 //! the way out; on the way in every length and value is checked (`TransitionBatch::from_columns`).
 
 use prost::bytes::Bytes;
-use skild_core::transition::{BatchDims, BatchError, BatchHeader, Column, TransitionBatch, NUM_COLUMNS};
+use skild_core::transition::{
+    BatchDims, BatchError, BatchHeader, Column, TransitionBatch, NUM_COLUMNS,
+};
 use skild_proto::{v1 as pb, PROTOCOL_VERSION};
 
 /// Why a message was rejected. Converts into the tonic `Status` a peer sees.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WireError {
     /// `protocol_version` differs from ours.
-    #[error("{message}.protocol_version = {got}; this build speaks protocol_version {PROTOCOL_VERSION}")]
+    #[error(
+        "{message}.protocol_version = {got}; this build speaks protocol_version {PROTOCOL_VERSION}"
+    )]
     Version {
         /// Message type.
         message: &'static str,
@@ -104,25 +108,52 @@ pub fn batch_to_proto(batch: TransitionBatch) -> pb::TransitionBatch {
     msg
 }
 
-fn narrow<T: TryFrom<u32>>(field: &'static str, value: u32, why: &'static str) -> Result<T, WireError> {
-    T::try_from(value).map_err(|_| WireError::BadField { message: "BatchDims", field, value: value as u64, why })
+fn narrow<T: TryFrom<u32>>(
+    field: &'static str,
+    value: u32,
+    why: &'static str,
+) -> Result<T, WireError> {
+    T::try_from(value).map_err(|_| WireError::BadField {
+        message: "BatchDims",
+        field,
+        value: value as u64,
+        why,
+    })
 }
 
 /// Decode and validate a batch.
 pub fn batch_from_proto(mut msg: pb::TransitionBatch) -> Result<TransitionBatch, WireError> {
     check_version("TransitionBatch", msg.protocol_version)?;
-    let d = msg.dims.take().ok_or(WireError::Missing { message: "TransitionBatch", field: "dims" })?;
+    let d = msg.dims.take().ok_or(WireError::Missing {
+        message: "TransitionBatch",
+        field: "dims",
+    })?;
     let dims = BatchDims {
         num_factors: narrow("num_factors", d.num_factors, "must be in 1..=31")?,
         num_vars: narrow("num_vars", d.num_vars, "must fit in u16")?,
         num_tasks: narrow("num_tasks", d.num_tasks, "must be at most 5")?,
     };
     if msg.seq == 0 {
-        return Err(WireError::BadField { message: "TransitionBatch", field: "seq", value: 0, why: "seqs start at 1" });
+        return Err(WireError::BadField {
+            message: "TransitionBatch",
+            field: "seq",
+            value: 0,
+            why: "seqs start at 1",
+        });
     }
-    let header = BatchHeader { actor_id: msg.actor_id, sender_epoch: msg.sender_epoch, seq: msg.seq, dims };
-    let cols: [Vec<u8>; NUM_COLUMNS] = Column::ALL.map(|c| Vec::from(std::mem::take(field(&mut msg, c))));
-    Ok(TransitionBatch::from_columns(header, msg.len as usize, cols)?)
+    let header = BatchHeader {
+        actor_id: msg.actor_id,
+        sender_epoch: msg.sender_epoch,
+        seq: msg.seq,
+        dims,
+    };
+    let cols: [Vec<u8>; NUM_COLUMNS] =
+        Column::ALL.map(|c| Vec::from(std::mem::take(field(&mut msg, c))));
+    Ok(TransitionBatch::from_columns(
+        header,
+        msg.len as usize,
+        cols,
+    )?)
 }
 
 #[cfg(test)]
@@ -130,7 +161,11 @@ mod tests {
     use super::*;
     use skild_core::transition::synthetic_batch;
 
-    const DIMS: BatchDims = BatchDims { num_factors: 6, num_vars: 18, num_tasks: 3 };
+    const DIMS: BatchDims = BatchDims {
+        num_factors: 6,
+        num_vars: 18,
+        num_tasks: 3,
+    };
 
     fn stamped(len: usize) -> TransitionBatch {
         let mut b = synthetic_batch(3, DIMS, len, 17);
@@ -144,7 +179,8 @@ mod tests {
         use prost::Message;
         let batch = stamped(50);
         let bytes = batch_to_proto(batch.clone()).encode_to_vec();
-        let back = batch_from_proto(pb::TransitionBatch::decode(bytes.as_slice()).unwrap()).unwrap();
+        let back =
+            batch_from_proto(pb::TransitionBatch::decode(bytes.as_slice()).unwrap()).unwrap();
         assert_eq!(back, batch);
     }
 
@@ -153,10 +189,18 @@ mod tests {
         let mut msg = batch_to_proto(stamped(2));
         msg.protocol_version = 0;
         let err = batch_from_proto(msg).unwrap_err();
-        assert_eq!(err, WireError::Version { message: "TransitionBatch", got: 0 });
+        assert_eq!(
+            err,
+            WireError::Version {
+                message: "TransitionBatch",
+                got: 0
+            }
+        );
         let status = tonic::Status::from(err);
         assert_eq!(status.code(), tonic::Code::FailedPrecondition);
-        assert!(status.message().contains("TransitionBatch.protocol_version = 0"));
+        assert!(status
+            .message()
+            .contains("TransitionBatch.protocol_version = 0"));
     }
 
     #[test]
@@ -165,7 +209,13 @@ mod tests {
         msg.graph = msg.graph.slice(..msg.graph.len() - 4);
         let status = tonic::Status::from(batch_from_proto(msg).unwrap_err());
         assert_eq!(status.code(), tonic::Code::InvalidArgument);
-        assert!(status.message().contains("column `graph` has 92 bytes; expected 96"), "{}", status.message());
+        assert!(
+            status
+                .message()
+                .contains("column `graph` has 92 bytes; expected 96"),
+            "{}",
+            status.message()
+        );
     }
 
     #[test]
@@ -176,20 +226,36 @@ mod tests {
         msg.skill_factor = factors.into();
         assert!(matches!(
             batch_from_proto(msg),
-            Err(WireError::Batch(BatchError::FactorOutOfRange { index: 1, value: 200, num_factors: 6 }))
+            Err(WireError::Batch(BatchError::FactorOutOfRange {
+                index: 1,
+                value: 200,
+                num_factors: 6
+            }))
         ));
 
         let mut msg = batch_to_proto(stamped(4));
         msg.dims.as_mut().unwrap().num_factors = 300;
         let err = batch_from_proto(msg).unwrap_err();
-        assert!(err.to_string().contains("BatchDims.num_factors = 300"), "{err}");
+        assert!(
+            err.to_string().contains("BatchDims.num_factors = 300"),
+            "{err}"
+        );
 
         let mut msg = batch_to_proto(stamped(4));
         msg.dims = None;
-        assert_eq!(batch_from_proto(msg).unwrap_err(), WireError::Missing { message: "TransitionBatch", field: "dims" });
+        assert_eq!(
+            batch_from_proto(msg).unwrap_err(),
+            WireError::Missing {
+                message: "TransitionBatch",
+                field: "dims"
+            }
+        );
 
         let mut msg = batch_to_proto(stamped(4));
         msg.seq = 0;
-        assert!(matches!(batch_from_proto(msg), Err(WireError::BadField { field: "seq", .. })));
+        assert!(matches!(
+            batch_from_proto(msg),
+            Err(WireError::BadField { field: "seq", .. })
+        ));
     }
 }

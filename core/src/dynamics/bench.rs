@@ -15,26 +15,46 @@ use super::{DynamicsBatch, DynamicsConfig, DynamicsError, DynamicsTrainer};
 pub fn random_transitions(spec: &EnvSpec, batch: usize, seed: u64) -> (Vec<u8>, Vec<u8>, Vec<u8>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let cards = spec.var_cardinalities();
-    let (mut obs, mut next) = (Vec::with_capacity(batch * cards.len()), Vec::with_capacity(batch * cards.len()));
+    let (mut obs, mut next) = (
+        Vec::with_capacity(batch * cards.len()),
+        Vec::with_capacity(batch * cards.len()),
+    );
     for _ in 0..batch {
         for &c in &cards {
             let x = rng.random_range(0..c);
             obs.push(x);
-            next.push(if rng.random_bool(0.25) { rng.random_range(0..c) } else { x });
+            next.push(if rng.random_bool(0.25) {
+                rng.random_range(0..c)
+            } else {
+                x
+            });
         }
     }
-    let actions = (0..batch).map(|_| rng.random_range(0..spec.num_actions() as u8)).collect();
+    let actions = (0..batch)
+        .map(|_| rng.random_range(0..spec.num_actions() as u8))
+        .collect();
     (obs, actions, next)
 }
 
 /// Run dynamics updates for `seconds / 2`, then graph inference for `seconds / 2`, on batches of
 /// `batch` transitions with the default (reference) config. Returns (updates/s, graphs/s).
 /// One update includes the re-inference of its batch's graphs, as in the learner.
-pub fn bench_dynamics(spec: &EnvSpec, batch: usize, seconds: f64) -> Result<(f64, f64), DynamicsError> {
-    let cfg = DynamicsConfig { batch_size: batch, ..DynamicsConfig::default() };
+pub fn bench_dynamics(
+    spec: &EnvSpec,
+    batch: usize,
+    seconds: f64,
+) -> Result<(f64, f64), DynamicsError> {
+    let cfg = DynamicsConfig {
+        batch_size: batch,
+        ..DynamicsConfig::default()
+    };
     let mut trainer = DynamicsTrainer::from_spec(spec, cfg, 0)?;
     let (obs, actions, next_obs) = random_transitions(spec, batch, 1);
-    let data = DynamicsBatch { obs: &obs, actions: &actions, next_obs: &next_obs };
+    let data = DynamicsBatch {
+        obs: &obs,
+        actions: &actions,
+        next_obs: &next_obs,
+    };
     trainer.update(&data)?; // warm-up (allocations, thread pool)
     let budget = seconds / 2.0;
     let (start, mut updates) = (Instant::now(), 0u64);
@@ -48,7 +68,10 @@ pub fn bench_dynamics(spec: &EnvSpec, batch: usize, seconds: f64) -> Result<(f64
         trainer.infer(&data)?;
         graphs += batch as u64;
     }
-    Ok((updates_per_sec, graphs as f64 / start.elapsed().as_secs_f64()))
+    Ok((
+        updates_per_sec,
+        graphs as f64 / start.elapsed().as_secs_f64(),
+    ))
 }
 
 const XY10: &[u8] = &[10, 10];
@@ -57,11 +80,22 @@ const XY10: &[u8] = &[10, 10];
 pub static PRINTER_DIMS: EnvSpec = EnvSpec {
     id: "printer_dims",
     factors: &[
-        FactorSpec { name: "agent", nvec: &[8, 8, 4] },
-        FactorSpec { name: "printer", nvec: &[8, 8, 2, 2] },
-        FactorSpec { name: "table", nvec: &[8, 8, 2] },
+        FactorSpec {
+            name: "agent",
+            nvec: &[8, 8, 4],
+        },
+        FactorSpec {
+            name: "printer",
+            nvec: &[8, 8, 2, 2],
+        },
+        FactorSpec {
+            name: "table",
+            nvec: &[8, 8, 2],
+        },
     ],
-    action_names: &["left", "right", "forward", "pickup", "drop", "toggle", "clean"],
+    action_names: &[
+        "left", "right", "forward", "pickup", "drop", "toggle", "clean",
+    ],
     horizon: 150,
     tasks: &[],
 };
@@ -70,14 +104,40 @@ pub static PRINTER_DIMS: EnvSpec = EnvSpec {
 pub static CLEANING_CAR_DIMS: EnvSpec = EnvSpec {
     id: "cleaning_car_dims",
     factors: &[
-        FactorSpec { name: "agent", nvec: &[10, 10, 4] },
-        FactorSpec { name: "car", nvec: &[10, 10, 2] },
-        FactorSpec { name: "bucket", nvec: &[10, 10, 2] },
-        FactorSpec { name: "soap", nvec: XY10 },
-        FactorSpec { name: "sink", nvec: &[10, 10, 2] },
-        FactorSpec { name: "rag", nvec: &[10, 10, 6, 6] },
+        FactorSpec {
+            name: "agent",
+            nvec: &[10, 10, 4],
+        },
+        FactorSpec {
+            name: "car",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "bucket",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "soap",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "sink",
+            nvec: &[10, 10, 2],
+        },
+        FactorSpec {
+            name: "rag",
+            nvec: &[10, 10, 6, 6],
+        },
     ],
-    action_names: &["left", "right", "forward", "pickup", "toggle", "drop_soap", "drop_rag"],
+    action_names: &[
+        "left",
+        "right",
+        "forward",
+        "pickup",
+        "toggle",
+        "drop_soap",
+        "drop_rag",
+    ],
     horizon: 300,
     tasks: &[],
 };
@@ -88,28 +148,98 @@ const INV: &[u8] = &[4];
 pub static MINECRAFT_DIMS: EnvSpec = EnvSpec {
     id: "minecraft_dims",
     factors: &[
-        FactorSpec { name: "agent", nvec: &[10, 10, 4] },
-        FactorSpec { name: "gold", nvec: XY10 },
-        FactorSpec { name: "rock0", nvec: XY10 },
-        FactorSpec { name: "rock1", nvec: XY10 },
-        FactorSpec { name: "rock2", nvec: XY10 },
-        FactorSpec { name: "rock3", nvec: XY10 },
-        FactorSpec { name: "grass0", nvec: XY10 },
-        FactorSpec { name: "wood0", nvec: XY10 },
-        FactorSpec { name: "wood1", nvec: XY10 },
-        FactorSpec { name: "wood2", nvec: XY10 },
-        FactorSpec { name: "stone0", nvec: XY10 },
-        FactorSpec { name: "workshop", nvec: XY10 },
-        FactorSpec { name: "inventory_gold", nvec: INV },
-        FactorSpec { name: "inventory_grass", nvec: INV },
-        FactorSpec { name: "inventory_wood", nvec: INV },
-        FactorSpec { name: "inventory_stone", nvec: INV },
-        FactorSpec { name: "inventory_stick", nvec: INV },
-        FactorSpec { name: "inventory_woodaxe", nvec: INV },
-        FactorSpec { name: "inventory_stoneaxe", nvec: INV },
-        FactorSpec { name: "inventory_rope", nvec: INV },
+        FactorSpec {
+            name: "agent",
+            nvec: &[10, 10, 4],
+        },
+        FactorSpec {
+            name: "gold",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "rock0",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "rock1",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "rock2",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "rock3",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "grass0",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "wood0",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "wood1",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "wood2",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "stone0",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "workshop",
+            nvec: XY10,
+        },
+        FactorSpec {
+            name: "inventory_gold",
+            nvec: INV,
+        },
+        FactorSpec {
+            name: "inventory_grass",
+            nvec: INV,
+        },
+        FactorSpec {
+            name: "inventory_wood",
+            nvec: INV,
+        },
+        FactorSpec {
+            name: "inventory_stone",
+            nvec: INV,
+        },
+        FactorSpec {
+            name: "inventory_stick",
+            nvec: INV,
+        },
+        FactorSpec {
+            name: "inventory_woodaxe",
+            nvec: INV,
+        },
+        FactorSpec {
+            name: "inventory_stoneaxe",
+            nvec: INV,
+        },
+        FactorSpec {
+            name: "inventory_rope",
+            nvec: INV,
+        },
     ],
-    action_names: &["down", "up", "left", "right", "use", "craft_stick", "craft_woodaxe", "craft_stoneaxe", "craft_rope"],
+    action_names: &[
+        "down",
+        "up",
+        "left",
+        "right",
+        "use",
+        "craft_stick",
+        "craft_woodaxe",
+        "craft_stoneaxe",
+        "craft_rope",
+    ],
     horizon: 500,
     tasks: &[],
 };
@@ -120,9 +250,21 @@ mod tests {
 
     #[test]
     fn stand_in_dims_match_the_env_spec_tables() {
-        assert_eq!((PRINTER_DIMS.num_factors(), PRINTER_DIMS.flat_dim()), (3, 58));
-        assert_eq!((CLEANING_CAR_DIMS.num_factors(), CLEANING_CAR_DIMS.flat_dim()), (6, 142));
-        assert_eq!((MINECRAFT_DIMS.num_factors(), MINECRAFT_DIMS.flat_dim()), (20, 276));
+        assert_eq!(
+            (PRINTER_DIMS.num_factors(), PRINTER_DIMS.flat_dim()),
+            (3, 58)
+        );
+        assert_eq!(
+            (
+                CLEANING_CAR_DIMS.num_factors(),
+                CLEANING_CAR_DIMS.flat_dim()
+            ),
+            (6, 142)
+        );
+        assert_eq!(
+            (MINECRAFT_DIMS.num_factors(), MINECRAFT_DIMS.flat_dim()),
+            (20, 276)
+        );
         let (obs, actions, next) = random_transitions(&CLEANING_CAR_DIMS, 4, 0);
         assert_eq!((obs.len(), actions.len(), next.len()), (72, 4, 72));
     }

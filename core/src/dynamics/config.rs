@@ -76,7 +76,11 @@ impl DynamicsConfig {
     /// Check the width constraints the residual connections impose.
     pub fn validate(&self) -> Result<(), DynamicsError> {
         let bad = |field: &'static str, value: String, why: &str| {
-            Err(DynamicsError::Config { field, value, why: why.to_string() })
+            Err(DynamicsError::Config {
+                field,
+                value,
+                why: why.to_string(),
+            })
         };
         match self.feature_fc_dims.last() {
             None => return bad("feature_fc_dims", "[]".into(), "needs at least one layer"),
@@ -117,11 +121,19 @@ impl DynamicsConfig {
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return bad("lr", self.lr.to_string(), "must be positive and finite");
         }
-        if !(self.grad_clip_norm > 0.0) {
-            return bad("grad_clip_norm", self.grad_clip_norm.to_string(), "must be positive");
+        if self.grad_clip_norm.is_nan() || self.grad_clip_norm <= 0.0 {
+            return bad(
+                "grad_clip_norm",
+                self.grad_clip_norm.to_string(),
+                "must be positive",
+            );
         }
         if !(self.mixup_alpha >= 0.0 && self.mixup_alpha.is_finite()) {
-            return bad("mixup_alpha", self.mixup_alpha.to_string(), "must be ≥ 0 and finite");
+            return bad(
+                "mixup_alpha",
+                self.mixup_alpha.to_string(),
+                "must be ≥ 0 and finite",
+            );
         }
         if self.batch_size == 0 {
             return bad("batch_size", "0".into(), "must be positive");

@@ -41,8 +41,11 @@ pub struct TokenLayout {
 impl TokenLayout {
     /// Layout of an env's observation and action space.
     pub fn from_spec(spec: &EnvSpec) -> Self {
-        let nvecs: Vec<Vec<usize>> =
-            spec.factors.iter().map(|f| f.nvec.iter().map(|&n| n as usize).collect()).collect();
+        let nvecs: Vec<Vec<usize>> = spec
+            .factors
+            .iter()
+            .map(|f| f.nvec.iter().map(|&n| n as usize).collect())
+            .collect();
         Self::from_nvecs(&nvecs, spec.num_actions())
     }
 
@@ -88,7 +91,11 @@ impl TokenLayout {
         let (b, v) = (batch.actions.len(), self.num_vars());
         for (field, data) in [("obs", batch.obs), ("next_obs", batch.next_obs)] {
             if data.len() != b * v {
-                return Err(DynamicsError::BatchShape { field, len: data.len(), expected: b * v });
+                return Err(DynamicsError::BatchShape {
+                    field,
+                    len: data.len(),
+                    expected: b * v,
+                });
             }
             for (k, &x) in data.iter().enumerate() {
                 if x as usize >= self.var_card[k % v] {
@@ -101,7 +108,12 @@ impl TokenLayout {
                 }
             }
         }
-        if let Some((k, &a)) = batch.actions.iter().enumerate().find(|(_, &a)| a as usize >= self.num_actions) {
+        if let Some((k, &a)) = batch
+            .actions
+            .iter()
+            .enumerate()
+            .find(|(_, &a)| a as usize >= self.num_actions)
+        {
             return Err(DynamicsError::BatchValue {
                 field: "actions",
                 index: k,
@@ -163,7 +175,10 @@ mod tests {
     fn tokens_pad_factors_and_action_to_the_longest_input() {
         // Fixture toy: factors [3,2], [2,2], [3]; 4 actions → L = 5, D_in = 5.
         let layout = TokenLayout::from_nvecs(&[vec![3, 2], vec![2, 2], vec![3]], 4);
-        assert_eq!((layout.logit_dim, layout.token_dim, layout.var_longest), (5, 5, 3));
+        assert_eq!(
+            (layout.logit_dim, layout.token_dim, layout.var_longest),
+            (5, 5, 3)
+        );
         assert_eq!(layout.var_offset, vec![0, 3, 0, 2, 0]);
         let mut tokens = vec![];
         layout.encode_tokens(&[2, 1, 0, 1, 1], &[3], &mut tokens);
@@ -182,10 +197,22 @@ mod tests {
     #[test]
     fn batch_check_names_the_bad_field() {
         let layout = TokenLayout::from_nvecs(&[vec![3], vec![2]], 2);
-        let batch = DynamicsBatch { obs: &[0, 1], actions: &[1], next_obs: &[2, 2] };
+        let batch = DynamicsBatch {
+            obs: &[0, 1],
+            actions: &[1],
+            next_obs: &[2, 2],
+        };
         let err = layout.check(&batch).unwrap_err().to_string();
         assert!(err.contains("next_obs") && err.contains('2'), "{err}");
-        let batch = DynamicsBatch { obs: &[0, 1], actions: &[5], next_obs: &[2, 1] };
-        assert!(layout.check(&batch).unwrap_err().to_string().contains("actions"));
+        let batch = DynamicsBatch {
+            obs: &[0, 1],
+            actions: &[5],
+            next_obs: &[2, 1],
+        };
+        assert!(layout
+            .check(&batch)
+            .unwrap_err()
+            .to_string()
+            .contains("actions"));
     }
 }

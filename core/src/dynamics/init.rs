@@ -19,7 +19,10 @@ pub struct SeededInit {
 impl SeededInit {
     /// A `VarBuilder` (f32, CPU) whose missing variables are created in `map` with `seed`.
     pub fn var_builder(map: &VarMap, seed: u64) -> VarBuilder<'static> {
-        let backend = SeededInit { map: map.clone(), rng: Mutex::new(ChaCha8Rng::seed_from_u64(seed)) };
+        let backend = SeededInit {
+            map: map.clone(),
+            rng: Mutex::new(ChaCha8Rng::seed_from_u64(seed)),
+        };
         VarBuilder::from_backend(Box::new(backend), DType::F32, Device::Cpu)
     }
 
@@ -29,7 +32,9 @@ impl SeededInit {
             Init::Const(c) => vec![c as f32; n],
             Init::Uniform { lo, up } => {
                 let mut rng = self.rng.lock().expect("init rng lock poisoned");
-                (0..n).map(|_| rng.random_range(lo as f32..=up as f32)).collect()
+                (0..n)
+                    .map(|_| rng.random_range(lo as f32..=up as f32))
+                    .collect()
             }
             other => candle_core::bail!("seeded init supports Const and Uniform, got {other:?}"),
         };
@@ -38,7 +43,14 @@ impl SeededInit {
 }
 
 impl SimpleBackend for SeededInit {
-    fn get(&self, s: Shape, name: &str, h: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+    fn get(
+        &self,
+        s: Shape,
+        name: &str,
+        h: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
         let mut data = self.map.data().lock().expect("var map lock poisoned");
         if let Some(var) = data.get(name) {
             if var.shape() != &s {
@@ -52,15 +64,30 @@ impl SimpleBackend for SeededInit {
         Ok(tensor)
     }
 
-    fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> candle_core::Result<Tensor> {
-        match self.map.data().lock().expect("var map lock poisoned").get(name) {
+    fn get_unchecked(
+        &self,
+        name: &str,
+        _dtype: DType,
+        _dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        match self
+            .map
+            .data()
+            .lock()
+            .expect("var map lock poisoned")
+            .get(name)
+        {
             Some(var) => Ok(var.as_tensor().clone()),
             None => candle_core::bail!("no variable {name}"),
         }
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.map.data().lock().expect("var map lock poisoned").contains_key(name)
+        self.map
+            .data()
+            .lock()
+            .expect("var map lock poisoned")
+            .contains_key(name)
     }
 }
 

@@ -18,7 +18,12 @@ type Result<T> = candle_core::Result<T>;
 
 /// Σ over variables of the cross-entropy, mean over the batch: a scalar tensor.
 /// `tokens (batch, N+1, D_in)`, `targets (batch, V, var_longest)`, `mask` with one pass.
-pub fn prediction_loss(model: &DynamicsModel, tokens: &Tensor, targets: &Tensor, mask: &TokenMask) -> Result<Tensor> {
+pub fn prediction_loss(
+    model: &DynamicsModel,
+    tokens: &Tensor,
+    targets: &Tensor,
+    mask: &TokenMask,
+) -> Result<Tensor> {
     let logits = model.forward(tokens, mask)?;
     let ce = model.cross_entropy(&model.log_probs(&logits)?, targets)?; // (1, batch, V)
     ce.sum(2)?.mean_all()
@@ -37,7 +42,10 @@ pub fn mixup_in_place(
     for (data, row) in [(tokens, token_row), (targets, target_row)] {
         let original = data.to_vec();
         for (b, (&lambda, &src)) in lambdas.iter().zip(perm).enumerate() {
-            let (dst, other) = (&mut data[b * row..(b + 1) * row], &original[src * row..(src + 1) * row]);
+            let (dst, other) = (
+                &mut data[b * row..(b + 1) * row],
+                &original[src * row..(src + 1) * row],
+            );
             for (x, &y) in dst.iter_mut().zip(other) {
                 *x = lambda * *x + (1.0 - lambda) * y;
             }
@@ -88,9 +96,18 @@ mod tests {
         let tokens = Tensor::from_vec(tok, (2, 3, 3), &dev).unwrap();
         let targets = Tensor::from_vec(tgt, (2, 2, 3), &dev).unwrap();
         let mask = TokenMask::none(2, 3, &dev).unwrap();
-        let loss: f32 = prediction_loss(&model, &tokens, &targets, &mask).unwrap().to_scalar().unwrap();
+        let loss: f32 = prediction_loss(&model, &tokens, &targets, &mask)
+            .unwrap()
+            .to_scalar()
+            .unwrap();
         // Hand computation from the raw logits: head h's first nvec_h logits form variable h.
-        let logits: Vec<f32> = model.forward(&tokens, &mask).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let logits: Vec<f32> = model
+            .forward(&tokens, &mask)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         let l = layout.logit_dim; // 3; logits (heads=2, passes=1, batch=2, 3)
         let ce = |h: usize, b: usize, target: usize| {
             let row = &logits[(h * 2 + b) * l..(h * 2 + b) * l + layout.var_card[h]];
@@ -112,7 +129,13 @@ mod tests {
         let (lambdas, mut perm) = draw_mixup(64, 0.5, &mut rng);
         assert!(lambdas.iter().all(|&l| (0.0..=1.0).contains(&l)));
         // Beta(½, ½) is U-shaped: most mass near 0 and 1.
-        assert!(lambdas.iter().filter(|&&l| !(0.1..=0.9).contains(&l)).count() > 20);
+        assert!(
+            lambdas
+                .iter()
+                .filter(|&&l| !(0.1..=0.9).contains(&l))
+                .count()
+                > 20
+        );
         perm.sort();
         assert_eq!(perm, (0..64).collect::<Vec<_>>());
     }

@@ -47,7 +47,9 @@ impl TokenMask {
 
     /// One pass with token `j` masked for all heads and samples (`None` = nothing masked).
     pub fn single(heads: usize, tokens: usize, j: Option<usize>, device: &Device) -> Result<Self> {
-        let keep = (0..tokens).map(|t| if Some(t) == j { 0.0 } else { 1.0 }).collect();
+        let keep = (0..tokens)
+            .map(|t| if Some(t) == j { 0.0 } else { 1.0 })
+            .collect();
         Self::from_host(keep, (1, tokens, 1, 1), heads, device)
     }
 

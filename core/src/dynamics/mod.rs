@@ -65,13 +65,26 @@ pub enum DynamicsError {
     ConfigParse(String),
     /// A config value breaks a constraint.
     #[error("dynamics config field `{field}` = {value}: {why}")]
-    Config { field: &'static str, value: String, why: String },
+    Config {
+        field: &'static str,
+        value: String,
+        why: String,
+    },
     /// A batch slice has the wrong length.
     #[error("dynamics batch field `{field}` has {len} values; expected {expected}")]
-    BatchShape { field: &'static str, len: usize, expected: usize },
+    BatchShape {
+        field: &'static str,
+        len: usize,
+        expected: usize,
+    },
     /// A batch value is out of range.
     #[error("dynamics batch field `{field}`[{index}] = {value}; must be < {limit}")]
-    BatchValue { field: &'static str, index: usize, value: usize, limit: usize },
+    BatchValue {
+        field: &'static str,
+        index: usize,
+        value: usize,
+        limit: usize,
+    },
     /// The env has no factors or more than the graph type holds.
     #[error("dynamics for {factors} factors: need 1..={max}")]
     FactorCount { factors: usize, max: usize },

@@ -90,7 +90,10 @@ pub fn positional_encoding(positions: usize, dim: usize) -> Vec<f32> {
 }
 
 fn uniform(bound: f64) -> Init {
-    Init::Uniform { lo: -bound, up: bound }
+    Init::Uniform {
+        lo: -bound,
+        up: bound,
+    }
 }
 
 impl DynamicsModel {
@@ -104,8 +107,16 @@ impl DynamicsModel {
         let mut in_dim = layout.token_dim;
         for (l, &out) in cfg.feature_fc_dims.iter().enumerate() {
             let bound = 1.0 / (in_dim as f64).sqrt();
-            let w = vb.pp("saz_feature_weights").get_with_hints((h, t, in_dim, out), &l.to_string(), uniform(bound))?;
-            let b = vb.pp("saz_feature_biases").get_with_hints((h, t, 1, out), &l.to_string(), uniform(bound))?;
+            let w = vb.pp("saz_feature_weights").get_with_hints(
+                (h, t, in_dim, out),
+                &l.to_string(),
+                uniform(bound),
+            )?;
+            let b = vb.pp("saz_feature_biases").get_with_hints(
+                (h, t, 1, out),
+                &l.to_string(),
+                uniform(bound),
+            )?;
             encoder.push(Layer { w, b });
             in_dim = out;
         }
@@ -113,26 +124,52 @@ impl DynamicsModel {
         let embed = cfg.embed_dim();
         let attn = vb.pp("attns").pp("0");
         let qkv_bound = 1.0 / (cfg.attn_dim as f64).sqrt();
-        let query_w = attn.get_with_hints((h, 1, feat, embed), "query_weight", uniform(qkv_bound))?;
+        let query_w =
+            attn.get_with_hints((h, 1, feat, embed), "query_weight", uniform(qkv_bound))?;
         let key_w = attn.get_with_hints((h, 1, feat, embed), "key_weight", uniform(qkv_bound))?;
-        let value_w = attn.get_with_hints((h, 1, feat, embed), "value_weight", uniform(qkv_bound))?;
+        let value_w =
+            attn.get_with_hints((h, 1, feat, embed), "value_weight", uniform(qkv_bound))?;
         let proj_bound = 1.0 / (cfg.attn_out_dim as f64).sqrt();
-        let proj_w = attn.get_with_hints((h, 1, embed, cfg.attn_out_dim), "proj_weight", uniform(proj_bound))?;
+        let proj_w = attn.get_with_hints(
+            (h, 1, embed, cfg.attn_out_dim),
+            "proj_weight",
+            uniform(proj_bound),
+        )?;
         let mut post_fc = vec![];
         let mut in_dim = cfg.attn_out_dim;
         for (l, &out) in cfg.post_fc_dims.iter().enumerate() {
             let bound = 1.0 / (out as f64).sqrt();
-            let w = attn.pp("post_fc_weights").get_with_hints((h, 1, in_dim, out), &l.to_string(), uniform(bound))?;
-            let b = attn.pp("post_fc_biases").get_with_hints((h, 1, 1, out), &l.to_string(), Init::Const(0.0))?;
+            let w = attn.pp("post_fc_weights").get_with_hints(
+                (h, 1, in_dim, out),
+                &l.to_string(),
+                uniform(bound),
+            )?;
+            let b = attn.pp("post_fc_biases").get_with_hints(
+                (h, 1, 1, out),
+                &l.to_string(),
+                Init::Const(0.0),
+            )?;
             post_fc.push(Layer { w, b });
             in_dim = out;
         }
         let mut predictor = vec![];
-        let widths = cfg.predictor_fc_dims.iter().copied().chain([layout.logit_dim]);
+        let widths = cfg
+            .predictor_fc_dims
+            .iter()
+            .copied()
+            .chain([layout.logit_dim]);
         for (l, out) in widths.enumerate() {
             let bound = 1.0 / (in_dim as f64).sqrt();
-            let w = vb.pp("predictor_weights").get_with_hints((h, in_dim, out), &l.to_string(), uniform(bound))?;
-            let b = vb.pp("predictor_biases").get_with_hints((h, 1, out), &l.to_string(), uniform(bound))?;
+            let w = vb.pp("predictor_weights").get_with_hints(
+                (h, in_dim, out),
+                &l.to_string(),
+                uniform(bound),
+            )?;
+            let b = vb.pp("predictor_biases").get_with_hints(
+                (h, 1, out),
+                &l.to_string(),
+                uniform(bound),
+            )?;
             predictor.push(Layer { w, b });
             in_dim = out;
         }
@@ -179,7 +216,11 @@ impl DynamicsModel {
         let (h, t) = (self.heads, self.tokens);
         let (batch, _, d_in) = tokens.dims3()?;
         // (N+1, batch, D_in) shared by all heads → (heads·tokens, batch, D_in)
-        let x = tokens.transpose(0, 1)?.unsqueeze(0)?.broadcast_as((h, t, batch, d_in))?.contiguous()?;
+        let x = tokens
+            .transpose(0, 1)?
+            .unsqueeze(0)?
+            .broadcast_as((h, t, batch, d_in))?
+            .contiguous()?;
         let mut x = x.reshape((h * t, batch, d_in))?;
         for layer in &self.encoder {
             let (_, _, i, o) = layer.w.dims4()?;
@@ -195,7 +236,13 @@ impl DynamicsModel {
         let values = flat.matmul(&self.value_w)?.reshape((h, t, batch, embed))?;
         let scale = 1.0 / (self.attn_dim as f64).sqrt();
         let queries = (own.matmul(&self.query_w)? * scale)?;
-        Ok(Features { own, keys, values, queries, batch })
+        Ok(Features {
+            own,
+            keys,
+            values,
+            queries,
+            batch,
+        })
     }
 
     /// Logits `(heads, passes, batch, L)` of every mask pass of `mask` over precomputed features.
@@ -205,10 +252,14 @@ impl DynamicsModel {
         let embed = nh * ad;
         let scale = 1.0 / (ad as f64).sqrt();
         let (pe, pe_own) = (&self.pe, &self.pe_own);
-        let pe_b = pe.unsqueeze(0)?.broadcast_as((h, t, pe.dim(1)?))?.contiguous()?;
+        let pe_b = pe
+            .unsqueeze(0)?
+            .broadcast_as((h, t, pe.dim(1)?))?
+            .contiguous()?;
         let key_pe = pe_b.matmul(&self.key_w)?.reshape((h, t, 1, nh, ad))?; // (heads, tokens, 1, nh, ad)
         let value_pe = pe_b.matmul(&self.value_w)?; // (heads, tokens, embed)
-        let query_pe = (pe_own.unsqueeze(1)?.matmul(&self.query_w)? * scale)?.reshape((h, 1, 1, nh, ad))?;
+        let query_pe =
+            (pe_own.unsqueeze(1)?.matmul(&self.query_w)? * scale)?.reshape((h, 1, 1, nh, ad))?;
 
         let q = f.queries.reshape((h, 1, b, nh, ad))?;
         let k = f.keys.reshape((h, t, b, nh, ad))?;
@@ -219,32 +270,62 @@ impl DynamicsModel {
         let s_pp = query_pe.broadcast_mul(&key_pe)?.sum(4)?.unsqueeze(2)?;
         let keep = mask.keep().unsqueeze(4)?; // (H|1, tokens, passes, B|1, 1)
         let keep_own = mask.keep_own().unsqueeze(4)?; // (heads, 1, passes, B|1, 1)
-        // (heads, tokens, passes, batch, nh)
+                                                      // (heads, tokens, passes, batch, nh)
         let scores = keep
             .broadcast_mul(&keep_own.broadcast_mul(&s_ff)?.broadcast_add(&s_pf)?)?
             .broadcast_add(&keep_own.broadcast_mul(&s_fp)?.broadcast_add(&s_pp)?)?;
         let attn = candle_nn::ops::softmax(&scores, 1)?;
 
         // Σ_t attn·keep·v_feature: batched over (head, sample, attention head).
-        let w_feat = attn.broadcast_mul(&keep)?.permute((0, 3, 4, 2, 1))?.contiguous()?.reshape((h * b * nh, p, t))?;
-        let v = f.values.reshape((h, t, b, nh, ad))?.permute((0, 2, 3, 1, 4))?.contiguous()?.reshape((h * b * nh, t, ad))?;
-        let out_feat = w_feat.matmul(&v)?.reshape((h, b, nh, p, ad))?.permute((0, 3, 1, 2, 4))?;
+        let w_feat = attn
+            .broadcast_mul(&keep)?
+            .permute((0, 3, 4, 2, 1))?
+            .contiguous()?
+            .reshape((h * b * nh, p, t))?;
+        let v = f
+            .values
+            .reshape((h, t, b, nh, ad))?
+            .permute((0, 2, 3, 1, 4))?
+            .contiguous()?
+            .reshape((h * b * nh, t, ad))?;
+        let out_feat = w_feat
+            .matmul(&v)?
+            .reshape((h, b, nh, p, ad))?
+            .permute((0, 3, 1, 2, 4))?;
         // Σ_t attn·v_pe: batched over (head, attention head).
-        let w_pe = attn.permute((0, 4, 2, 3, 1))?.contiguous()?.reshape((h * nh, p * b, t))?;
-        let v_pe = value_pe.reshape((h, t, nh, ad))?.permute((0, 2, 1, 3))?.contiguous()?.reshape((h * nh, t, ad))?;
-        let out_pe = w_pe.matmul(&v_pe)?.reshape((h, nh, p, b, ad))?.permute((0, 2, 3, 1, 4))?;
+        let w_pe = attn
+            .permute((0, 4, 2, 3, 1))?
+            .contiguous()?
+            .reshape((h * nh, p * b, t))?;
+        let v_pe = value_pe
+            .reshape((h, t, nh, ad))?
+            .permute((0, 2, 1, 3))?
+            .contiguous()?
+            .reshape((h * nh, t, ad))?;
+        let out_pe = w_pe
+            .matmul(&v_pe)?
+            .reshape((h, nh, p, b, ad))?
+            .permute((0, 2, 3, 1, 4))?;
         let out = (out_feat + out_pe)?.reshape((h, p * b, embed))?;
 
         // Projection + residual with the (masked) query input, no PE.
         let own = f.own.unsqueeze(1)?; // (heads, 1, batch, feat)
-        let residual = mask.keep_own().reshape((h, p, mask.keep_own().dim(3)?, 1))?.broadcast_mul(&own)?;
-        let residual = residual.broadcast_as((h, p, b, own.dim(3)?))?.reshape((h, p * b, own.dim(3)?))?;
+        let residual = mask
+            .keep_own()
+            .reshape((h, p, mask.keep_own().dim(3)?, 1))?
+            .broadcast_mul(&own)?;
+        let residual =
+            residual
+                .broadcast_as((h, p, b, own.dim(3)?))?
+                .reshape((h, p * b, own.dim(3)?))?;
         let mut x = (out.matmul(&self.proj_w)? + residual)?;
         if !self.post_fc.is_empty() {
             let mut y = x.clone();
             for (l, layer) in self.post_fc.iter().enumerate() {
                 let (_, _, i, o) = layer.w.dims4()?;
-                y = y.matmul(&layer.w.reshape((h, i, o))?)?.broadcast_add(&layer.b.reshape((h, 1, o))?)?;
+                y = y
+                    .matmul(&layer.w.reshape((h, i, o))?)?
+                    .broadcast_add(&layer.b.reshape((h, 1, o))?)?;
                 if l + 1 < self.post_fc.len() {
                     y = y.relu()?;
                 }
@@ -269,7 +350,10 @@ impl DynamicsModel {
     /// `(heads, passes, batch, L)`; invalid classes get probability 0.
     pub fn log_probs(&self, logits: &Tensor) -> Result<Tensor> {
         let (h, p, b, l) = logits.dims4()?;
-        let rows = logits.permute((1, 2, 0, 3))?.contiguous()?.reshape((p * b, h * l))?;
+        let rows = logits
+            .permute((1, 2, 0, 3))?
+            .contiguous()?
+            .reshape((p * b, h * l))?;
         let pad = Tensor::full(INVALID_LOGIT, (p * b, 1), &self.device)?;
         let rows = Tensor::cat(&[&rows, &pad], 1)?;
         let gathered = rows.index_select(&self.gather_index, 1)?;

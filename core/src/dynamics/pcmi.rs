@@ -52,7 +52,12 @@ pub fn infer_graphs(
 ) -> Result<GraphInference, DynamicsError> {
     let layout = model.layout();
     layout.check(batch)?;
-    let (n, t, v, b) = (layout.num_factors, layout.num_tokens(), layout.num_vars(), batch.len());
+    let (n, t, v, b) = (
+        layout.num_factors,
+        layout.num_tokens(),
+        layout.num_vars(),
+        batch.len(),
+    );
     let dev = model.device();
     let (mut tok, mut tgt) = (Vec::new(), Vec::new());
     layout.encode_tokens(batch.obs, batch.actions, &mut tok);
@@ -62,7 +67,10 @@ pub fn infer_graphs(
     let mask = TokenMask::cmi_passes(n, t, dev)?;
     let logits = model.forward(&tokens, &mask)?;
     // (passes = N+2, batch, V)
-    let nll: Vec<f32> = model.cross_entropy(&model.log_probs(&logits)?, &targets)?.flatten_all()?.to_vec1()?;
+    let nll: Vec<f32> = model
+        .cross_entropy(&model.log_probs(&logits)?, &targets)?
+        .flatten_all()?
+        .to_vec1()?;
     Ok(graphs_from_nll(layout, batch, &nll, thresholds))
 }
 
@@ -74,7 +82,12 @@ pub fn graphs_from_nll(
     nll: &[f32],
     thresholds: GraphThresholds,
 ) -> GraphInference {
-    let (n, t, v, b) = (layout.num_factors, layout.num_tokens(), layout.num_vars(), batch.len());
+    let (n, t, v, b) = (
+        layout.num_factors,
+        layout.num_tokens(),
+        layout.num_vars(),
+        batch.len(),
+    );
     let mut out = GraphInference {
         graphs: Vec::with_capacity(b),
         nll_full: nll[..b * v].to_vec(),
@@ -108,7 +121,9 @@ pub fn graphs_from_nll(
             } else if !out.pred_correct[s * n + i] {
                 0
             } else {
-                (0..t).filter(|&j| out.cmi[(s * n + i) * t + j] > thresholds.cmi).fold(0, |r, j| r | 1 << j)
+                (0..t)
+                    .filter(|&j| out.cmi[(s * n + i) * t + j] > thresholds.cmi)
+                    .fold(0, |r, j| r | 1 << j)
             };
             g.set_row(i, row);
         }

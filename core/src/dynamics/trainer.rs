@@ -47,18 +47,36 @@ impl Adam {
 
     fn new(vars: Vec<(String, Var)>, lr: f64) -> candle_core::Result<Self> {
         let zeros = |v: &Var| v.as_tensor().zeros_like();
-        let m = vars.iter().map(|(_, v)| zeros(v)).collect::<candle_core::Result<_>>()?;
-        let v = vars.iter().map(|(_, v)| zeros(v)).collect::<candle_core::Result<_>>()?;
-        Ok(Adam { vars, m, v, step: 0, lr })
+        let m = vars
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<candle_core::Result<_>>()?;
+        let v = vars
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Adam {
+            vars,
+            m,
+            v,
+            step: 0,
+            lr,
+        })
     }
 
     /// Apply `scale · grad` (the clip factor) to every variable that has a gradient.
-    fn step(&mut self, grads: &candle_core::backprop::GradStore, scale: f64) -> candle_core::Result<()> {
+    fn step(
+        &mut self,
+        grads: &candle_core::backprop::GradStore,
+        scale: f64,
+    ) -> candle_core::Result<()> {
         self.step += 1;
         let bias1 = 1.0 - Self::BETA1.powi(self.step);
         let bias2 = 1.0 - Self::BETA2.powi(self.step);
         for (k, (_, var)) in self.vars.iter().enumerate() {
-            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
             let g = (g * scale)?;
             self.m[k] = ((&self.m[k] * Self::BETA1)? + (&g * (1.0 - Self::BETA1))?)?;
             self.v[k] = ((&self.v[k] * Self::BETA2)? + (g.sqr()? * (1.0 - Self::BETA2))?)?;
@@ -83,7 +101,11 @@ pub struct DynamicsTrainer {
 
 impl DynamicsTrainer {
     /// Fresh weights for an env, seeded.
-    pub fn from_spec(spec: &EnvSpec, cfg: DynamicsConfig, seed: u64) -> Result<Self, DynamicsError> {
+    pub fn from_spec(
+        spec: &EnvSpec,
+        cfg: DynamicsConfig,
+        seed: u64,
+    ) -> Result<Self, DynamicsError> {
         Self::new(TokenLayout::from_spec(spec), cfg, seed)
     }
 
@@ -91,12 +113,22 @@ impl DynamicsTrainer {
     pub fn new(layout: TokenLayout, cfg: DynamicsConfig, seed: u64) -> Result<Self, DynamicsError> {
         cfg.validate()?;
         if layout.num_factors == 0 || layout.num_factors > MAX_FACTORS {
-            return Err(DynamicsError::FactorCount { factors: layout.num_factors, max: MAX_FACTORS });
+            return Err(DynamicsError::FactorCount {
+                factors: layout.num_factors,
+                max: MAX_FACTORS,
+            });
         }
         let varmap = VarMap::new();
         let model = DynamicsModel::new(SeededInit::var_builder(&varmap, seed), &cfg, &layout)?;
         let adam = Adam::new(sorted_vars(&varmap), cfg.lr)?;
-        Ok(DynamicsTrainer { cfg, varmap, model, adam, rng: ChaCha8Rng::seed_from_u64(seed.wrapping_add(1)), updates: 0 })
+        Ok(DynamicsTrainer {
+            cfg,
+            varmap,
+            model,
+            adam,
+            rng: ChaCha8Rng::seed_from_u64(seed.wrapping_add(1)),
+            updates: 0,
+        })
     }
 
     /// The current model (for inference).
@@ -116,7 +148,10 @@ impl DynamicsTrainer {
 
     /// Graph thresholds of the config.
     pub fn thresholds(&self) -> GraphThresholds {
-        GraphThresholds { cmi: self.cfg.cmi_threshold, correct: self.cfg.classification_correct_threshold }
+        GraphThresholds {
+            cmi: self.cfg.cmi_threshold,
+            correct: self.cfg.classification_correct_threshold,
+        }
     }
 
     /// Infer graphs of a batch with the current weights.
@@ -134,7 +169,14 @@ impl DynamicsTrainer {
         layout.encode_targets(batch.next_obs, &mut tgt);
         if self.cfg.mixup_alpha > 0.0 {
             let (lambdas, perm) = draw_mixup(b, self.cfg.mixup_alpha, &mut self.rng);
-            mixup_in_place(&mut tok, &mut tgt, t * layout.token_dim, v * layout.var_longest, &lambdas, &perm);
+            mixup_in_place(
+                &mut tok,
+                &mut tgt,
+                t * layout.token_dim,
+                v * layout.var_longest,
+                &lambdas,
+                &perm,
+            );
         }
         let dev = Device::Cpu;
         let tokens = Tensor::from_vec(tok, (b, t, layout.token_dim), &dev)?;
@@ -157,7 +199,12 @@ impl DynamicsTrainer {
             self.adam.step(&grads, scale)?;
         }
         self.updates += 1;
-        Ok(UpdateStats { loss: loss_value, grad_norm: grad_norm as f32, skipped, inference })
+        Ok(UpdateStats {
+            loss: loss_value,
+            grad_norm: grad_norm as f32,
+            skipped,
+            inference,
+        })
     }
 
     /// Save the weights (reference parameter names) as safetensors.

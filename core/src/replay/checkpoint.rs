@@ -336,7 +336,7 @@ impl LowerReplay {
         }
         let entries = |k: usize, width: usize, window: usize| -> Result<usize, ReplayError> {
             let b = h.blobs[k].bytes as usize;
-            if b % width != 0 || b / width > window {
+            if !b.is_multiple_of(width) || b / width > window {
                 return Err(bad(
                     h.blobs[k].name.clone(),
                     format!("{b} bytes is not up to {window} entries of {width} bytes"),

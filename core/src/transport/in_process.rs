@@ -4,8 +4,8 @@
 //! unacknowledged batches.
 
 use super::{
-    Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver, TransitionSender, TransportError,
-    TrySendError,
+    Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
+    TransitionSender, TransportError, TrySendError,
 };
 use crate::transition::TransitionBatch;
 use std::collections::{HashMap, VecDeque};
@@ -53,8 +53,20 @@ pub fn in_process(queue_capacity: usize) -> (InProcessConnector, InProcessReceiv
         senders: 0,
         receiver_alive: true,
     };
-    let shared = Arc::new(Shared { state: Mutex::new(state), batch_ready: Condvar::new(), ack_ready: Condvar::new() });
-    (InProcessConnector { shared: shared.clone() }, InProcessReceiver { shared, ledger: ReceiveLedger::new() })
+    let shared = Arc::new(Shared {
+        state: Mutex::new(state),
+        batch_ready: Condvar::new(),
+        ack_ready: Condvar::new(),
+    });
+    (
+        InProcessConnector {
+            shared: shared.clone(),
+        },
+        InProcessReceiver {
+            shared,
+            ledger: ReceiveLedger::new(),
+        },
+    )
 }
 
 impl InProcessConnector {
@@ -103,14 +115,20 @@ impl TransitionSender for InProcessSender {
         }
         self.take_acks(&state);
         if !self.window.has_room() || state.queue.len() >= state.capacity {
-            return Err(TrySendError::Full { batch: Box::new(batch), in_flight: self.window.len() });
+            return Err(TrySendError::Full {
+                batch: Box::new(batch),
+                in_flight: self.window.len(),
+            });
         }
         let header = batch.header_mut();
         header.actor_id = self.actor_id;
         header.sender_epoch = self.config.epoch;
         header.seq = self.window.next_seq();
         let batch = Arc::new(batch);
-        let seq = self.window.push(batch.clone()).map_err(|_| TransportError::Closed("window".into()))?;
+        let seq = self
+            .window
+            .push(batch.clone())
+            .map_err(|_| TransportError::Closed("window".into()))?;
         state.queue.push_back(batch);
         shared.batch_ready.notify_one();
         Ok(seq)
@@ -163,7 +181,9 @@ impl TransitionSender for InProcessSender {
         }
         // The old link's queued batches are lost with it; the receiver learns nothing of them.
         let (actor, epoch) = (self.actor_id, self.config.epoch);
-        state.queue.retain(|b| !(b.header().actor_id == actor && b.header().sender_epoch == epoch));
+        state
+            .queue
+            .retain(|b| !(b.header().actor_id == actor && b.header().sender_epoch == epoch));
         self.take_acks(&state);
         let mut n = 0;
         for (_, batch) in self.window.unacked() {
@@ -188,7 +208,11 @@ impl TransitionSender for InProcessSender {
             if now >= deadline {
                 return Err(TransportError::Timeout(timeout, "acks of every sent batch"));
             }
-            state = shared.ack_ready.wait_timeout(state, deadline - now).unwrap_or_else(|e| e.into_inner()).0;
+            state = shared
+                .ack_ready
+                .wait_timeout(state, deadline - now)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
         }
     }
 }
@@ -223,7 +247,10 @@ impl InProcessReceiver {
         None
     }
 
-    fn wait(&mut self, deadline: Option<Instant>) -> Result<Option<TransitionBatch>, TransportError> {
+    fn wait(
+        &mut self,
+        deadline: Option<Instant>,
+    ) -> Result<Option<TransitionBatch>, TransportError> {
         let shared = self.shared.clone();
         let mut state = shared.lock();
         loop {
@@ -231,7 +258,9 @@ impl InProcessReceiver {
                 return Ok(Some(batch));
             }
             if state.senders == 0 {
-                return Err(TransportError::Closed("every in-process sender dropped".into()));
+                return Err(TransportError::Closed(
+                    "every in-process sender dropped".into(),
+                ));
             }
             let wait = match deadline {
                 Some(d) => match d.checked_duration_since(Instant::now()) {
@@ -240,7 +269,11 @@ impl InProcessReceiver {
                 },
                 None => Duration::from_secs(1),
             };
-            state = shared.batch_ready.wait_timeout(state, wait).unwrap_or_else(|e| e.into_inner()).0;
+            state = shared
+                .batch_ready
+                .wait_timeout(state, wait)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
         }
     }
 }
@@ -254,7 +287,10 @@ impl TransitionReceiver for InProcessReceiver {
         }
     }
 
-    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<TransitionBatch>, TransportError> {
+    fn recv_timeout(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<TransitionBatch>, TransportError> {
         self.wait(Some(Instant::now() + timeout))
     }
 
@@ -266,7 +302,10 @@ impl TransitionReceiver for InProcessReceiver {
 
     fn ack(&mut self, id: BatchId) -> Result<(), TransportError> {
         if let Some(through) = self.ledger.ack(id) {
-            self.shared.lock().acked.insert((id.actor_id, id.sender_epoch), through);
+            self.shared
+                .lock()
+                .acked
+                .insert((id.actor_id, id.sender_epoch), through);
             self.shared.ack_ready.notify_all();
         }
         Ok(())

@@ -3,10 +3,18 @@
 use super::*;
 use crate::transition::{synthetic_batch, BatchDims};
 
-const DIMS: BatchDims = BatchDims { num_factors: 3, num_vars: 7, num_tasks: 1 };
+const DIMS: BatchDims = BatchDims {
+    num_factors: 3,
+    num_vars: 7,
+    num_tasks: 1,
+};
 
 fn config(window: usize) -> SenderConfig {
-    SenderConfig { window, ack_timeout: Duration::from_secs(60), epoch: 11 }
+    SenderConfig {
+        window,
+        ack_timeout: Duration::from_secs(60),
+        epoch: 11,
+    }
 }
 
 fn batch(k: u32) -> TransitionBatch {
@@ -14,7 +22,9 @@ fn batch(k: u32) -> TransitionBatch {
 }
 
 fn recv_seqs(rx: &mut InProcessReceiver) -> Vec<u64> {
-    std::iter::from_fn(|| rx.try_recv().unwrap()).map(|b| b.header().seq).collect()
+    std::iter::from_fn(|| rx.try_recv().unwrap())
+        .map(|b| b.header().seq)
+        .collect()
 }
 
 #[test]
@@ -28,13 +38,21 @@ fn full_window_returns_full_and_holds_memory_bounded() {
         match tx.try_send(batch(9)) {
             Err(TrySendError::Full { batch, in_flight }) => {
                 assert_eq!(in_flight, 3);
-                assert_eq!(batch.header().seq, 0, "the refused batch comes back unstamped");
+                assert_eq!(
+                    batch.header().seq,
+                    0,
+                    "the refused batch comes back unstamped"
+                );
             }
             other => panic!("expected Full, got {other:?}"),
         }
     }
     assert_eq!(tx.in_flight(), 3);
-    assert_eq!(recv_seqs(&mut rx), vec![1, 2, 3], "refused batches never reached the link");
+    assert_eq!(
+        recv_seqs(&mut rx),
+        vec![1, 2, 3],
+        "refused batches never reached the link"
+    );
 }
 
 #[test]
@@ -43,7 +61,10 @@ fn queue_capacity_also_pushes_back() {
     let mut tx = connect.sender(1, config(10));
     tx.try_send(batch(0)).unwrap();
     tx.try_send(batch(1)).unwrap();
-    assert!(matches!(tx.try_send(batch(2)), Err(TrySendError::Full { in_flight: 2, .. })));
+    assert!(matches!(
+        tx.try_send(batch(2)),
+        Err(TrySendError::Full { in_flight: 2, .. })
+    ));
 }
 
 #[test]
@@ -76,11 +97,17 @@ fn reconnect_resends_exactly_the_unacknowledged_batches() {
     // Link drops with 3, 4, 5 still queued; 2 was delivered but not acknowledged.
     assert_eq!(tx.reconnect().unwrap(), 4, "seqs 2..=5 are unacknowledged");
     let rest: Vec<TransitionBatch> = std::iter::from_fn(|| rx.try_recv().unwrap()).collect();
-    assert_eq!(rest.iter().map(|b| b.header().seq).collect::<Vec<_>>(), vec![3, 4, 5]);
+    assert_eq!(
+        rest.iter().map(|b| b.header().seq).collect::<Vec<_>>(),
+        vec![3, 4, 5]
+    );
     assert_eq!(rx.ledger().duplicates(), 1, "the resent seq 2 was dropped");
     // Every batch arrived exactly once, with its content intact.
     for (got, want) in [one, two].iter().chain(&rest).zip(&sent) {
-        assert_eq!(got.col(crate::transition::Column::Step), want.col(crate::transition::Column::Step));
+        assert_eq!(
+            got.col(crate::transition::Column::Step),
+            want.col(crate::transition::Column::Step)
+        );
         assert_eq!(got.len(), want.len());
     }
     rx.ack(BatchId::of(rest[2].header())).unwrap();
@@ -94,10 +121,20 @@ fn restarted_actor_with_a_new_epoch_is_new_data() {
     let mut old = connect.sender(4, config(4));
     old.try_send(batch(0)).unwrap();
     assert_eq!(recv_seqs(&mut rx), vec![1]);
-    let mut new = connect.sender(4, SenderConfig { epoch: 12, ..config(4) });
+    let mut new = connect.sender(
+        4,
+        SenderConfig {
+            epoch: 12,
+            ..config(4)
+        },
+    );
     new.try_send(batch(1)).unwrap();
     old.try_send(batch(2)).unwrap();
-    assert_eq!(recv_seqs(&mut rx), vec![1, 2], "new epoch seq 1, then old epoch seq 2 (a new stream again)");
+    assert_eq!(
+        recv_seqs(&mut rx),
+        vec![1, 2],
+        "new epoch seq 1, then old epoch seq 2 (a new stream again)"
+    );
 }
 
 #[test]
@@ -119,7 +156,10 @@ fn blocking_send_waits_for_acks_from_another_thread() {
     }
     assert_eq!(producer.join().unwrap(), 0);
     assert_eq!(seqs, (1..=50).collect::<Vec<u64>>());
-    assert!(matches!(rx.recv(), Err(TransportError::Closed(_))), "sender gone");
+    assert!(
+        matches!(rx.recv(), Err(TransportError::Closed(_))),
+        "sender gone"
+    );
 }
 
 #[test]
@@ -127,6 +167,9 @@ fn dropped_receiver_closes_senders() {
     let (connect, rx) = in_process(4);
     let mut tx = connect.sender(1, config(2));
     drop(rx);
-    assert!(matches!(tx.try_send(batch(0)), Err(TrySendError::Transport(TransportError::Closed(_)))));
+    assert!(matches!(
+        tx.try_send(batch(0)),
+        Err(TrySendError::Transport(TransportError::Closed(_)))
+    ));
     assert!(matches!(tx.send(batch(0)), Err(TransportError::Closed(_))));
 }

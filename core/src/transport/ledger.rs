@@ -48,7 +48,11 @@ impl ReceiveLedger {
     /// unacknowledged batch, and everything before that was acknowledged by an earlier receiver.
     pub fn admit(&mut self, header: &BatchHeader) -> Admission {
         let (epoch, start) = (header.sender_epoch, header.seq.saturating_sub(1));
-        let fresh = Stream { epoch, delivered_through: start, acked_through: start };
+        let fresh = Stream {
+            epoch,
+            delivered_through: start,
+            acked_through: start,
+        };
         let s = self.streams.entry(header.actor_id).or_insert(fresh);
         if s.epoch != epoch {
             *s = fresh;
@@ -74,19 +78,28 @@ impl ReceiveLedger {
     /// for an ack of an older epoch (that actor restarted; nothing to tell it).
     /// Acks beyond what was delivered are clamped to the delivered seq.
     pub fn ack(&mut self, id: BatchId) -> Option<u64> {
-        let s = self.streams.get_mut(&id.actor_id).filter(|s| s.epoch == id.sender_epoch)?;
+        let s = self
+            .streams
+            .get_mut(&id.actor_id)
+            .filter(|s| s.epoch == id.sender_epoch)?;
         s.acked_through = s.acked_through.max(id.seq.min(s.delivered_through));
         Some(s.acked_through)
     }
 
     /// Acked-through seq of a stream (0 for an unknown stream or a new epoch).
     pub fn acked_through(&self, actor_id: u32, epoch: u64) -> u64 {
-        self.streams.get(&actor_id).filter(|s| s.epoch == epoch).map_or(0, |s| s.acked_through)
+        self.streams
+            .get(&actor_id)
+            .filter(|s| s.epoch == epoch)
+            .map_or(0, |s| s.acked_through)
     }
 
     /// Delivered-through seq of a stream (0 for an unknown stream or a new epoch).
     pub fn delivered_through(&self, actor_id: u32, epoch: u64) -> u64 {
-        self.streams.get(&actor_id).filter(|s| s.epoch == epoch).map_or(0, |s| s.delivered_through)
+        self.streams
+            .get(&actor_id)
+            .filter(|s| s.epoch == epoch)
+            .map_or(0, |s| s.delivered_through)
     }
 
     /// Batches dropped as duplicates so far.
@@ -106,7 +119,16 @@ mod tests {
     use crate::transition::BatchDims;
 
     fn header(actor_id: u32, sender_epoch: u64, seq: u64) -> BatchHeader {
-        BatchHeader { actor_id, sender_epoch, seq, dims: BatchDims { num_factors: 2, num_vars: 2, num_tasks: 1 } }
+        BatchHeader {
+            actor_id,
+            sender_epoch,
+            seq,
+            dims: BatchDims {
+                num_factors: 2,
+                num_vars: 2,
+                num_tasks: 1,
+            },
+        }
     }
 
     #[test]
@@ -115,18 +137,45 @@ mod tests {
         assert_eq!(l.admit(&header(1, 7, 1)), Admission::Deliver);
         assert_eq!(l.admit(&header(1, 7, 1)), Admission::Duplicate);
         assert_eq!(l.admit(&header(1, 7, 3)), Admission::Gap { expected: 2 });
-        assert_eq!(l.admit(&header(2, 7, 1)), Admission::Deliver, "streams are per actor");
+        assert_eq!(
+            l.admit(&header(2, 7, 1)),
+            Admission::Deliver,
+            "streams are per actor"
+        );
         assert_eq!(l.admit(&header(1, 7, 2)), Admission::Deliver);
         assert_eq!((l.duplicates(), l.gaps()), (1, 1));
-        assert_eq!(l.ack(BatchId { actor_id: 1, sender_epoch: 7, seq: 9 }), Some(2), "clamped to delivered");
-        assert_eq!(l.ack(BatchId { actor_id: 1, sender_epoch: 6, seq: 1 }), None, "stale epoch");
-        assert_eq!(l.admit(&header(1, 8, 1)), Admission::Deliver, "restarted actor");
+        assert_eq!(
+            l.ack(BatchId {
+                actor_id: 1,
+                sender_epoch: 7,
+                seq: 9
+            }),
+            Some(2),
+            "clamped to delivered"
+        );
+        assert_eq!(
+            l.ack(BatchId {
+                actor_id: 1,
+                sender_epoch: 6,
+                seq: 1
+            }),
+            None,
+            "stale epoch"
+        );
+        assert_eq!(
+            l.admit(&header(1, 8, 1)),
+            Admission::Deliver,
+            "restarted actor"
+        );
         assert_eq!(l.acked_through(1, 8), 0);
         assert_eq!(l.admit(&header(1, 8, 1)), Admission::Duplicate);
         // A receiver that restarted meets a stream mid-way: it starts at the first seq it sees.
         let mut fresh = ReceiveLedger::new();
         assert_eq!(fresh.admit(&header(3, 1, 6)), Admission::Deliver);
-        assert_eq!(fresh.admit(&header(3, 1, 8)), Admission::Gap { expected: 7 });
+        assert_eq!(
+            fresh.admit(&header(3, 1, 8)),
+            Admission::Gap { expected: 7 }
+        );
         assert_eq!(fresh.acked_through(3, 1), 5);
     }
 }

@@ -17,7 +17,12 @@ impl<T> SendWindow<T> {
     /// An empty window holding at most `capacity` (≥ 1) unacknowledged items; seqs start at 1.
     pub fn new(capacity: usize) -> Self {
         let capacity = capacity.max(1);
-        SendWindow { capacity, next_seq: 1, acked_through: 0, pending: VecDeque::with_capacity(capacity) }
+        SendWindow {
+            capacity,
+            next_seq: 1,
+            acked_through: 0,
+            pending: VecDeque::with_capacity(capacity),
+        }
     }
 
     /// Room for another item?
@@ -90,7 +95,10 @@ mod tests {
     #[test]
     fn full_window_refuses_and_acks_release_in_order() {
         let mut w = SendWindow::new(3);
-        assert_eq!((w.push('a'), w.push('b'), w.push('c')), (Ok(1), Ok(2), Ok(3)));
+        assert_eq!(
+            (w.push('a'), w.push('b'), w.push('c')),
+            (Ok(1), Ok(2), Ok(3))
+        );
         assert_eq!(w.push('d'), Err('d'));
         assert_eq!(w.len(), 3);
         assert_eq!(w.ack(2), 2);

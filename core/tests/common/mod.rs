@@ -27,6 +27,7 @@ pub fn shared_dir() -> PathBuf {
 /// Read and parse `shared/fixtures/<name>`.
 pub fn fixture_json(name: &str) -> serde_json::Value {
     let path = shared_dir().join("fixtures").join(name);
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("parsing {}: {e}", path.display()))
 }

@@ -32,10 +32,13 @@ pub const CONFIG_FILE: &str = "config.toml";
 /// The pointer to the newest complete checkpoint (holds its folder name).
 pub const LATEST_FILE: &str = "latest";
 
+/// Writes an extra blob's bytes into its file.
+type BlobWriter<'a> = Box<dyn FnOnce(&mut dyn Write) -> std::io::Result<()> + 'a>;
+
 /// An extra blob to store beside the weights (replay contents, graph history JSON, …).
 pub struct Extra<'a> {
     name: String,
-    write: Box<dyn FnOnce(&mut dyn Write) -> std::io::Result<()> + 'a>,
+    write: BlobWriter<'a>,
 }
 
 impl<'a> Extra<'a> {

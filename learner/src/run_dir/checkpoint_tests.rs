@@ -1,7 +1,6 @@
 //! Checkpoint round trips and the failures a resume must report clearly.
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
 
 use candle_core::{DType, Device, Tensor, Var};
 use skild_core::config::SkildConfig;

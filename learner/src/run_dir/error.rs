@@ -126,10 +126,10 @@ pub enum RunDirError {
 pub type Result<T, E = RunDirError> = std::result::Result<T, E>;
 
 /// Wrap an io::Error with what was being done and on which path.
-pub(crate) fn io_err(
+pub(crate) fn io_err<'p>(
     op: &'static str,
-    path: &Path,
-) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
+    path: &'p Path,
+) -> impl FnOnce(std::io::Error) -> RunDirError + 'p {
     move |source| RunDirError::Io {
         op,
         path: path.to_path_buf(),

@@ -167,7 +167,7 @@ fn draw_panel<DB: DrawingBackend>(
         .x_labels(6)
         .y_labels(6)
         .x_label_formatter(&|x| short_number(*x))
-        .y_label_formatter(&|y| format!("{y:.3}"))
+        .y_label_formatter(&|y| value_label(*y))
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(err)?;
@@ -214,6 +214,20 @@ fn short_number(x: f64) -> String {
         a if a >= 1e6 => format!("{}M", trim(format!("{:.2}", x / 1e6))),
         a if a >= 1e3 => format!("{}k", trim(format!("{:.1}", x / 1e3))),
         _ => trim(format!("{x:.1}")),
+    }
+}
+
+/// Y-axis labels: up to 3 decimals without trailing zeros; large values shortened.
+fn value_label(y: f64) -> String {
+    if y.abs() >= 1e5 {
+        return short_number(y);
+    }
+    let text = format!("{y:.3}");
+    let text = text.trim_end_matches('0').trim_end_matches('.');
+    if text == "-0" {
+        "0".into()
+    } else {
+        text.to_string()
     }
 }
 
@@ -274,7 +288,7 @@ mod tests {
         let (w, h) = (reader.info().width, reader.info().height);
         assert_eq!((w, h), figure_size(4));
         assert_eq!((w, h), (2 * PANEL_SIZE.0, 2 * PANEL_SIZE.1));
-        let mut rgb = vec![0; reader.output_buffer_size().unwrap()];
+        let mut rgb = vec![0; reader.output_buffer_size()];
         reader.next_frame(&mut rgb).unwrap();
         // The first series colour of Palette99 must be drawn in the top-left panel (the return curve).
         let [r, g, b, _] = {
@@ -307,5 +321,9 @@ mod tests {
         assert_eq!(short_number(150_000.0), "150k");
         assert_eq!(short_number(2_500.0), "2.5k");
         assert_eq!(short_number(0.0), "0");
+        assert_eq!(value_label(1002.0), "1002");
+        assert_eq!(value_label(0.25), "0.25");
+        assert_eq!(value_label(-0.0001), "0");
+        assert_eq!(value_label(3.5e6), "3.5M");
     }
 }

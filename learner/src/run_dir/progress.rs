@@ -209,10 +209,10 @@ impl ProgressView {
         }
     }
 
-    /// End the view with a final message (kept on screen / logged).
+    /// End the view with a final message, keeping the bar where it stopped (on screen / logged).
     pub fn finish(&mut self, message: &str) {
         match &self.output {
-            Output::Bar(bar) => bar.finish_with_message(message.to_string()),
+            Output::Bar(bar) => bar.abandon_with_message(message.to_string()),
             Output::Log { .. } => tracing::info!(target: "skild::progress", "{message}"),
         }
     }
@@ -285,11 +285,12 @@ mod tests {
             view.update_at(t0 + Duration::from_secs(10), &snap(200, 5)),
             None
         );
+        // The silent tick still feeds the rates: 10 steps/s, then 3000/21 s smoothed to ≈ 50.
         let later = view
             .update_at(t0 + Duration::from_secs(31), &snap(3_200, 65))
             .unwrap();
         assert!(
-            later.contains("3200/10000") && later.contains("100 env/s"),
+            later.contains("3200/10000") && later.contains("| 50 env/s | 1.2 upd/s"),
             "{later}"
         );
     }

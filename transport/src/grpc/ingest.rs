@@ -8,7 +8,9 @@
 
 use crate::wire::{batch_from_proto, check_version, WireError};
 use skild_core::transition::TransitionBatch;
-use skild_core::transport::{Admission, BatchId, ReceiveLedger, TransitionReceiver, TransportError};
+use skild_core::transport::{
+    Admission, BatchId, ReceiveLedger, TransitionReceiver, TransportError,
+};
 use skild_proto::v1::transition_ingest_server::{TransitionIngest, TransitionIngestServer};
 use skild_proto::v1::{ShipReply, ShipRequest};
 use skild_proto::PROTOCOL_VERSION;
@@ -35,7 +37,10 @@ pub struct IngestConfig {
 
 impl Default for IngestConfig {
     fn default() -> Self {
-        IngestConfig { queue_capacity: 64, credit: 64 }
+        IngestConfig {
+            queue_capacity: 64,
+            credit: 64,
+        }
     }
 }
 
@@ -78,10 +83,17 @@ pub struct IngestService {
 
 /// Build the service and the receiver it feeds. `runtime` is the tokio runtime the server runs
 /// on; the receiver's blocking calls must not run on it.
-pub fn ingest_service(config: IngestConfig, runtime: tokio::runtime::Handle) -> (TransitionIngestServer<IngestService>, IngestReceiver) {
+pub fn ingest_service(
+    config: IngestConfig,
+    runtime: tokio::runtime::Handle,
+) -> (TransitionIngestServer<IngestService>, IngestReceiver) {
     let hub: Shared = Arc::default();
     let (queue, rx) = mpsc::channel(config.queue_capacity.max(1));
-    let service = IngestService { hub: hub.clone(), queue, config };
+    let service = IngestService {
+        hub: hub.clone(),
+        queue,
+        config,
+    };
     let server = TransitionIngestServer::new(service)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
@@ -89,12 +101,20 @@ pub fn ingest_service(config: IngestConfig, runtime: tokio::runtime::Handle) -> 
 }
 
 fn reply(acked_through: u64, credit: u32) -> ShipReply {
-    ShipReply { protocol_version: PROTOCOL_VERSION, acked_through, credit }
+    ShipReply {
+        protocol_version: PROTOCOL_VERSION,
+        acked_through,
+        credit,
+    }
 }
 
 impl IngestService {
     /// One Ship stream until the actor hangs up or sends something malformed.
-    async fn run_stream(self, mut inbound: Streaming<ShipRequest>, out: mpsc::Sender<Result<ShipReply, Status>>) {
+    async fn run_stream(
+        self,
+        mut inbound: Streaming<ShipRequest>,
+        out: mpsc::Sender<Result<ShipReply, Status>>,
+    ) {
         let mut stream: Option<(u32, u64, watch::Receiver<(u64, u64)>)> = None;
         let result: Result<(), Status> = async {
             loop {
@@ -140,7 +160,11 @@ impl IngestService {
     }
 
     /// Check the version and that the stream keeps one (actor, epoch); register it on first use.
-    fn identify(&self, req: &ShipRequest, stream: &mut Option<(u32, u64, watch::Receiver<(u64, u64)>)>) -> Result<(u32, u64), Status> {
+    fn identify(
+        &self,
+        req: &ShipRequest,
+        stream: &mut Option<(u32, u64, watch::Receiver<(u64, u64)>)>,
+    ) -> Result<(u32, u64), Status> {
         check_version("ShipRequest", req.protocol_version)?;
         if let Some(b) = &req.batch {
             if (b.actor_id, b.sender_epoch) != (req.actor_id, req.sender_epoch) {
@@ -190,15 +214,22 @@ impl IngestService {
         };
         match admission {
             // Waiting here is the backpressure: this stream reads nothing more until there is room.
-            Admission::Deliver => {
-                self.queue.send(batch).await.map_err(|_| Status::unavailable("learner stopped receiving"))?
-            }
+            Admission::Deliver => self
+                .queue
+                .send(batch)
+                .await
+                .map_err(|_| Status::unavailable("learner stopped receiving"))?,
             Admission::Duplicate => {
                 let acked = lock(&self.hub).ledger.acked_through(actor, epoch);
                 send(out, reply(acked, self.config.credit)).await?;
             }
             Admission::Gap { expected } => {
-                tracing::warn!(actor, seq = batch.header().seq, expected, "dropped an out-of-order batch");
+                tracing::warn!(
+                    actor,
+                    seq = batch.header().seq,
+                    expected,
+                    "dropped an out-of-order batch"
+                );
             }
         }
         Ok(())
@@ -206,12 +237,17 @@ impl IngestService {
 }
 
 async fn send(out: &mpsc::Sender<Result<ShipReply, Status>>, r: ShipReply) -> Result<(), Status> {
-    out.send(Ok(r)).await.map_err(|_| Status::cancelled("actor hung up"))
+    out.send(Ok(r))
+        .await
+        .map_err(|_| Status::cancelled("actor hung up"))
 }
 
 impl From<WireError> for TransportError {
     fn from(e: WireError) -> Self {
-        TransportError::Protocol { field: "TransitionBatch", why: e.to_string() }
+        TransportError::Protocol {
+            field: "TransitionBatch",
+            why: e.to_string(),
+        }
     }
 }
 
@@ -219,7 +255,10 @@ impl From<WireError> for TransportError {
 impl TransitionIngest for IngestService {
     type ShipStream = Pin<Box<dyn Stream<Item = Result<ShipReply, Status>> + Send + 'static>>;
 
-    async fn ship(&self, request: Request<Streaming<ShipRequest>>) -> Result<Response<Self::ShipStream>, Status> {
+    async fn ship(
+        &self,
+        request: Request<Streaming<ShipRequest>>,
+    ) -> Result<Response<Self::ShipStream>, Status> {
         let (out, rx) = mpsc::channel(16);
         tokio::spawn(self.clone().run_stream(request.into_inner(), out));
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
@@ -243,12 +282,20 @@ impl IngestReceiver {
 
 impl TransitionReceiver for IngestReceiver {
     fn recv(&mut self) -> Result<TransitionBatch, TransportError> {
-        self.rx.blocking_recv().ok_or_else(|| TransportError::Closed("ingest service dropped".into()))
+        self.rx
+            .blocking_recv()
+            .ok_or_else(|| TransportError::Closed("ingest service dropped".into()))
     }
 
-    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<TransitionBatch>, TransportError> {
+    fn recv_timeout(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<TransitionBatch>, TransportError> {
         let rx = &mut self.rx;
-        match self.runtime.block_on(tokio::time::timeout(timeout, rx.recv())) {
+        match self
+            .runtime
+            .block_on(async { tokio::time::timeout(timeout, rx.recv()).await })
+        {
             Ok(Some(b)) => Ok(Some(b)),
             Ok(None) => Err(TransportError::Closed("ingest service dropped".into())),
             Err(_) => Ok(None),
@@ -259,7 +306,9 @@ impl TransitionReceiver for IngestReceiver {
         match self.rx.try_recv() {
             Ok(b) => Ok(Some(b)),
             Err(mpsc::error::TryRecvError::Empty) => Ok(None),
-            Err(mpsc::error::TryRecvError::Disconnected) => Err(TransportError::Closed("ingest service dropped".into())),
+            Err(mpsc::error::TryRecvError::Disconnected) => {
+                Err(TransportError::Closed("ingest service dropped".into()))
+            }
         }
     }
 

@@ -5,7 +5,9 @@ use super::ingest::MAX_MESSAGE_BYTES;
 use super::server::{CONNECTION_WINDOW, STREAM_WINDOW};
 use crate::wire::{batch_to_proto, check_version};
 use skild_core::transition::TransitionBatch;
-use skild_core::transport::{SendWindow, SenderConfig, TransitionSender, TransportError, TrySendError};
+use skild_core::transport::{
+    SendWindow, SenderConfig, TransitionSender, TransportError, TrySendError,
+};
 use skild_proto::v1::transition_ingest_client::TransitionIngestClient;
 use skild_proto::v1::{ShipRequest, TransitionBatch as PbBatch};
 use skild_proto::PROTOCOL_VERSION;
@@ -45,13 +47,20 @@ pub struct GrpcSender {
 
 impl GrpcSender {
     /// Connect to `endpoint` (e.g. `http://127.0.0.1:50051`) as actor `actor_id`.
-    pub fn connect(endpoint: &str, actor_id: u32, config: SenderConfig) -> Result<Self, TransportError> {
+    pub fn connect(
+        endpoint: &str,
+        actor_id: u32,
+        config: SenderConfig,
+    ) -> Result<Self, TransportError> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .thread_name(format!("actor-{actor_id}-grpc"))
             .enable_all()
             .build()
-            .map_err(|e| TransportError::Link { peer: endpoint.into(), why: format!("tokio runtime: {e}") })?;
+            .map_err(|e| TransportError::Link {
+                peer: endpoint.into(),
+                why: format!("tokio runtime: {e}"),
+            })?;
         let mut sender = GrpcSender {
             runtime,
             endpoint: endpoint.to_string(),
@@ -73,11 +82,19 @@ impl GrpcSender {
     }
 
     fn link_err(&self, why: impl Into<String>) -> TransportError {
-        TransportError::Link { peer: self.endpoint.clone(), why: why.into() }
+        TransportError::Link {
+            peer: self.endpoint.clone(),
+            why: why.into(),
+        }
     }
 
     fn request(&self, batch: Option<PbBatch>) -> ShipRequest {
-        ShipRequest { protocol_version: PROTOCOL_VERSION, actor_id: self.actor_id, sender_epoch: self.config.epoch, batch }
+        ShipRequest {
+            protocol_version: PROTOCOL_VERSION,
+            actor_id: self.actor_id,
+            sender_epoch: self.config.epoch,
+            batch,
+        }
     }
 
     /// Open a stream, say hello, and wait for the reply with the learner's acked seq.
@@ -93,18 +110,29 @@ impl GrpcSender {
         let timeout = self.connect_timeout;
         let peer = self.endpoint.clone();
         let state = self.runtime.block_on(async move {
-            let channel = endpoint.connect().await.map_err(|e| format!("connect: {e}"))?;
+            let channel = endpoint
+                .connect()
+                .await
+                .map_err(|e| format!("connect: {e}"))?;
             let mut client = TransitionIngestClient::new(channel)
                 .max_decoding_message_size(MAX_MESSAGE_BYTES)
                 .max_encoding_message_size(MAX_MESSAGE_BYTES);
-            requests.send(hello).await.map_err(|_| "request channel closed".to_string())?;
+            requests
+                .send(hello)
+                .await
+                .map_err(|_| "request channel closed".to_string())?;
             let outbound = tokio_stream::wrappers::ReceiverStream::new(rx);
             let mut replies = tokio::time::timeout(timeout, client.ship(outbound))
                 .await
                 .map_err(|_| "no response to Ship".to_string())?
                 .map_err(|s| format!("Ship refused: {s}"))?
                 .into_inner();
-            let first = LinkState { acked_through: 0, credit: u32::MAX, replies: 0, broken: None };
+            let first = LinkState {
+                acked_through: 0,
+                credit: u32::MAX,
+                replies: 0,
+                broken: None,
+            };
             let (tx, mut state) = watch::channel(first);
             tokio::spawn(async move {
                 loop {
@@ -115,10 +143,13 @@ impl GrpcSender {
                     }
                 }
             });
-            tokio::time::timeout(timeout, state.wait_for(|s| s.replies > 0 || s.broken.is_some()))
-                .await
-                .map_err(|_| "no hello reply".to_string())?
-                .map_err(|_| "reply reader stopped".to_string())?;
+            tokio::time::timeout(
+                timeout,
+                state.wait_for(|s| s.replies > 0 || s.broken.is_some()),
+            )
+            .await
+            .map_err(|_| "no hello reply".to_string())?
+            .map_err(|_| "reply reader stopped".to_string())?;
             Ok::<_, String>((requests, state))
         });
         let (requests, state) = state.map_err(|why| self.link_err(why))?;
@@ -130,7 +161,9 @@ impl GrpcSender {
 
     /// Take in acks and credit; report a broken link.
     fn refresh(&mut self) -> Result<(), TransportError> {
-        let Some(link) = &self.link else { return Err(self.link_err("not connected")) };
+        let Some(link) = &self.link else {
+            return Err(self.link_err("not connected"));
+        };
         let s = link.state.borrow().clone();
         self.window.ack(s.acked_through);
         self.credit = s.credit;
@@ -146,7 +179,9 @@ impl GrpcSender {
     fn wait_for_acks(&mut self, wait: Duration) {
         if let Some(link) = &mut self.link {
             let state = &mut link.state;
-            let _ = self.runtime.block_on(tokio::time::timeout(wait, state.changed()));
+            let _ = self
+                .runtime
+                .block_on(async { tokio::time::timeout(wait, state.changed()).await });
         }
     }
 
@@ -157,11 +192,19 @@ impl GrpcSender {
 
 /// Apply one reply-stream event to the link state; true = the stream is over.
 trait ApplyReply {
-    fn send_modify_and_check(&self, next: Result<Option<skild_proto::v1::ShipReply>, tonic::Status>, peer: &str) -> bool;
+    fn send_modify_and_check(
+        &self,
+        next: Result<Option<skild_proto::v1::ShipReply>, tonic::Status>,
+        peer: &str,
+    ) -> bool;
 }
 
 impl ApplyReply for watch::Sender<LinkState> {
-    fn send_modify_and_check(&self, next: Result<Option<skild_proto::v1::ShipReply>, tonic::Status>, peer: &str) -> bool {
+    fn send_modify_and_check(
+        &self,
+        next: Result<Option<skild_proto::v1::ShipReply>, tonic::Status>,
+        peer: &str,
+    ) -> bool {
         let mut stop = true;
         self.send_modify(|s| match next {
             Ok(Some(r)) => match check_version("ShipReply", r.protocol_version) {
@@ -182,7 +225,10 @@ impl ApplyReply for watch::Sender<LinkState> {
 
 impl GrpcSender {
     /// try_send that hands the batch back on every failure (so `send` can retry it).
-    fn offer(&mut self, mut batch: TransitionBatch) -> Result<u64, (TransitionBatch, Option<TransportError>)> {
+    fn offer(
+        &mut self,
+        mut batch: TransitionBatch,
+    ) -> Result<u64, (TransitionBatch, Option<TransportError>)> {
         if self.link.is_none() {
             if let Err(e) = self.reconnect() {
                 return Err((batch, Some(e)));
@@ -200,10 +246,16 @@ impl GrpcSender {
         header.seq = self.window.next_seq();
         let msg = batch_to_proto(batch);
         let request = self.request(Some(msg.clone()));
-        let Ok(seq) = self.window.push(msg) else { unreachable!("room() checked the window") };
+        let Ok(seq) = self.window.push(msg) else {
+            unreachable!("room() checked the window")
+        };
         // Capacity is window + 2, so this never waits; a closed channel means a broken link
         // (the batch stays in the window and is resent on reconnect).
-        if self.link.as_ref().is_none_or(|l| l.requests.try_send(request).is_err()) {
+        if self
+            .link
+            .as_ref()
+            .is_none_or(|l| l.requests.try_send(request).is_err())
+        {
             self.link = None;
         }
         Ok(seq)
@@ -215,7 +267,10 @@ impl TransitionSender for GrpcSender {
         let in_flight = self.window.len();
         self.offer(batch).map_err(|(batch, e)| match e {
             Some(e) => TrySendError::Transport(e),
-            None => TrySendError::Full { batch: Box::new(batch), in_flight },
+            None => TrySendError::Full {
+                batch: Box::new(batch),
+                in_flight,
+            },
         })
     }
 

@@ -27,15 +27,22 @@ pub struct GrpcIngest {
 impl GrpcIngest {
     /// Bind `addr` (port 0 = any free port) and serve.
     pub fn bind(addr: SocketAddr, config: IngestConfig) -> Result<Self, TransportError> {
-        let link = |why: String| TransportError::Link { peer: addr.to_string(), why };
+        let link = |why: String| TransportError::Link {
+            peer: addr.to_string(),
+            why,
+        };
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .thread_name("ingest-grpc")
             .enable_all()
             .build()
             .map_err(|e| link(format!("tokio runtime: {e}")))?;
-        let listener = runtime.block_on(tokio::net::TcpListener::bind(addr)).map_err(|e| link(format!("bind: {e}")))?;
-        let addr = listener.local_addr().map_err(|e| link(format!("local_addr: {e}")))?;
+        let listener = runtime
+            .block_on(tokio::net::TcpListener::bind(addr))
+            .map_err(|e| link(format!("bind: {e}")))?;
+        let addr = listener
+            .local_addr()
+            .map_err(|e| link(format!("local_addr: {e}")))?;
         let (service, receiver) = ingest_service(config, runtime.handle().clone());
         let (stop, stopped) = oneshot::channel::<()>();
         runtime.spawn(async move {
@@ -44,15 +51,23 @@ impl GrpcIngest {
                 .initial_connection_window_size(CONNECTION_WINDOW)
                 .tcp_nodelay(true)
                 .add_service(service)
-                .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), async {
-                    let _ = stopped.await;
-                })
+                .serve_with_incoming_shutdown(
+                    tokio_stream::wrappers::TcpListenerStream::new(listener),
+                    async {
+                        let _ = stopped.await;
+                    },
+                )
                 .await;
             if let Err(e) = served {
                 tracing::error!(error = %e, "ingest server stopped");
             }
         });
-        Ok(GrpcIngest { receiver: Some(receiver), addr, stop: Some(stop), runtime: Some(runtime) })
+        Ok(GrpcIngest {
+            receiver: Some(receiver),
+            addr,
+            stop: Some(stop),
+            runtime: Some(runtime),
+        })
     }
 
     /// The bound address (with the port chosen for port 0).
@@ -62,7 +77,10 @@ impl GrpcIngest {
 
     /// Counters per actor id.
     pub fn counters(&self) -> HashMap<u32, StreamCounters> {
-        self.receiver.as_ref().map(IngestReceiver::counters).unwrap_or_default()
+        self.receiver
+            .as_ref()
+            .map(IngestReceiver::counters)
+            .unwrap_or_default()
     }
 
     /// Stop serving and drop every open stream and queued batch (like a learner that exits).
@@ -82,7 +100,9 @@ impl GrpcIngest {
     }
 
     fn rx(&mut self) -> Result<&mut IngestReceiver, TransportError> {
-        self.receiver.as_mut().ok_or_else(|| TransportError::Closed("ingest server shut down".into()))
+        self.receiver
+            .as_mut()
+            .ok_or_else(|| TransportError::Closed("ingest server shut down".into()))
     }
 }
 
@@ -97,7 +117,10 @@ impl TransitionReceiver for GrpcIngest {
         self.rx()?.recv()
     }
 
-    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<TransitionBatch>, TransportError> {
+    fn recv_timeout(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<Option<TransitionBatch>, TransportError> {
         self.rx()?.recv_timeout(timeout)
     }
 

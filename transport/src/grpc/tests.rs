@@ -2,16 +2,26 @@
 
 use super::*;
 use skild_core::transition::{synthetic_batch, BatchDims, TransitionBatch};
-use skild_core::transport::{BatchId, SenderConfig, TransitionReceiver, TransitionSender, TrySendError};
+use skild_core::transport::{
+    BatchId, SenderConfig, TransitionReceiver, TransitionSender, TrySendError,
+};
 use skild_proto::v1::transition_ingest_client::TransitionIngestClient;
 use skild_proto::v1::ShipRequest;
 use std::time::Duration;
 
-const DIMS: BatchDims = BatchDims { num_factors: 3, num_vars: 7, num_tasks: 2 };
+const DIMS: BatchDims = BatchDims {
+    num_factors: 3,
+    num_vars: 7,
+    num_tasks: 2,
+};
 const WAIT: Duration = Duration::from_secs(10);
 
 fn config(window: usize) -> SenderConfig {
-    SenderConfig { window, ack_timeout: Duration::from_secs(30), epoch: 5 }
+    SenderConfig {
+        window,
+        ack_timeout: Duration::from_secs(30),
+        epoch: 5,
+    }
 }
 
 fn serve() -> (GrpcIngest, String) {
@@ -25,7 +35,9 @@ fn batch(k: u32) -> TransitionBatch {
 }
 
 fn recv(rx: &mut impl TransitionReceiver) -> TransitionBatch {
-    rx.recv_timeout(WAIT).unwrap().expect("a batch within the wait")
+    rx.recv_timeout(WAIT)
+        .unwrap()
+        .expect("a batch within the wait")
 }
 
 #[test]
@@ -61,10 +73,16 @@ fn full_window_returns_full_without_growing() {
         tx.try_send(batch(k)).unwrap();
     }
     for _ in 0..5 {
-        assert!(matches!(tx.try_send(batch(9)), Err(TrySendError::Full { in_flight: 3, .. })));
+        assert!(matches!(
+            tx.try_send(batch(9)),
+            Err(TrySendError::Full { in_flight: 3, .. })
+        ));
     }
     let last = (0..3).map(|_| recv(&mut server)).last().unwrap();
-    assert!(server.try_recv().unwrap().is_none(), "refused batches never left the actor");
+    assert!(
+        server.try_recv().unwrap().is_none(),
+        "refused batches never left the actor"
+    );
     server.ack(BatchId::of(last.header())).unwrap();
     tx.flush(WAIT).unwrap();
     assert_eq!(tx.try_send(batch(3)).unwrap(), 4);
@@ -89,8 +107,17 @@ fn restarted_learner_gets_exactly_the_unacknowledged_batches() {
     assert_eq!(tx.reconnect().unwrap(), 3);
     let seqs: Vec<u64> = (0..3).map(|_| recv(&mut server).header().seq).collect();
     assert_eq!(seqs, [3, 4, 5]);
-    assert!(server.recv_timeout(Duration::from_millis(100)).unwrap().is_none());
-    server.ack(BatchId { actor_id: 2, sender_epoch: 5, seq: 5 }).unwrap();
+    assert!(server
+        .recv_timeout(Duration::from_millis(100))
+        .unwrap()
+        .is_none());
+    server
+        .ack(BatchId {
+            actor_id: 2,
+            sender_epoch: 5,
+            seq: 5,
+        })
+        .unwrap();
     tx.flush(WAIT).unwrap();
     assert_eq!(tx.resent(), 3);
 }
@@ -112,19 +139,32 @@ fn reconnect_to_the_same_learner_drops_resent_duplicates() {
     assert_eq!(resent, 3, "seqs 2..=4 are unacknowledged");
     let seqs: Vec<u64> = (0..3).map(|_| recv(&mut server).header().seq).collect();
     assert_eq!(seqs, [2, 3, 4], "each once");
-    assert!(server.recv_timeout(Duration::from_millis(200)).unwrap().is_none());
+    assert!(server
+        .recv_timeout(Duration::from_millis(200))
+        .unwrap()
+        .is_none());
     let dups = server.counters()[&4].duplicates;
-    assert_eq!(dups, resent as u64, "every resend was a duplicate and dropped");
+    assert_eq!(
+        dups, resent as u64,
+        "every resend was a duplicate and dropped"
+    );
 }
 
 #[test]
 fn bad_version_and_malformed_batches_are_rejected_with_named_fields() {
     let (server, url) = serve();
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
     let status = |req: ShipRequest| {
         rt.block_on(async {
             let mut client = TransitionIngestClient::connect(url.clone()).await.unwrap();
-            let mut replies = client.ship(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
+            let mut replies = client
+                .ship(tokio_stream::iter(vec![req]))
+                .await
+                .unwrap()
+                .into_inner();
             loop {
                 match replies.message().await {
                     Ok(Some(_)) => continue,
@@ -134,10 +174,19 @@ fn bad_version_and_malformed_batches_are_rejected_with_named_fields() {
             }
         })
     };
-    let hello = ShipRequest { protocol_version: 9, actor_id: 1, sender_epoch: 1, batch: None };
+    let hello = ShipRequest {
+        protocol_version: 9,
+        actor_id: 1,
+        sender_epoch: 1,
+        batch: None,
+    };
     let s = status(hello);
     assert_eq!(s.code(), tonic::Code::FailedPrecondition);
-    assert!(s.message().contains("ShipRequest.protocol_version = 9"), "{}", s.message());
+    assert!(
+        s.message().contains("ShipRequest.protocol_version = 9"),
+        "{}",
+        s.message()
+    );
 
     let mut b = batch(0);
     b.header_mut().seq = 1;
@@ -145,7 +194,12 @@ fn bad_version_and_malformed_batches_are_rejected_with_named_fields() {
     b.header_mut().sender_epoch = 1;
     let mut msg = crate::wire::batch_to_proto(b);
     msg.rewards = msg.rewards.slice(..3);
-    let s = status(ShipRequest { protocol_version: 1, actor_id: 1, sender_epoch: 1, batch: Some(msg) });
+    let s = status(ShipRequest {
+        protocol_version: 1,
+        actor_id: 1,
+        sender_epoch: 1,
+        batch: Some(msg),
+    });
     assert_eq!(s.code(), tonic::Code::InvalidArgument);
     assert!(s.message().contains("column `rewards`"), "{}", s.message());
     drop(server);
