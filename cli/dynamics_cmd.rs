@@ -133,7 +133,12 @@ impl TransitionRing {
 }
 
 /// Step `env` with uniformly random actions, feeding every transition to `sink`.
-fn random_play(env: &mut AnyVecEnv, rng: &mut ChaCha8Rng, actions: &mut [u32], mut sink: impl FnMut(&[u8], u8, &[u8], Graph)) -> Result<()> {
+fn random_play(
+    env: &mut AnyVecEnv,
+    rng: &mut ChaCha8Rng,
+    actions: &mut [u32],
+    mut sink: impl FnMut(&[u8], u8, &[u8], Graph),
+) -> Result<()> {
     let a = env.spec().num_actions() as u32;
     for x in actions.iter_mut() {
         *x = rng.random_range(0..a);
@@ -141,7 +146,12 @@ fn random_play(env: &mut AnyVecEnv, rng: &mut ChaCha8Rng, actions: &mut [u32], m
     env.step(actions)?;
     let v = env.spec().num_vars();
     for (k, &action) in actions.iter().enumerate() {
-        sink(&env.prev_obs()[k * v..(k + 1) * v], action as u8, &env.next_obs()[k * v..(k + 1) * v], env.graphs()[k]);
+        sink(
+            &env.prev_obs()[k * v..(k + 1) * v],
+            action as u8,
+            &env.next_obs()[k * v..(k + 1) * v],
+            env.graphs()[k],
+        );
     }
     Ok(())
 }
@@ -163,13 +173,21 @@ fn collect(spec_id: &str, n: usize, seed: u64) -> Result<TransitionRing> {
 }
 
 /// Infer the graphs of every transition in `data` and compare them with its ground truth.
-fn evaluate(trainer: &DynamicsTrainer, data: &TransitionRing, spec: &EnvSpec) -> Result<GraphAccuracy> {
+fn evaluate(
+    trainer: &DynamicsTrainer,
+    data: &TransitionRing,
+    spec: &EnvSpec,
+) -> Result<GraphAccuracy> {
     let mut acc = GraphAccuracy::new(spec.num_factors());
     let mut buf = (Vec::new(), Vec::new(), Vec::new());
     let idx: Vec<usize> = (0..data.len()).collect();
     for chunk in idx.chunks(512) {
         data.gather(chunk, &mut buf);
-        let batch = DynamicsBatch { obs: &buf.0, actions: &buf.1, next_obs: &buf.2 };
+        let batch = DynamicsBatch {
+            obs: &buf.0,
+            actions: &buf.1,
+            next_obs: &buf.2,
+        };
         let inference = trainer.infer(&batch)?;
         for (g, &k) in inference.graphs.iter().zip(chunk) {
             acc.add(g, &data.graphs[k]);
@@ -182,7 +200,11 @@ fn evaluate(trainer: &DynamicsTrainer, data: &TransitionRing, spec: &EnvSpec) ->
 pub fn run(cmd: DynamicsCommand) -> Result<ExitCode> {
     match cmd {
         DynamicsCommand::Train(args) => train(args),
-        DynamicsCommand::Eval { checkpoint, episodes, seed } => eval(&checkpoint, episodes, seed),
+        DynamicsCommand::Eval {
+            checkpoint,
+            episodes,
+            seed,
+        } => eval(&checkpoint, episodes, seed),
     }
 }
 
@@ -195,19 +217,32 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     cfg.env.id = args.env.clone();
     cfg.validate()?;
     if args.capacity < cfg.dynamics.batch_size {
-        bail!("--capacity {} is smaller than the dynamics batch {}", args.capacity, cfg.dynamics.batch_size);
+        bail!(
+            "--capacity {} is smaller than the dynamics batch {}",
+            args.capacity,
+            cfg.dynamics.batch_size
+        );
     }
     if args.run_dir.exists() {
-        bail!("run directory {} already exists; choose a new --run-dir", args.run_dir.display());
+        bail!(
+            "run directory {} already exists; choose a new --run-dir",
+            args.run_dir.display()
+        );
     }
     let ckpt_dir = args.run_dir.join("checkpoints").join("latest");
-    std::fs::create_dir_all(&ckpt_dir).with_context(|| format!("creating {}", ckpt_dir.display()))?;
+    std::fs::create_dir_all(&ckpt_dir)
+        .with_context(|| format!("creating {}", ckpt_dir.display()))?;
     std::fs::write(args.run_dir.join("config.toml"), cfg.to_toml())?;
-    let mut metrics = std::io::BufWriter::new(std::fs::File::create(args.run_dir.join("metrics.csv"))?);
+    let mut metrics =
+        std::io::BufWriter::new(std::fs::File::create(args.run_dir.join("metrics.csv"))?);
     writeln!(metrics, "step,wall_time,name,value")?;
 
     let mut trainer = DynamicsTrainer::from_spec(spec, cfg.dynamics.clone(), args.seed)?;
-    let held_out = collect(&args.env, args.eval_transitions, args.seed.wrapping_add(1_000_003))?;
+    let held_out = collect(
+        &args.env,
+        args.eval_transitions,
+        args.seed.wrapping_add(1_000_003),
+    )?;
     let mut env = AnyVecEnv::new(&args.env, cfg.env.num_envs, args.seed)?;
     let mut data = TransitionRing::new(spec, args.capacity);
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(7));
@@ -217,20 +252,31 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     let names = spec.factor_names();
 
     let bar = ProgressBar::new(args.steps);
-    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} env steps  {msg}")?.progress_chars("=> "));
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} env steps  {msg}")?
+            .progress_chars("=> "),
+    );
     let start = Instant::now();
     let (mut steps, mut credit, mut next_eval, mut last_loss) = (0u64, 0f64, eval_every, f32::NAN);
     let mut batch_buf = (Vec::new(), Vec::new(), Vec::new());
     let mut last_pr = (f64::NAN, f64::NAN);
     while steps < args.steps {
-        random_play(&mut env, &mut rng, &mut actions, |o, a, no, g| data.push(o, a, no, g))?;
+        random_play(&mut env, &mut rng, &mut actions, |o, a, no, g| {
+            data.push(o, a, no, g)
+        })?;
         steps += env.batch() as u64;
         credit += ratio * env.batch() as f64;
         while credit >= 1.0 && data.len() >= cfg.dynamics.batch_size {
             credit -= 1.0;
-            let idx: Vec<usize> = (0..cfg.dynamics.batch_size).map(|_| rng.random_range(0..data.len())).collect();
+            let idx: Vec<usize> = (0..cfg.dynamics.batch_size)
+                .map(|_| rng.random_range(0..data.len()))
+                .collect();
             data.gather(&idx, &mut batch_buf);
-            let stats = trainer.update(&DynamicsBatch { obs: &batch_buf.0, actions: &batch_buf.1, next_obs: &batch_buf.2 })?;
+            let stats = trainer.update(&DynamicsBatch {
+                obs: &batch_buf.0,
+                actions: &batch_buf.1,
+                next_obs: &batch_buf.2,
+            })?;
             last_loss = stats.loss;
         }
         if steps >= next_eval || steps >= args.steps {
@@ -248,10 +294,18 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
             ] {
                 writeln!(metrics, "{steps},{wall:.3},{name},{value}")?;
             }
-            for i in 0..spec.num_factors() {
+            for (i, name) in names.iter().enumerate() {
                 let c = acc.factor(i);
-                writeln!(metrics, "{steps},{wall:.3},graphs/precision/{},{}", names[i], c.precision())?;
-                writeln!(metrics, "{steps},{wall:.3},graphs/recall/{},{}", names[i], c.recall())?;
+                writeln!(
+                    metrics,
+                    "{steps},{wall:.3},graphs/precision/{name},{}",
+                    c.precision()
+                )?;
+                writeln!(
+                    metrics,
+                    "{steps},{wall:.3},graphs/recall/{name},{}",
+                    c.recall()
+                )?;
             }
             metrics.flush()?;
             last_pr = (all.precision(), all.recall());
@@ -278,8 +332,17 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     }
     bar.finish();
     trainer.save_weights(&ckpt_dir.join("dynamics.safetensors"))?;
-    let meta = DynamicsCheckpointMeta { env: args.env.clone(), env_steps: steps, updates: trainer.updates(), seed: args.seed, config: cfg.dynamics.clone() };
-    std::fs::write(ckpt_dir.join("meta.json"), serde_json::to_string_pretty(&meta)?)?;
+    let meta = DynamicsCheckpointMeta {
+        env: args.env.clone(),
+        env_steps: steps,
+        updates: trainer.updates(),
+        seed: args.seed,
+        config: cfg.dynamics.clone(),
+    };
+    std::fs::write(
+        ckpt_dir.join("meta.json"),
+        serde_json::to_string_pretty(&meta)?,
+    )?;
     let acc = evaluate(&trainer, &held_out, spec)?;
     let report = acc.report(&names);
     std::fs::write(args.run_dir.join("graph_eval.txt"), &report)?;
@@ -291,16 +354,22 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
 fn eval(checkpoint: &Path, episodes: usize, seed: u64) -> Result<ExitCode> {
     let meta_path = checkpoint.join("meta.json");
     let meta: DynamicsCheckpointMeta = serde_json::from_str(
-        &std::fs::read_to_string(&meta_path).with_context(|| format!("reading {}", meta_path.display()))?,
+        &std::fs::read_to_string(&meta_path)
+            .with_context(|| format!("reading {}", meta_path.display()))?,
     )
     .with_context(|| format!("{}: not a dynamics checkpoint", meta_path.display()))?;
     let spec = spec_of(&meta.env)?;
     let mut trainer = DynamicsTrainer::from_spec(spec, meta.config.clone(), meta.seed)?;
     let weights = checkpoint.join("dynamics.safetensors");
-    trainer.load_weights(&weights).with_context(|| format!("loading {}", weights.display()))?;
+    trainer
+        .load_weights(&weights)
+        .with_context(|| format!("loading {}", weights.display()))?;
     let data = collect(&meta.env, episodes * spec.horizon as usize, seed)?;
     let acc = evaluate(&trainer, &data, spec)?;
-    println!("{} after {} env steps ({} updates); {episodes} random episodes", meta.env, meta.env_steps, meta.updates);
+    println!(
+        "{} after {} env steps ({} updates); {episodes} random episodes",
+        meta.env, meta.env_steps, meta.updates
+    );
     println!("{}", acc.report(&spec.factor_names()));
     Ok(ExitCode::SUCCESS)
 }

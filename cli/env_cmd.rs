@@ -71,15 +71,30 @@ pub fn run(cmd: EnvCommand) -> Result<ExitCode> {
         EnvCommand::List => list(),
         EnvCommand::Replay { traces } => replay(&traces),
         EnvCommand::Render(args) => render(args),
-        EnvCommand::Bench { env, batch, seconds, seed } => bench(&env, batch, seconds, seed),
+        EnvCommand::Bench {
+            env,
+            batch,
+            seconds,
+            seed,
+        } => bench(&env, batch, seconds, seed),
     }
 }
 
 fn list() -> Result<ExitCode> {
     for id in ENV_IDS {
         let spec = spec_of(id)?;
-        let factors: Vec<String> = spec.factors.iter().map(|f| format!("{}{:?}", f.name, f.nvec)).collect();
-        println!("{id}: horizon {}, {} factors, {} vars, flat dim {}", spec.horizon, spec.num_factors(), spec.num_vars(), spec.flat_dim());
+        let factors: Vec<String> = spec
+            .factors
+            .iter()
+            .map(|f| format!("{}{:?}", f.name, f.nvec))
+            .collect();
+        println!(
+            "{id}: horizon {}, {} factors, {} vars, flat dim {}",
+            spec.horizon,
+            spec.num_factors(),
+            spec.num_vars(),
+            spec.flat_dim()
+        );
         println!("  factors: {}", factors.join(" "));
         println!("  actions: {}", spec.action_names.join(", "));
         println!("  tasks:   {}", spec.tasks.join(", "));
@@ -91,21 +106,38 @@ fn replay(traces: &[PathBuf]) -> Result<ExitCode> {
     let mut all_match = true;
     for path in traces {
         let report = replay_file(path)?;
-        println!("{}: {}/{} episodes match", path.display(), report.matched(), report.episodes.len());
+        println!(
+            "{}: {}/{} episodes match",
+            path.display(),
+            report.matched(),
+            report.episodes.len()
+        );
         if let Some(bad) = report.first_mismatch() {
             all_match = false;
-            let m = bad.mismatch.as_ref().expect("first_mismatch has a mismatch");
-            println!("  first mismatch: episode {} (seed {}), {m}", bad.episode_index, bad.seed);
+            let m = bad
+                .mismatch
+                .as_ref()
+                .expect("first_mismatch has a mismatch");
+            println!(
+                "  first mismatch: episode {} (seed {}), {m}",
+                bad.episode_index, bad.seed
+            );
         }
     }
-    Ok(if all_match { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if all_match {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn render(args: RenderArgs) -> Result<ExitCode> {
     let frames = match (&args.env, &args.trace) {
         (Some(id), None) => random_episode_frames(id, args.steps, args.seed)?,
         (None, Some(path)) => trace_episode_frames(path, args.episode, args.steps)?,
-        _ => bail!("give either --env <id> (random actions) or --trace <file> (a recorded episode)"),
+        _ => {
+            bail!("give either --env <id> (random actions) or --trace <file> (a recorded episode)")
+        }
     };
     if args.all_frames {
         for f in &frames {
@@ -116,11 +148,13 @@ fn render(args: RenderArgs) -> Result<ExitCode> {
     }
     if let Some(path) = &args.png {
         let last = frames.last().context("no frame to write")?;
-        skild_envs::render::write_png(last, path).with_context(|| format!("writing {}", path.display()))?;
+        skild_envs::render::write_png(last, path)
+            .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }
     if let Some(path) = &args.gif {
-        skild_envs::render::write_gif(&frames, path, std::time::Duration::from_millis(150)).with_context(|| format!("writing {}", path.display()))?;
+        skild_envs::render::write_gif(&frames, path, std::time::Duration::from_millis(150))
+            .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} ({} frames)", path.display(), frames.len());
     }
     Ok(ExitCode::SUCCESS)
@@ -142,17 +176,27 @@ fn random_episode_frames(id: &str, steps: Option<usize>, seed: u64) -> Result<Ve
     Ok(frames)
 }
 
-fn trace_episode_frames(path: &PathBuf, index: usize, steps: Option<usize>) -> Result<Vec<RenderGrid>> {
+fn trace_episode_frames(
+    path: &std::path::Path,
+    index: usize,
+    steps: Option<usize>,
+) -> Result<Vec<RenderGrid>> {
     let ep = skild_envs::trace::read_episodes(path)?
         .nth(index)
         .with_context(|| format!("{} has no episode {index}", path.display()))??;
     let mut env = make_env(&ep.env, 0)?;
-    env.set_state(&ep.initial_state).with_context(|| format!("{}: episode {index}: initial_state", path.display()))?;
+    env.set_state(&ep.initial_state)
+        .with_context(|| format!("{}: episode {index}: initial_state", path.display()))?;
     let mut frames = vec![env.render()];
     for step in ep.steps.iter().take(steps.unwrap_or(usize::MAX)) {
-        let forced: Vec<u8> = step.rng.iter().map(|d| d.result.clamp(0, 255) as u8).collect();
+        let forced: Vec<u8> = step
+            .rng
+            .iter()
+            .map(|d| d.result.clamp(0, 255) as u8)
+            .collect();
         env.force_draws(&forced);
-        let action = usize::try_from(step.action).with_context(|| format!("step {}: action {}", step.t, step.action))?;
+        let action = usize::try_from(step.action)
+            .with_context(|| format!("step {}: action {}", step.t, step.action))?;
         env.step(action)?;
         frames.push(env.render());
     }
@@ -160,7 +204,7 @@ fn trace_episode_frames(path: &PathBuf, index: usize, steps: Option<usize>) -> R
 }
 
 fn bench(id: &str, batch: usize, seconds: f64, seed: u64) -> Result<ExitCode> {
-    if batch == 0 || !(seconds > 0.0) {
+    if batch == 0 || seconds.is_nan() || seconds <= 0.0 {
         bail!("--batch must be ≥ 1 and --seconds > 0 (got {batch}, {seconds})");
     }
     let r = skild_envs::bench::bench_env(id, batch, seconds, seed)?;

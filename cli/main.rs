@@ -49,11 +49,16 @@ fn main() -> ExitCode {
         eprintln!("error: --log {:?}: {e}", cli.log);
         std::process::exit(2)
     });
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
     let result = match cli.command {
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Dynamics(cmd) => dynamics_cmd::run(cmd),
-        Command::Config { cmd: ConfigCommand::Show { config } } => config_show(config),
+        Command::Config {
+            cmd: ConfigCommand::Show { config },
+        } => config_show(config),
     };
     match result {
         Ok(code) => code,

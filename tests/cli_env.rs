@@ -5,16 +5,24 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 fn skild(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skild")).args(args).output().expect("run skild")
+    Command::new(env!("CARGO_BIN_EXE_skild"))
+        .args(args)
+        .output()
+        .expect("run skild")
 }
 
 fn text(out: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
 }
 
 fn shared() -> PathBuf {
-    skild_envs::find_shared_dir(env!("CARGO_MANIFEST_DIR").as_ref())
-        .expect("shared/ with the reference traces not found beside the checkout (set SKILD_SHARED)")
+    skild_envs::find_shared_dir(env!("CARGO_MANIFEST_DIR").as_ref()).expect(
+        "shared/ with the reference traces not found beside the checkout (set SKILD_SHARED)",
+    )
 }
 
 fn scratch(name: &str) -> PathBuf {
@@ -25,11 +33,25 @@ fn scratch(name: &str) -> PathBuf {
 
 #[test]
 fn replay_of_every_public_trace_reports_all_episodes_matching() {
-    let traces: Vec<String> = ["installing_printer", "thawing", "cleaning_car", "minecraft2d"]
-        .iter()
-        .map(|e| shared().join("traces").join(format!("{e}.jsonl")).display().to_string())
+    let traces: Vec<String> = [
+        "installing_printer",
+        "thawing",
+        "cleaning_car",
+        "minecraft2d",
+    ]
+    .iter()
+    .map(|e| {
+        shared()
+            .join("traces")
+            .join(format!("{e}.jsonl"))
+            .display()
+            .to_string()
+    })
+    .collect();
+    let args: Vec<&str> = std::iter::once("env")
+        .chain(std::iter::once("replay"))
+        .chain(traces.iter().map(String::as_str))
         .collect();
-    let args: Vec<&str> = std::iter::once("env").chain(std::iter::once("replay")).chain(traces.iter().map(String::as_str)).collect();
     let out = skild(&args);
     let s = text(&out);
     assert!(out.status.success(), "{s}");
@@ -66,7 +88,10 @@ fn unknown_env_and_bad_flags_are_clear_errors() {
     let out = skild(&["env", "bench", "--env", "pong", "--seconds", "0.1"]);
     let s = text(&out);
     assert!(!out.status.success());
-    assert!(s.contains("unknown env \"pong\"") && s.contains("cleaning_car"), "{s}");
+    assert!(
+        s.contains("unknown env \"pong\"") && s.contains("cleaning_car"),
+        "{s}"
+    );
     let out = skild(&["env", "bench", "--env", "thawing", "--batch", "0"]);
     assert!(!out.status.success());
     assert!(text(&out).contains("--batch"), "{}", text(&out));
@@ -77,13 +102,24 @@ fn render_writes_png_and_gif_and_prints_the_grid() {
     let png = scratch("frame.png");
     let gif = scratch("episode.gif");
     let out = skild(&[
-        "env", "render", "--env", "cleaning_car", "--steps", "6", "--png", png.to_str().unwrap(), "--gif",
+        "env",
+        "render",
+        "--env",
+        "cleaning_car",
+        "--steps",
+        "6",
+        "--png",
+        png.to_str().unwrap(),
+        "--gif",
         gif.to_str().unwrap(),
     ]);
     let s = text(&out);
     assert!(out.status.success(), "{s}");
     assert!(s.contains("7 frames"), "{s}");
-    assert!(s.lines().filter(|l| l.starts_with('#')).count() >= 2, "no grid rows printed: {s}");
+    assert!(
+        s.lines().filter(|l| l.starts_with('#')).count() >= 2,
+        "no grid rows printed: {s}"
+    );
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
     assert_eq!(&std::fs::read(&gif).unwrap()[..3], b"GIF");
 }

@@ -9,11 +9,18 @@ use std::path::Path;
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("cannot read config {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("config {path}: {msg}")]
     Parse { path: String, msg: String },
     #[error("config key `{key}` = {value}: {why}")]
-    Invalid { key: &'static str, value: String, why: &'static str },
+    Invalid {
+        key: &'static str,
+        value: String,
+        why: &'static str,
+    },
 }
 
 /// Where the per-transition dependency graphs come from.
@@ -52,7 +59,12 @@ pub struct EnvConfig {
 
 impl Default for EnvConfig {
     fn default() -> Self {
-        EnvConfig { id: "installing_printer".into(), task: String::new(), num_envs: 20, test_episodes: 10 }
+        EnvConfig {
+            id: "installing_printer".into(),
+            task: String::new(),
+            num_envs: 20,
+            test_episodes: 10,
+        }
     }
 }
 
@@ -126,7 +138,10 @@ pub struct OptionConfig {
 
 impl Default for OptionConfig {
     fn default() -> Self {
-        OptionConfig { timeout: 20, num_diversity_classes: 4 }
+        OptionConfig {
+            timeout: 20,
+            num_diversity_classes: 4,
+        }
     }
 }
 
@@ -256,7 +271,12 @@ pub struct DiaynConfig {
 
 impl Default for DiaynConfig {
     fn default() -> Self {
-        DiaynConfig { hidden: 512, lr: 1e-4, batch_size: 128, spectral_norm: true }
+        DiaynConfig {
+            hidden: 512,
+            lr: 1e-4,
+            batch_size: 128,
+            spectral_norm: true,
+        }
     }
 }
 
@@ -322,16 +342,20 @@ pub struct SkildConfig {
 impl SkildConfig {
     /// Parse TOML text (`label` names the source in errors) and validate.
     pub fn from_toml_str(text: &str, label: &str) -> Result<Self, ConfigError> {
-        let cfg: SkildConfig =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { path: label.to_string(), msg: e.to_string() })?;
+        let cfg: SkildConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: label.to_string(),
+            msg: e.to_string(),
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Load and validate a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -344,34 +368,63 @@ impl SkildConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let invalid = |key, value: String, why| Err(ConfigError::Invalid { key, value, why });
         if skild_envs::spec_of(&self.env.id).is_err() {
-            return invalid("env.id", format!("{:?}", self.env.id), "unknown env (see `skild env list`)");
+            return invalid(
+                "env.id",
+                format!("{:?}", self.env.id),
+                "unknown env (see `skild env list`)",
+            );
         }
         if !self.env.task.is_empty() {
             let spec = skild_envs::spec_of(&self.env.id).expect("checked above");
             if spec.task_index(&self.env.task).is_none() {
-                return invalid("env.task", format!("{:?}", self.env.task), "not a task of this env");
+                return invalid(
+                    "env.task",
+                    format!("{:?}", self.env.task),
+                    "not a task of this env",
+                );
             }
         }
         if self.env.num_envs == 0 {
             return invalid("env.num_envs", "0".into(), "must be at least 1");
         }
         for (key, v) in [
-            ("train.policy_updates_per_env_step", self.train.policy_updates_per_env_step),
-            ("train.diayn_updates_per_env_step", self.train.diayn_updates_per_env_step),
-            ("train.dynamics_updates_per_env_step", self.train.dynamics_updates_per_env_step),
+            (
+                "train.policy_updates_per_env_step",
+                self.train.policy_updates_per_env_step,
+            ),
+            (
+                "train.diayn_updates_per_env_step",
+                self.train.diayn_updates_per_env_step,
+            ),
+            (
+                "train.dynamics_updates_per_env_step",
+                self.train.dynamics_updates_per_env_step,
+            ),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return invalid(key, v.to_string(), "must be a finite number ≥ 0");
             }
         }
         if self.option.timeout == 0 {
-            return invalid("option.timeout", "0".into(), "a skill lasts at least 1 step");
+            return invalid(
+                "option.timeout",
+                "0".into(),
+                "a skill lasts at least 1 step",
+            );
         }
         if self.option.num_diversity_classes == 0 {
-            return invalid("option.num_diversity_classes", "0".into(), "K must be at least 1");
+            return invalid(
+                "option.num_diversity_classes",
+                "0".into(),
+                "K must be at least 1",
+            );
         }
         if !(0.0..1.0).contains(&self.lower.gamma) {
-            return invalid("lower.gamma", self.lower.gamma.to_string(), "must be in [0, 1)");
+            return invalid(
+                "lower.gamma",
+                self.lower.gamma.to_string(),
+                "must be in [0, 1)",
+            );
         }
         if self.lower.n_step == 0 {
             return invalid("lower.n_step", "0".into(), "must be at least 1");
@@ -379,24 +432,43 @@ impl SkildConfig {
         if self.lower.num_atoms < 2 || self.lower.v_min >= self.lower.v_max {
             return invalid(
                 "lower.num_atoms",
-                format!("{} on [{}, {}]", self.lower.num_atoms, self.lower.v_min, self.lower.v_max),
+                format!(
+                    "{} on [{}, {}]",
+                    self.lower.num_atoms, self.lower.v_min, self.lower.v_max
+                ),
                 "need ≥ 2 atoms on a non-empty interval",
             );
         }
         if !(0.0..=1.0).contains(&self.lower.epsilon) {
-            return invalid("lower.epsilon", self.lower.epsilon.to_string(), "must be in [0, 1]");
+            return invalid(
+                "lower.epsilon",
+                self.lower.epsilon.to_string(),
+                "must be in [0, 1]",
+            );
         }
         if self.upper.action_space_n == 0 {
-            return invalid("upper.action_space_n", "0".into(), "history capacity must be at least 1");
+            return invalid(
+                "upper.action_space_n",
+                "0".into(),
+                "history capacity must be at least 1",
+            );
         }
         if self.replay.capacity < self.lower.batch_size.max(self.diayn.batch_size) {
-            return invalid("replay.capacity", self.replay.capacity.to_string(), "smaller than a batch");
+            return invalid(
+                "replay.capacity",
+                self.replay.capacity.to_string(),
+                "smaller than a batch",
+            );
         }
         if let Err(e) = self.dynamics.validate() {
             return invalid("dynamics", e.to_string(), "invalid dynamics config");
         }
         if self.replay.her_future_k < 1.0 {
-            return invalid("replay.her_future_k", self.replay.her_future_k.to_string(), "must be ≥ 1");
+            return invalid(
+                "replay.her_future_k",
+                self.replay.her_future_k.to_string(),
+                "must be ≥ 1",
+            );
         }
         Ok(())
     }
@@ -417,11 +489,17 @@ mod tests {
 
     #[test]
     fn unknown_keys_and_bad_values_are_named() {
-        let err = SkildConfig::from_toml_str("[lower]\ngama = 0.9\n", "x.toml").unwrap_err().to_string();
+        let err = SkildConfig::from_toml_str("[lower]\ngama = 0.9\n", "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("gama"), "{err}");
-        let err = SkildConfig::from_toml_str("[lower]\ngamma = 1.5\n", "x.toml").unwrap_err().to_string();
+        let err = SkildConfig::from_toml_str("[lower]\ngamma = 1.5\n", "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("lower.gamma"), "{err}");
-        let err = SkildConfig::from_toml_str("[env]\nid = \"pong\"\n", "x.toml").unwrap_err().to_string();
+        let err = SkildConfig::from_toml_str("[env]\nid = \"pong\"\n", "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("env.id"), "{err}");
     }
 }

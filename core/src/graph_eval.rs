@@ -53,7 +53,10 @@ pub struct GraphAccuracy {
 impl GraphAccuracy {
     /// Empty accumulator for N factors.
     pub fn new(num_factors: usize) -> Self {
-        GraphAccuracy { per_edge: vec![vec![EdgeCounts::default(); num_factors + 1]; num_factors], ..Default::default() }
+        GraphAccuracy {
+            per_edge: vec![vec![EdgeCounts::default(); num_factors + 1]; num_factors],
+            ..Default::default()
+        }
     }
 
     /// Add one transition's inferred and true graph.
@@ -150,7 +153,11 @@ impl GraphAccuracy {
         }
         s += "row confusion (ground truth => inferred: count):\n";
         for ((gt, pred), count) in &self.confusion {
-            let pred_text = if pred.parents == 0 { "(unreliable)".to_string() } else { pred.to_text(names) };
+            let pred_text = if pred.parents == 0 {
+                "(unreliable)".to_string()
+            } else {
+                pred.to_text(names)
+            };
             s += &format!("  {} => {}: {count}\n", gt.to_text(names), pred_text);
         }
         s
@@ -179,18 +186,41 @@ mod tests {
         let mut acc = GraphAccuracy::new(2);
         acc.add(&inferred, &truth);
         acc.add(&truth, &truth);
-        assert_eq!(acc.overall(), EdgeCounts { true_pos: 2, false_pos: 1, false_neg: 0 });
+        assert_eq!(
+            acc.overall(),
+            EdgeCounts {
+                true_pos: 2,
+                false_pos: 1,
+                false_neg: 0
+            }
+        );
         assert!((acc.overall().precision() - 2.0 / 3.0).abs() < 1e-12);
         assert_eq!(acc.overall().recall(), 1.0);
         assert_eq!(acc.exact, 1);
-        assert_eq!(acc.factor(1), EdgeCounts { true_pos: 0, false_pos: 1, false_neg: 0 });
+        assert_eq!(
+            acc.factor(1),
+            EdgeCounts {
+                true_pos: 0,
+                false_pos: 1,
+                false_neg: 0
+            }
+        );
         // An unreliable (all-zero) row predicts no edge: a false negative for a true action edge.
         let mut acc = GraphAccuracy::new(2);
         let mut unreliable = Graph::identity(2);
         unreliable.set_row(0, 0);
         acc.add(&unreliable, &truth);
-        assert_eq!(acc.overall(), EdgeCounts { true_pos: 0, false_pos: 0, false_neg: 1 });
+        assert_eq!(
+            acc.overall(),
+            EdgeCounts {
+                true_pos: 0,
+                false_pos: 0,
+                false_neg: 1
+            }
+        );
         assert_eq!(acc.occurring_edges().len(), 1);
-        assert!(acc.report(&["agent", "printer"]).contains("agent, action -> agent => (unreliable): 1"));
+        assert!(acc
+            .report(&["agent", "printer"])
+            .contains("agent, action -> agent => (unreliable): 1"));
     }
 }

@@ -284,10 +284,11 @@ impl TransitionFlags {
 
     /// Pack into the column byte.
     pub fn bits(&self) -> u8 {
-        (self.terminated as u8) * Self::TERMINATED
-            | (self.truncated as u8) * Self::TRUNCATED
-            | (self.skill_done as u8) * Self::SKILL_DONE
-            | (self.option_resample as u8) * Self::OPTION_RESAMPLE
+        let bit = |on: bool, b: u8| if on { b } else { 0 };
+        bit(self.terminated, Self::TERMINATED)
+            | bit(self.truncated, Self::TRUNCATED)
+            | bit(self.skill_done, Self::SKILL_DONE)
+            | bit(self.option_resample, Self::OPTION_RESAMPLE)
     }
 
     /// Unpack a column byte (unknown bits are rejected at decode time).

@@ -108,7 +108,7 @@ impl SenderConfig {
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_nanos() as u64)
             .unwrap_or(0);
-        nanos ^ ((std::process::id() as u64) << 40) | 1
+        (nanos ^ ((std::process::id() as u64) << 40)) | 1
     }
 }
 

@@ -11,14 +11,29 @@ pub const MAX_TASKS: usize = 5;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EnvError {
     #[error("unknown env {name:?}; known envs: {}", known.join(", "))]
-    UnknownEnv { name: String, known: Vec<&'static str> },
+    UnknownEnv {
+        name: String,
+        known: Vec<&'static str>,
+    },
     #[error("unknown task {task:?} for env {env}; its tasks: {}", known.join(", "))]
-    UnknownTask { env: &'static str, task: String, known: Vec<&'static str> },
+    UnknownTask {
+        env: &'static str,
+        task: String,
+        known: Vec<&'static str>,
+    },
     #[error("invalid action {action} for env {env}: actions are 0..{num_actions}")]
-    InvalidAction { env: &'static str, action: usize, num_actions: usize },
+    InvalidAction {
+        env: &'static str,
+        action: usize,
+        num_actions: usize,
+    },
     /// A state (from `set_state`, a trace or a checkpoint) that breaks the env's rules.
     #[error("invalid {env} state: field `{field}`: {why}")]
-    InvalidState { env: &'static str, field: String, why: String },
+    InvalidState {
+        env: &'static str,
+        field: String,
+        why: String,
+    },
     /// A forced random draw (trace replay) that does not fit the draw the env makes.
     #[error("forced random draw {result} is not among the options {options:?}")]
     BadForcedDraw { options: Vec<u8>, result: u8 },

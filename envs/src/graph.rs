@@ -22,7 +22,11 @@ pub enum GraphError {
     #[error("graph row text {text:?}: {why}")]
     BadRowText { text: String, why: String },
     #[error("graph matrix has {rows} rows of widths {widths:?}; expected {n} rows of {} entries", n + 1)]
-    BadShape { n: usize, rows: usize, widths: Vec<usize> },
+    BadShape {
+        n: usize,
+        rows: usize,
+        widths: Vec<usize>,
+    },
     #[error("graph matrix entry ({row}, {col}) = {value}; expected 0 or 1")]
     BadEntry { row: usize, col: usize, value: i64 },
 }
@@ -60,11 +64,15 @@ impl GraphRow {
 
     /// Parse the text form back (inverse of [`GraphRow::to_text`]).
     pub fn parse(text: &str, names: &[&str]) -> Result<Self, GraphError> {
-        let bad = |why: &str| GraphError::BadRowText { text: text.to_string(), why: why.to_string() };
+        let bad = |why: &str| GraphError::BadRowText {
+            text: text.to_string(),
+            why: why.to_string(),
+        };
         let (lhs, rhs) = text.split_once("->").ok_or_else(|| bad("missing '->'"))?;
         let index_of = |name: &str| names.iter().position(|n| *n == name);
         let child = rhs.trim();
-        let factor = index_of(child).ok_or_else(|| bad(&format!("unknown child factor {child:?}")))?;
+        let factor =
+            index_of(child).ok_or_else(|| bad(&format!("unknown child factor {child:?}")))?;
         let mut parents = 0u32;
         for p in lhs.split(',').map(str::trim).filter(|p| !p.is_empty()) {
             let bit = if p == "action" {
@@ -77,7 +85,10 @@ impl GraphRow {
             }
             parents |= 1 << bit;
         }
-        Ok(GraphRow { factor: factor as u8, parents })
+        Ok(GraphRow {
+            factor: factor as u8,
+            parents,
+        })
     }
 }
 
@@ -92,8 +103,14 @@ pub struct Graph {
 impl Graph {
     /// All-zero graph over `n` factors (every row "unreliable" in the learned-graph sense).
     pub fn empty(n: usize) -> Self {
-        assert!(n <= MAX_FACTORS, "graph with {n} factors (max {MAX_FACTORS})");
-        Graph { n: n as u8, rows: [0; MAX_FACTORS] }
+        assert!(
+            n <= MAX_FACTORS,
+            "graph with {n} factors (max {MAX_FACTORS})"
+        );
+        Graph {
+            n: n as u8,
+            rows: [0; MAX_FACTORS],
+        }
     }
 
     /// Identity graph: every factor depends on itself only (the envs' starting point).
@@ -126,7 +143,10 @@ impl Graph {
     /// Row i as a [`GraphRow`].
     #[inline]
     pub fn graph_row(&self, i: usize) -> GraphRow {
-        GraphRow { factor: i as u8, parents: self.rows[i] }
+        GraphRow {
+            factor: i as u8,
+            parents: self.rows[i],
+        }
     }
 
     /// All N rows.
@@ -138,7 +158,10 @@ impl Graph {
     /// Replace row i.
     #[inline]
     pub fn set_row(&mut self, i: usize, parents: u32) {
-        debug_assert!(parents >> (self.n as u32 + 1) == 0, "row bits beyond column N");
+        debug_assert!(
+            parents >> (self.n as u32 + 1) == 0,
+            "row bits beyond column N"
+        );
         self.rows[i] = parents;
     }
 
@@ -167,7 +190,11 @@ impl Graph {
             return Err(GraphError::TooManyFactors { got: n });
         }
         if m.iter().any(|r| r.len() != n + 1) {
-            return Err(GraphError::BadShape { n, rows: n, widths: m.iter().map(Vec::len).collect() });
+            return Err(GraphError::BadShape {
+                n,
+                rows: n,
+                widths: m.iter().map(Vec::len).collect(),
+            });
         }
         let mut g = Graph::empty(n);
         for (i, r) in m.iter().enumerate() {
@@ -175,7 +202,13 @@ impl Graph {
                 match v {
                     0 => {}
                     1 => g.set(i, j),
-                    _ => return Err(GraphError::BadEntry { row: i, col: j, value: v }),
+                    _ => {
+                        return Err(GraphError::BadEntry {
+                            row: i,
+                            col: j,
+                            value: v,
+                        })
+                    }
                 }
             }
         }
@@ -185,7 +218,11 @@ impl Graph {
     /// The 0/1 matrix form (N rows of N+1 entries).
     pub fn to_matrix(&self) -> Vec<Vec<u8>> {
         (0..self.num_factors())
-            .map(|i| (0..=self.num_factors()).map(|j| self.get(i, j) as u8).collect())
+            .map(|i| {
+                (0..=self.num_factors())
+                    .map(|j| self.get(i, j) as u8)
+                    .collect()
+            })
             .collect()
     }
 
@@ -213,7 +250,10 @@ impl Graph {
             g.set_row(row.factor as usize, row.parents);
         }
         if seen.count_ones() as usize != names.len() {
-            return Err(GraphError::BadRowText { text: text.to_string(), why: "not every factor has a row".into() });
+            return Err(GraphError::BadRowText {
+                text: text.to_string(),
+                why: "not every factor has a row".into(),
+            });
         }
         Ok(g)
     }
@@ -255,12 +295,26 @@ mod tests {
 
     #[test]
     fn row_text_matches_the_paper_form() {
-        let row = GraphRow { factor: 5, parents: 1 | 1 << 5 | 1 << 6 };
+        let row = GraphRow {
+            factor: 5,
+            parents: 1 | 1 << 5 | 1 << 6,
+        };
         assert_eq!(row.to_text(&NAMES), "agent, rag, action -> rag");
-        assert_eq!(GraphRow::parse("agent, rag, action -> rag", &NAMES).unwrap(), row);
+        assert_eq!(
+            GraphRow::parse("agent, rag, action -> rag", &NAMES).unwrap(),
+            row
+        );
         assert!(row.is_nontrivial());
-        assert!(!GraphRow { factor: 5, parents: 1 << 5 }.is_nontrivial());
-        assert!(!GraphRow { factor: 5, parents: 0 }.is_nontrivial());
+        assert!(!GraphRow {
+            factor: 5,
+            parents: 1 << 5
+        }
+        .is_nontrivial());
+        assert!(!GraphRow {
+            factor: 5,
+            parents: 0
+        }
+        .is_nontrivial());
     }
 
     #[test]
@@ -281,9 +335,16 @@ mod tests {
         assert!(g.get(0, 2) && g.get(1, 0) && !g.get(1, 2));
         assert_eq!(
             Graph::from_matrix(&[vec![1, 0, 0]]).unwrap_err(),
-            GraphError::BadShape { n: 1, rows: 1, widths: vec![3] }
+            GraphError::BadShape {
+                n: 1,
+                rows: 1,
+                widths: vec![3]
+            }
         );
-        assert!(matches!(Graph::from_matrix(&[vec![2, 0]]), Err(GraphError::BadEntry { .. })));
+        assert!(matches!(
+            Graph::from_matrix(&[vec![2, 0]]),
+            Err(GraphError::BadEntry { .. })
+        ));
         let json = serde_json::to_string(&g).unwrap();
         assert_eq!(serde_json::from_str::<Graph>(&json).unwrap(), g);
     }

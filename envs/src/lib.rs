@@ -16,8 +16,8 @@
 pub mod bench;
 pub mod env;
 pub mod graph;
-pub mod mini_behavior;
 pub mod minecraft2d;
+pub mod mini_behavior;
 pub mod registry;
 pub mod render;
 pub mod replay;

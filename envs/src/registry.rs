@@ -4,10 +4,18 @@ use crate::env::{EnvError, FactoredEnv};
 use crate::spec::EnvSpec;
 
 /// Every env id, in the order the CLI lists them.
-pub const ENV_IDS: [&str; 4] = ["installing_printer", "thawing", "cleaning_car", "minecraft2d"];
+pub const ENV_IDS: [&str; 4] = [
+    "installing_printer",
+    "thawing",
+    "cleaning_car",
+    "minecraft2d",
+];
 
 fn unknown(name: &str) -> EnvError {
-    EnvError::UnknownEnv { name: name.to_string(), known: ENV_IDS.to_vec() }
+    EnvError::UnknownEnv {
+        name: name.to_string(),
+        known: ENV_IDS.to_vec(),
+    }
 }
 
 /// Static spec of an env id.

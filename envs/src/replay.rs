@@ -18,7 +18,13 @@ pub enum ReplayError {
     #[error("episode {episode}: {source}")]
     Env { episode: usize, source: EnvError },
     #[error("episode {episode}: trace field `{field}` does not describe env {env}: trace has {got}, env has {expected}")]
-    SpecMismatch { episode: usize, env: &'static str, field: &'static str, expected: String, got: String },
+    SpecMismatch {
+        episode: usize,
+        env: &'static str,
+        field: &'static str,
+        expected: String,
+        got: String,
+    },
 }
 
 /// The first difference found in an episode.
@@ -40,7 +46,11 @@ impl fmt::Display for Mismatch {
             Some(t) => write!(f, "step {t}")?,
             None => write!(f, "initial state")?,
         }
-        write!(f, ": {}: reference {} , ours {}", self.what, self.expected, self.got)
+        write!(
+            f,
+            ": {}: reference {} , ours {}",
+            self.what, self.expected, self.got
+        )
     }
 }
 
@@ -63,7 +73,10 @@ pub struct ReplayReport {
 impl ReplayReport {
     /// Number of episodes without mismatch.
     pub fn matched(&self) -> usize {
-        self.episodes.iter().filter(|e| e.mismatch.is_none()).count()
+        self.episodes
+            .iter()
+            .filter(|e| e.mismatch.is_none())
+            .count()
     }
 
     /// The first mismatching episode, if any.
@@ -89,7 +102,12 @@ pub fn replay_episode(ep: &TraceEpisode) -> Result<EpisodeResult, ReplayError> {
     let spec = env.spec();
     check_spec(ep, spec)?;
     env.set_state(&ep.initial_state).map_err(env_err)?;
-    let mut result = EpisodeResult { episode_index: episode, seed: ep.seed, steps_checked: 0, mismatch: None };
+    let mut result = EpisodeResult {
+        episode_index: episode,
+        seed: ep.seed,
+        steps_checked: 0,
+        mismatch: None,
+    };
     let mut vars = vec![0u8; spec.num_vars()];
     env.observe(&mut vars);
     if let Some(m) = compare_obs(spec, &vars, &ep.initial_obs, &ep.initial_flat_obs) {
@@ -98,7 +116,10 @@ pub fn replay_episode(ep: &TraceEpisode) -> Result<EpisodeResult, ReplayError> {
     }
     for step in &ep.steps {
         if let Some(m) = replay_step(env.as_mut(), spec, ep, step, &mut vars).map_err(env_err)? {
-            result.mismatch = Some(Mismatch { step: Some(step.t), ..m });
+            result.mismatch = Some(Mismatch {
+                step: Some(step.t),
+                ..m
+            });
             return Ok(result);
         }
         result.steps_checked += 1;
@@ -116,21 +137,44 @@ fn check_spec(ep: &TraceEpisode, spec: &'static EnvSpec) -> Result<(), ReplayErr
     };
     let tasks: Vec<&str> = ep.tasks.iter().map(String::as_str).collect();
     if tasks != spec.tasks {
-        return Err(mismatch("tasks", format!("{:?}", spec.tasks), format!("{tasks:?}")));
+        return Err(mismatch(
+            "tasks",
+            format!("{:?}", spec.tasks),
+            format!("{tasks:?}"),
+        ));
     }
     let actions: Vec<&str> = ep.action_names.iter().map(String::as_str).collect();
     if actions != spec.action_names {
-        return Err(mismatch("action_names", format!("{:?}", spec.action_names), format!("{actions:?}")));
+        return Err(mismatch(
+            "action_names",
+            format!("{:?}", spec.action_names),
+            format!("{actions:?}"),
+        ));
     }
-    let ours: Vec<(&str, Vec<u32>)> =
-        spec.factors.iter().map(|f| (f.name, f.nvec.iter().map(|&n| n as u32).collect())).collect();
-    let theirs: Vec<(&str, Vec<u32>)> = ep.factors.iter().map(|f| (f.name.as_str(), f.nvec.clone())).collect();
+    let ours: Vec<(&str, Vec<u32>)> = spec
+        .factors
+        .iter()
+        .map(|f| (f.name, f.nvec.iter().map(|&n| n as u32).collect()))
+        .collect();
+    let theirs: Vec<(&str, Vec<u32>)> = ep
+        .factors
+        .iter()
+        .map(|f| (f.name.as_str(), f.nvec.clone()))
+        .collect();
     if ours != theirs {
-        return Err(mismatch("factors", format!("{ours:?}"), format!("{theirs:?}")));
+        return Err(mismatch(
+            "factors",
+            format!("{ours:?}"),
+            format!("{theirs:?}"),
+        ));
     }
     let max_steps = ep.settings.get("max_steps").and_then(|v| v.as_u64());
     if max_steps != Some(spec.horizon as u64) {
-        return Err(mismatch("settings.max_steps", spec.horizon.to_string(), format!("{max_steps:?}")));
+        return Err(mismatch(
+            "settings.max_steps",
+            spec.horizon.to_string(),
+            format!("{max_steps:?}"),
+        ));
     }
     Ok(())
 }
@@ -143,8 +187,19 @@ fn replay_step(
     step: &TraceStep,
     vars: &mut [u8],
 ) -> Result<Option<Mismatch>, EnvError> {
-    let found = |what: String, expected: String, got: String| Ok(Some(Mismatch { step: None, what, expected, got }));
-    let forced: Vec<u8> = step.rng.iter().map(|d| d.result.clamp(0, 255) as u8).collect();
+    let found = |what: String, expected: String, got: String| {
+        Ok(Some(Mismatch {
+            step: None,
+            what,
+            expected,
+            got,
+        }))
+    };
+    let forced: Vec<u8> = step
+        .rng
+        .iter()
+        .map(|d| d.result.clamp(0, 255) as u8)
+        .collect();
     env.force_draws(&forced);
     let action = usize::try_from(step.action).map_err(|_| EnvError::InvalidAction {
         env: spec.id,
@@ -153,11 +208,27 @@ fn replay_step(
     })?;
     let info = env.step(action)?;
 
-    let draws: Vec<(Vec<i64>, i64)> =
-        env.last_draws().iter().map(|d| (d.options().iter().map(|&o| o as i64).collect(), d.result as i64)).collect();
-    let recorded: Vec<(Vec<i64>, i64)> = step.rng.iter().map(|d| (d.options.clone(), d.result)).collect();
+    let draws: Vec<(Vec<i64>, i64)> = env
+        .last_draws()
+        .iter()
+        .map(|d| {
+            (
+                d.options().iter().map(|&o| o as i64).collect(),
+                d.result as i64,
+            )
+        })
+        .collect();
+    let recorded: Vec<(Vec<i64>, i64)> = step
+        .rng
+        .iter()
+        .map(|d| (d.options.clone(), d.result))
+        .collect();
     if draws != recorded {
-        return found("rng draws (options, result)".into(), format!("{recorded:?}"), format!("{draws:?}"));
+        return found(
+            "rng draws (options, result)".into(),
+            format!("{recorded:?}"),
+            format!("{draws:?}"),
+        );
     }
 
     env.observe(vars);
@@ -169,15 +240,27 @@ fn replay_step(
         let ours = info.tasks[k];
         let reward = step.rewards.get(task).copied();
         if reward != Some(ours.reward as f64) {
-            return found(format!("rewards[{task}]"), format!("{reward:?}"), ours.reward.to_string());
+            return found(
+                format!("rewards[{task}]"),
+                format!("{reward:?}"),
+                ours.reward.to_string(),
+            );
         }
         let success = step.success.get(task).copied();
         if success != Some(ours.success) {
-            return found(format!("success[{task}]"), format!("{success:?}"), ours.success.to_string());
+            return found(
+                format!("success[{task}]"),
+                format!("{success:?}"),
+                ours.success.to_string(),
+            );
         }
         let stage = step.stage_rewards.get(task).copied();
         if stage.is_none_or(|s| (s - ours.stage_reward as f64).abs() > 1e-6) {
-            return found(format!("stage_rewards[{task}]"), format!("{stage:?}"), ours.stage_reward.to_string());
+            return found(
+                format!("stage_rewards[{task}]"),
+                format!("{stage:?}"),
+                ours.stage_reward.to_string(),
+            );
         }
         let completion = step.stage_completion.get(task).copied();
         if completion != Some(ours.stage_completion as i64) {
@@ -189,16 +272,30 @@ fn replay_step(
         }
     }
     if step.terminated != info.terminated {
-        return found("terminated".into(), step.terminated.to_string(), info.terminated.to_string());
+        return found(
+            "terminated".into(),
+            step.terminated.to_string(),
+            info.terminated.to_string(),
+        );
     }
     if step.truncated != info.truncated {
-        return found("truncated".into(), step.truncated.to_string(), info.truncated.to_string());
+        return found(
+            "truncated".into(),
+            step.truncated.to_string(),
+            info.truncated.to_string(),
+        );
     }
 
     let names = spec.factor_names();
     let expected = match Graph::from_matrix(&step.factor_graph) {
         Ok(g) if g.num_factors() == spec.num_factors() => g,
-        _ => return found("factor_graph shape".into(), format!("{:?}", step.factor_graph), format!("{:?}", info.graph)),
+        _ => {
+            return found(
+                "factor_graph shape".into(),
+                format!("{:?}", step.factor_graph),
+                format!("{:?}", info.graph),
+            )
+        }
     };
     for i in 0..spec.num_factors() {
         if expected.row(i) != info.graph.row(i) {
@@ -215,7 +312,11 @@ fn replay_step(
         let mut theirs: Vec<[i64; 2]> = pairs.clone();
         theirs.sort_unstable();
         if ours != theirs {
-            return found("variable_graph [child, parent] pairs".into(), format!("{theirs:?}"), format!("{ours:?}"));
+            return found(
+                "variable_graph [child, parent] pairs".into(),
+                format!("{theirs:?}"),
+                format!("{ours:?}"),
+            );
         }
     } else if step.variable_graph.is_some() != env.variable_graph().is_some() {
         return found(
@@ -262,10 +363,18 @@ fn compare_obs(
     spec.one_hot_into(vars, &mut one_hot);
     let ours: Vec<i64> = one_hot.iter().map(|&x| x as i64).collect();
     if ours != flat {
-        let at = ours.iter().zip(flat).position(|(a, b)| a != b).unwrap_or(ours.len().min(flat.len()));
+        let at = ours
+            .iter()
+            .zip(flat)
+            .position(|(a, b)| a != b)
+            .unwrap_or(ours.len().min(flat.len()));
         return Some(Mismatch {
             step: None,
-            what: format!("flat_obs (first difference at index {at}, lengths {} vs {})", flat.len(), ours.len()),
+            what: format!(
+                "flat_obs (first difference at index {at}, lengths {} vs {})",
+                flat.len(),
+                ours.len()
+            ),
             expected: format!("{:?}", flat.get(at)),
             got: format!("{:?}", ours.get(at)),
         });

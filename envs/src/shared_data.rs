@@ -12,5 +12,8 @@ pub fn find_shared_dir(start: &Path) -> Option<PathBuf> {
     if let Some(dir) = std::env::var_os(SHARED_ENV_VAR) {
         return Some(PathBuf::from(dir));
     }
-    start.ancestors().map(|a| a.join("shared")).find(|s| s.join("traces").is_dir() || s.join("fixtures").is_dir())
+    start
+        .ancestors()
+        .map(|a| a.join("shared"))
+        .find(|s| s.join("traces").is_dir() || s.join("fixtures").is_dir())
 }

@@ -78,12 +78,19 @@ impl EnvSpec {
 
     /// Cardinality of every variable, in compact-observation order.
     pub fn var_cardinalities(&self) -> Vec<u8> {
-        self.factors.iter().flat_map(|f| f.nvec.iter().copied()).collect()
+        self.factors
+            .iter()
+            .flat_map(|f| f.nvec.iter().copied())
+            .collect()
     }
 
     /// Factor index of every variable, in compact-observation order.
     pub fn var_factor(&self) -> Vec<usize> {
-        self.factors.iter().enumerate().flat_map(|(i, f)| std::iter::repeat_n(i, f.nvec.len())).collect()
+        self.factors
+            .iter()
+            .enumerate()
+            .flat_map(|(i, f)| std::iter::repeat_n(i, f.nvec.len()))
+            .collect()
     }
 
     /// Index of a task by name.

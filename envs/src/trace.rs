@@ -15,11 +15,23 @@ pub const FORMAT_VERSION: u32 = 2;
 #[derive(Debug, thiserror::Error)]
 pub enum TraceError {
     #[error("cannot read trace {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}:{line}: field `{field}`: {msg}")]
-    Malformed { path: PathBuf, line: usize, field: String, msg: String },
+    Malformed {
+        path: PathBuf,
+        line: usize,
+        field: String,
+        msg: String,
+    },
     #[error("{path}:{line}: format_version {got} is not supported (expected {FORMAT_VERSION})")]
-    Version { path: PathBuf, line: usize, got: u32 },
+    Version {
+        path: PathBuf,
+        line: usize,
+        got: u32,
+    },
 }
 
 /// One factor of the flat observation as the trace describes it.
@@ -110,34 +122,53 @@ pub struct TraceEpisode {
 /// Parse one trace line; `path`/`line` only label errors.
 pub fn parse_episode(text: &str, path: &Path, line: usize) -> Result<TraceEpisode, TraceError> {
     let de = &mut serde_json::Deserializer::from_str(text);
-    let ep: TraceEpisode = serde_path_to_error::deserialize(de).map_err(|e| TraceError::Malformed {
-        path: path.to_path_buf(),
-        line,
-        field: e.path().to_string(),
-        msg: e.inner().to_string(),
-    })?;
+    let ep: TraceEpisode =
+        serde_path_to_error::deserialize(de).map_err(|e| TraceError::Malformed {
+            path: path.to_path_buf(),
+            line,
+            field: e.path().to_string(),
+            msg: e.inner().to_string(),
+        })?;
     if ep.format_version != FORMAT_VERSION {
-        return Err(TraceError::Version { path: path.to_path_buf(), line, got: ep.format_version });
+        return Err(TraceError::Version {
+            path: path.to_path_buf(),
+            line,
+            got: ep.format_version,
+        });
     }
     Ok(ep)
 }
 
 /// Iterate over the episodes of a trace file, one parsed line at a time (bounded memory).
 /// Blank lines are skipped; line numbers are 1-based.
-pub fn read_episodes(path: &Path) -> Result<impl Iterator<Item = Result<TraceEpisode, TraceError>>, TraceError> {
-    let file = std::fs::File::open(path).map_err(|source| TraceError::Io { path: path.to_path_buf(), source })?;
+pub fn read_episodes(
+    path: &Path,
+) -> Result<impl Iterator<Item = Result<TraceEpisode, TraceError>>, TraceError> {
+    let file = std::fs::File::open(path).map_err(|source| TraceError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let path = path.to_path_buf();
     let lines = BufReader::new(file).lines().enumerate();
     Ok(lines.filter_map(move |(i, line)| match line {
-        Err(source) => Some(Err(TraceError::Io { path: path.clone(), source })),
+        Err(source) => Some(Err(TraceError::Io {
+            path: path.clone(),
+            source,
+        })),
         Ok(text) if text.trim().is_empty() => None,
         Ok(text) => Some(parse_episode(&text, &path, i + 1)),
     }))
 }
 
 /// Append episodes to a trace file, one JSON line each.
-pub fn write_episodes<'a>(path: &Path, episodes: impl IntoIterator<Item = &'a TraceEpisode>) -> Result<(), TraceError> {
-    let io = |source| TraceError::Io { path: path.to_path_buf(), source };
+pub fn write_episodes<'a>(
+    path: &Path,
+    episodes: impl IntoIterator<Item = &'a TraceEpisode>,
+) -> Result<(), TraceError> {
+    let io = |source| TraceError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut out = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
     for ep in episodes {
         serde_json::to_writer(&mut out, ep).map_err(|e| io(e.into()))?;
@@ -157,6 +188,9 @@ mod tests {
         let msg = err.to_string();
         assert!(msg.starts_with("t.jsonl:7: field `env`"), "{msg}");
         let err = parse_episode("not json", path, 2).unwrap_err();
-        assert!(matches!(err, TraceError::Malformed { line: 2, .. }), "{err}");
+        assert!(
+            matches!(err, TraceError::Malformed { line: 2, .. }),
+            "{err}"
+        );
     }
 }

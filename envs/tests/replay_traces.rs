@@ -5,14 +5,19 @@ use skild_envs::replay::replay_file;
 use std::path::PathBuf;
 
 fn trace(env: &str) -> PathBuf {
-    let shared = skild_envs::find_shared_dir(env!("CARGO_MANIFEST_DIR").as_ref())
-        .expect("shared/ with the reference traces not found beside the checkout (set SKILD_SHARED)");
+    let shared = skild_envs::find_shared_dir(env!("CARGO_MANIFEST_DIR").as_ref()).expect(
+        "shared/ with the reference traces not found beside the checkout (set SKILD_SHARED)",
+    );
     shared.join("traces").join(format!("{env}.jsonl"))
 }
 
 fn assert_all_match(env: &str) {
     let report = replay_file(&trace(env)).unwrap_or_else(|e| panic!("{env}: {e}"));
-    assert_eq!(report.episodes.len(), 20, "{env}: expected the 20 public episodes");
+    assert_eq!(
+        report.episodes.len(),
+        20,
+        "{env}: expected the 20 public episodes"
+    );
     if let Some(bad) = report.first_mismatch() {
         panic!(
             "{env}: {}/{} episodes match; episode {} (seed {}): {}",
@@ -49,10 +54,16 @@ fn minecraft2d_traces_match() {
 #[test]
 fn corrupted_trace_fields_are_reported_at_their_step() {
     let path = trace("cleaning_car");
-    let ep = skild_envs::trace::read_episodes(&path).unwrap().next().unwrap().unwrap();
+    let ep = skild_envs::trace::read_episodes(&path)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap();
     let check = |ep: &skild_envs::trace::TraceEpisode, step: usize, what: &str| {
         let result = skild_envs::replay::replay_episode(ep).unwrap();
-        let m = result.mismatch.unwrap_or_else(|| panic!("corruption of {what} not found"));
+        let m = result
+            .mismatch
+            .unwrap_or_else(|| panic!("corruption of {what} not found"));
         assert_eq!(m.step, Some(step), "{m}");
         assert!(m.what.starts_with(what), "{m}");
         assert_eq!(result.steps_checked, step);

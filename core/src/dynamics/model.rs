@@ -70,6 +70,8 @@ pub struct DynamicsModel {
     pe_own: Tensor,
     own_index: Tensor,
     gather_index: Tensor,
+    /// `(embed, attn_heads)`: 1 where embed column e belongs to attention head n.
+    head_blocks: Tensor,
     device: Device,
 }
 
@@ -179,6 +181,10 @@ impl DynamicsModel {
         let gather_index = Tensor::from_vec(gather.clone(), gather.len(), &device)?;
         let pe = Tensor::from_vec(positional_encoding(t, feat), (t, feat), &device)?;
         let pe_own = pe.narrow(0, 0, h)?;
+        let blocks: Vec<f32> = (0..embed * cfg.num_heads)
+            .map(|i| f32::from(u8::from(i / cfg.num_heads / cfg.attn_dim == i % cfg.num_heads)))
+            .collect();
+        let head_blocks = Tensor::from_vec(blocks, (embed, cfg.num_heads), &device)?;
         Ok(DynamicsModel {
             layout: layout.clone(),
             heads: h,
@@ -196,6 +202,7 @@ impl DynamicsModel {
             pe_own,
             own_index,
             gather_index,
+            head_blocks,
             device,
         })
     }
@@ -265,8 +272,27 @@ impl DynamicsModel {
         let k = f.keys.reshape((h, t, b, nh, ad))?;
         // Score terms (heads, tokens, batch, nh): feature·feature, pe·feature, feature·pe, pe·pe.
         let s_ff = q.broadcast_mul(&k)?.sum(4)?.unsqueeze(2)?;
-        let s_pf = query_pe.broadcast_mul(&k)?.sum(4)?.unsqueeze(2)?;
-        let s_fp = q.broadcast_mul(&key_pe)?.sum(4)?.unsqueeze(2)?;
+        // The PE cross terms as matmuls with block-diagonal PE matrices (block n = attention
+        // head n), which avoids materialising (heads, tokens, batch, embed) products.
+        let blocks = self.head_blocks.unsqueeze(0)?; // (1, embed, nh)
+        let query_pe_bd = query_pe.reshape((h, embed, 1))?.broadcast_mul(&blocks)?;
+        let s_pf = f
+            .keys
+            .reshape((h, t * b, embed))?
+            .matmul(&query_pe_bd)?
+            .reshape((h, t, 1, b, nh))?;
+        let key_pe_bd = key_pe
+            .reshape((h, t, embed))?
+            .transpose(1, 2)?
+            .unsqueeze(3)?
+            .broadcast_mul(&blocks.unsqueeze(2)?)? // (heads, embed, tokens, nh)
+            .reshape((h, embed, t * nh))?;
+        let s_fp = f
+            .queries
+            .matmul(&key_pe_bd)?
+            .reshape((h, b, t, nh))?
+            .permute((0, 2, 1, 3))?
+            .unsqueeze(2)?;
         let s_pp = query_pe.broadcast_mul(&key_pe)?.sum(4)?.unsqueeze(2)?;
         let keep = mask.keep().unsqueeze(4)?; // (H|1, tokens, passes, B|1, 1)
         let keep_own = mask.keep_own().unsqueeze(4)?; // (heads, 1, passes, B|1, 1)

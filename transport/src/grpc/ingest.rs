@@ -69,6 +69,9 @@ struct Hub {
 
 type Shared = Arc<Mutex<Hub>>;
 
+/// The (actor, epoch) a Ship stream carries and its ack feed.
+type StreamBinding = (u32, u64, watch::Receiver<(u64, u64)>);
+
 fn lock(hub: &Shared) -> MutexGuard<'_, Hub> {
     hub.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -115,7 +118,7 @@ impl IngestService {
         mut inbound: Streaming<ShipRequest>,
         out: mpsc::Sender<Result<ShipReply, Status>>,
     ) {
-        let mut stream: Option<(u32, u64, watch::Receiver<(u64, u64)>)> = None;
+        let mut stream: Option<StreamBinding> = None;
         let result: Result<(), Status> = async {
             loop {
                 tokio::select! {
@@ -163,7 +166,7 @@ impl IngestService {
     fn identify(
         &self,
         req: &ShipRequest,
-        stream: &mut Option<(u32, u64, watch::Receiver<(u64, u64)>)>,
+        stream: &mut Option<StreamBinding>,
     ) -> Result<(u32, u64), Status> {
         check_version("ShipRequest", req.protocol_version)?;
         if let Some(b) = &req.batch {

@@ -223,22 +223,22 @@ impl ApplyReply for watch::Sender<LinkState> {
     }
 }
 
+/// A batch `offer` did not take, and why (`None` = window full).
+type Refused = Box<(TransitionBatch, Option<TransportError>)>;
+
 impl GrpcSender {
     /// try_send that hands the batch back on every failure (so `send` can retry it).
-    fn offer(
-        &mut self,
-        mut batch: TransitionBatch,
-    ) -> Result<u64, (TransitionBatch, Option<TransportError>)> {
+    fn offer(&mut self, mut batch: TransitionBatch) -> Result<u64, Refused> {
         if self.link.is_none() {
             if let Err(e) = self.reconnect() {
-                return Err((batch, Some(e)));
+                return Err(Box::new((batch, Some(e))));
             }
         }
         if let Err(e) = self.refresh() {
-            return Err((batch, Some(e)));
+            return Err(Box::new((batch, Some(e))));
         }
         if !self.room() {
-            return Err((batch, None));
+            return Err(Box::new((batch, None)));
         }
         let header = batch.header_mut();
         header.actor_id = self.actor_id;
@@ -265,9 +265,9 @@ impl GrpcSender {
 impl TransitionSender for GrpcSender {
     fn try_send(&mut self, batch: TransitionBatch) -> Result<u64, TrySendError> {
         let in_flight = self.window.len();
-        self.offer(batch).map_err(|(batch, e)| match e {
-            Some(e) => TrySendError::Transport(e),
-            None => TrySendError::Full {
+        self.offer(batch).map_err(|refused| match *refused {
+            (_, Some(e)) => TrySendError::Transport(e),
+            (batch, None) => TrySendError::Full {
                 batch: Box::new(batch),
                 in_flight,
             },
@@ -281,11 +281,14 @@ impl TransitionSender for GrpcSender {
         loop {
             match self.offer(batch) {
                 Ok(seq) => return Ok(seq),
-                Err((b, None)) => {
+                Err(refused) if refused.1.is_none() => {
+                    let (b, _) = *refused;
                     batch = b;
                     self.wait_for_acks(Duration::from_millis(50));
                 }
-                Err((b, Some(e))) => {
+                Err(refused) => {
+                    let (b, e) = *refused;
+                    let e = e.unwrap_or_else(|| self.link_err("refused"));
                     // Broken link: keep retrying the connection until ack_timeout passes.
                     if last_progress.elapsed() >= self.config.ack_timeout {
                         return Err(e);
