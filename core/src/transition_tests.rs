@@ -1,49 +1,8 @@
 //! Tests of the transition batch layout.
 
 use super::*;
-use skild_envs::FactorSpec;
-
-/// Cleaning Car shapes (spec §4B): N = 6, V = 18 (agent 3, car 3, bucket 3, soap 2, sink 3, rag 4), A = 7.
-static CAR: EnvSpec = EnvSpec {
-    id: "cleaning_car_test",
-    factors: &[
-        FactorSpec {
-            name: "agent",
-            nvec: &[10, 10, 4],
-        },
-        FactorSpec {
-            name: "car",
-            nvec: &[10, 10, 2],
-        },
-        FactorSpec {
-            name: "bucket",
-            nvec: &[10, 10, 2],
-        },
-        FactorSpec {
-            name: "soap",
-            nvec: &[10, 10],
-        },
-        FactorSpec {
-            name: "sink",
-            nvec: &[10, 10, 2],
-        },
-        FactorSpec {
-            name: "rag",
-            nvec: &[10, 10, 6, 6],
-        },
-    ],
-    action_names: &[
-        "left",
-        "right",
-        "forward",
-        "pickup",
-        "toggle",
-        "drop_soap",
-        "drop_rag",
-    ],
-    horizon: 300,
-    tasks: &["soak_rag", "clean_car", "clean_rag"],
-};
+// Cleaning Car shapes (spec §4B): N = 6, V = 18, A = 7.
+use skild_envs::mini_behavior::cleaning_car::SPEC as CAR;
 
 fn record<'a>(obs: &'a [u8], next: &'a [u8], k: u32) -> TransitionRecord<'a> {
     let mut graph = Graph::identity(6);

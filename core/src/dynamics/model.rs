@@ -182,7 +182,11 @@ impl DynamicsModel {
         let pe = Tensor::from_vec(positional_encoding(t, feat), (t, feat), &device)?;
         let pe_own = pe.narrow(0, 0, h)?;
         let blocks: Vec<f32> = (0..embed * cfg.num_heads)
-            .map(|i| f32::from(u8::from(i / cfg.num_heads / cfg.attn_dim == i % cfg.num_heads)))
+            .map(|i| {
+                f32::from(u8::from(
+                    i / cfg.num_heads / cfg.attn_dim == i % cfg.num_heads,
+                ))
+            })
             .collect();
         let head_blocks = Tensor::from_vec(blocks, (embed, cfg.num_heads), &device)?;
         Ok(DynamicsModel {

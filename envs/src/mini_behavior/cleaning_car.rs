@@ -1,7 +1,7 @@
 //! Cleaning a Car (`cleaning_car`, `shared/spec/envs.md` §4): soak the rag in the sink, wipe the
 //! car, then clean the rag again in the soaped bucket.
 
-use super::engine::Core;
+use super::engine::{checked_step, Core, EngineStep};
 use super::grid::{cell, World, NONE, WALL};
 use super::render::render_world;
 use super::schema::{boolean, level, EnvSchema, ObjSchema, StateSpec, CARRY_ACTIONS};
@@ -235,6 +235,16 @@ impl CleaningCar {
             core: Core::new(&SPEC, paper_layout(), seed),
         }
     }
+}
+
+impl EngineStep for CleaningCar {
+    fn engine_spec(&self) -> &'static EnvSpec {
+        &SPEC
+    }
+
+    fn core_mut(&mut self) -> &mut Core {
+        &mut self.core
+    }
 
     fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         let c = &mut self.core;
@@ -385,24 +395,7 @@ impl FactoredEnv for CleaningCar {
     }
 
     fn step(&mut self, action: usize) -> Result<StepInfo, EnvError> {
-        if action >= SPEC.action_names.len() {
-            return Err(EnvError::InvalidAction {
-                env: SPEC.id,
-                action,
-                num_actions: SPEC.action_names.len(),
-            });
-        }
-        if !self.core.has_forced() {
-            return self.step_inner(action);
-        }
-        // replay path: forced draws apply to this step only; a bad one undoes the step
-        let saved = self.core.snapshot();
-        let out = self.step_inner(action);
-        if out.is_err() {
-            self.core.restore(&saved);
-        }
-        self.core.end_step();
-        out
+        checked_step(self, action)
     }
 
     fn observe(&self, out: &mut [u8]) {

@@ -5,7 +5,7 @@
 use super::checkpoints::Checkpoints;
 use super::grid::{Layers, World};
 use super::state_json::{read_state, write_state};
-use crate::env::{EnvError, RngDraw};
+use crate::env::{EnvError, RngDraw, StepInfo};
 use crate::graph::Graph;
 use crate::spec::EnvSpec;
 use rand::{Rng, SeedableRng};
@@ -223,4 +223,38 @@ impl Draws {
     pub fn last_draws(&self) -> &[RngDraw] {
         &self.record[..self.n_record as usize]
     }
+}
+
+/// What [`checked_step`] needs from a mini-behavior env.
+pub trait EngineStep {
+    /// The env's static spec.
+    fn engine_spec(&self) -> &'static EnvSpec;
+    /// The shared state.
+    fn core_mut(&mut self) -> &mut Core;
+    /// One step with a valid action id (the env's own rules).
+    fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError>;
+}
+
+/// The step every mini-behavior env shares: an invalid action id is an error that changes
+/// nothing; with forced (replay) draws queued, the state is snapshotted first so that a forced
+/// draw that does not fit undoes the whole step.
+pub fn checked_step<E: EngineStep>(env: &mut E, action: usize) -> Result<StepInfo, EnvError> {
+    let spec = env.engine_spec();
+    if action >= spec.num_actions() {
+        return Err(EnvError::InvalidAction {
+            env: spec.id,
+            action,
+            num_actions: spec.num_actions(),
+        });
+    }
+    if !env.core_mut().has_forced() {
+        return env.step_inner(action);
+    }
+    let saved = env.core_mut().snapshot();
+    let out = env.step_inner(action);
+    if out.is_err() {
+        env.core_mut().restore(&saved);
+    }
+    env.core_mut().end_step();
+    out
 }

@@ -1,7 +1,7 @@
 //! Installing a Printer (`installing_printer`, `shared/spec/envs.md` §2): pick up the printer,
 //! put it on the table and switch it on.
 
-use super::engine::Core;
+use super::engine::{checked_step, Core, EngineStep};
 use super::grid::{cell, World};
 use super::render::render_world;
 use super::schema::{boolean, EnvSchema, ObjSchema};
@@ -138,6 +138,16 @@ impl InstallingPrinter {
             core: Core::new(&SPEC, paper_layout(), seed),
         }
     }
+}
+
+impl EngineStep for InstallingPrinter {
+    fn engine_spec(&self) -> &'static EnvSpec {
+        &SPEC
+    }
+
+    fn core_mut(&mut self) -> &mut Core {
+        &mut self.core
+    }
 
     fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         let c = &mut self.core;
@@ -239,14 +249,7 @@ impl FactoredEnv for InstallingPrinter {
     }
 
     fn step(&mut self, action: usize) -> Result<StepInfo, EnvError> {
-        if action >= SPEC.action_names.len() {
-            return Err(EnvError::InvalidAction {
-                env: SPEC.id,
-                action,
-                num_actions: SPEC.action_names.len(),
-            });
-        }
-        self.step_inner(action) // no random draws in this env
+        checked_step(self, action)
     }
 
     fn observe(&self, out: &mut [u8]) {

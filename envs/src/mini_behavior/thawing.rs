@@ -1,7 +1,7 @@
 //! Thawing Frozen Food (`thawing`, `shared/spec/envs.md` §3): take olive, fish and date out of
 //! the fridge and thaw them in the running sink.
 
-use super::engine::Core;
+use super::engine::{checked_step, Core, EngineStep};
 use super::grid::{cell, World, NONE, WALL};
 use super::render::render_world;
 use super::schema::{boolean, level, EnvSchema, ObjSchema, StateSpec};
@@ -200,6 +200,16 @@ impl Thawing {
             core: Core::new(&SPEC, paper_layout(), seed),
         }
     }
+}
+
+impl EngineStep for Thawing {
+    fn engine_spec(&self) -> &'static EnvSpec {
+        &SPEC
+    }
+
+    fn core_mut(&mut self) -> &mut Core {
+        &mut self.core
+    }
 
     fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError> {
         let c = &mut self.core;
@@ -355,24 +365,7 @@ impl FactoredEnv for Thawing {
     }
 
     fn step(&mut self, action: usize) -> Result<StepInfo, EnvError> {
-        if action >= SPEC.action_names.len() {
-            return Err(EnvError::InvalidAction {
-                env: SPEC.id,
-                action,
-                num_actions: SPEC.action_names.len(),
-            });
-        }
-        if !self.core.has_forced() {
-            return self.step_inner(action);
-        }
-        // replay path: forced draws apply to this step only; a bad one undoes the step
-        let saved = self.core.snapshot();
-        let out = self.step_inner(action);
-        if out.is_err() {
-            self.core.restore(&saved);
-        }
-        self.core.end_step();
-        out
+        checked_step(self, action)
     }
 
     fn observe(&self, out: &mut [u8]) {
