@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use skild_envs::{EnvSpec, FactorSpec};
+use skild_envs::EnvSpec;
 
 use super::{DynamicsBatch, DynamicsConfig, DynamicsError, DynamicsTrainer};
 
@@ -74,198 +74,14 @@ pub fn bench_dynamics(
     ))
 }
 
-const XY10: &[u8] = &[10, 10];
-
-/// Installing a Printer dimensions: N = 3, A = 7.
-pub static PRINTER_DIMS: EnvSpec = EnvSpec {
-    id: "printer_dims",
-    factors: &[
-        FactorSpec {
-            name: "agent",
-            nvec: &[8, 8, 4],
-        },
-        FactorSpec {
-            name: "printer",
-            nvec: &[8, 8, 2, 2],
-        },
-        FactorSpec {
-            name: "table",
-            nvec: &[8, 8, 2],
-        },
-    ],
-    action_names: &[
-        "left", "right", "forward", "pickup", "drop", "toggle", "clean",
-    ],
-    horizon: 150,
-    tasks: &[],
-};
-
-/// Cleaning Car dimensions: N = 6, A = 7.
-pub static CLEANING_CAR_DIMS: EnvSpec = EnvSpec {
-    id: "cleaning_car_dims",
-    factors: &[
-        FactorSpec {
-            name: "agent",
-            nvec: &[10, 10, 4],
-        },
-        FactorSpec {
-            name: "car",
-            nvec: &[10, 10, 2],
-        },
-        FactorSpec {
-            name: "bucket",
-            nvec: &[10, 10, 2],
-        },
-        FactorSpec {
-            name: "soap",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "sink",
-            nvec: &[10, 10, 2],
-        },
-        FactorSpec {
-            name: "rag",
-            nvec: &[10, 10, 6, 6],
-        },
-    ],
-    action_names: &[
-        "left",
-        "right",
-        "forward",
-        "pickup",
-        "toggle",
-        "drop_soap",
-        "drop_rag",
-    ],
-    horizon: 300,
-    tasks: &[],
-};
-
-const INV: &[u8] = &[4];
-
-/// 2D Minecraft dimensions: N = 20, A = 9.
-pub static MINECRAFT_DIMS: EnvSpec = EnvSpec {
-    id: "minecraft_dims",
-    factors: &[
-        FactorSpec {
-            name: "agent",
-            nvec: &[10, 10, 4],
-        },
-        FactorSpec {
-            name: "gold",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "rock0",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "rock1",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "rock2",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "rock3",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "grass0",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "wood0",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "wood1",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "wood2",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "stone0",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "workshop",
-            nvec: XY10,
-        },
-        FactorSpec {
-            name: "inventory_gold",
-            nvec: INV,
-        },
-        FactorSpec {
-            name: "inventory_grass",
-            nvec: INV,
-        },
-        FactorSpec {
-            name: "inventory_wood",
-            nvec: INV,
-        },
-        FactorSpec {
-            name: "inventory_stone",
-            nvec: INV,
-        },
-        FactorSpec {
-            name: "inventory_stick",
-            nvec: INV,
-        },
-        FactorSpec {
-            name: "inventory_woodaxe",
-            nvec: INV,
-        },
-        FactorSpec {
-            name: "inventory_stoneaxe",
-            nvec: INV,
-        },
-        FactorSpec {
-            name: "inventory_rope",
-            nvec: INV,
-        },
-    ],
-    action_names: &[
-        "down",
-        "up",
-        "left",
-        "right",
-        "use",
-        "craft_stick",
-        "craft_woodaxe",
-        "craft_stoneaxe",
-        "craft_rope",
-    ],
-    horizon: 500,
-    tasks: &[],
-};
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn stand_in_dims_match_the_env_spec_tables() {
-        assert_eq!(
-            (PRINTER_DIMS.num_factors(), PRINTER_DIMS.flat_dim()),
-            (3, 58)
-        );
-        assert_eq!(
-            (
-                CLEANING_CAR_DIMS.num_factors(),
-                CLEANING_CAR_DIMS.flat_dim()
-            ),
-            (6, 142)
-        );
-        assert_eq!(
-            (MINECRAFT_DIMS.num_factors(), MINECRAFT_DIMS.flat_dim()),
-            (20, 276)
-        );
-        let (obs, actions, next) = random_transitions(&CLEANING_CAR_DIMS, 4, 0);
+    fn random_transitions_have_the_env_shapes() {
+        let spec = skild_envs::spec_of("cleaning_car").unwrap();
+        let (obs, actions, next) = random_transitions(spec, 4, 0);
         assert_eq!((obs.len(), actions.len(), next.len()), (72, 4, 72));
     }
 }
