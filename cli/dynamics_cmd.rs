@@ -1,5 +1,7 @@
 //! `skild dynamics …`: the dynamics warm-up phase on its own (spec §1.1: random actions, only the
-//! dynamics model trains), measured against the env's ground-truth graphs as it goes.
+//! dynamics model trains), measured against the env's ground-truth graphs as it goes. Training
+//! samples from the dynamics PER of the lower replay (§2.6, §4A.1; see
+//! `skild_core::dynamics::warmup`) and checkpoints at every evaluation so `--resume` can continue.
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
@@ -8,8 +10,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skild_core::config::SkildConfig;
+use skild_core::dynamics::warmup::{RawTransition, WarmupReplay};
 use skild_core::dynamics::{DynamicsBatch, DynamicsTrainer};
 use skild_core::graph_eval::GraphAccuracy;
+use skild_core::replay::ReplaySettings;
 use skild_envs::vec_env::AnyVecEnv;
 use skild_envs::{spec_of, EnvSpec, Graph};
 use std::io::Write;
@@ -44,7 +48,7 @@ pub struct TrainArgs {
     /// Env steps of random play (the spec's warm-up budget is 300000).
     #[arg(long, default_value_t = 300_000)]
     steps: u64,
-    /// Run directory (created; must not exist yet).
+    /// Run directory (created; must not exist yet unless --resume).
     #[arg(long)]
     run_dir: PathBuf,
     #[arg(long, default_value_t = 0)]
@@ -52,7 +56,7 @@ pub struct TrainArgs {
     /// TOML config (`[dynamics]`, `[env] num_envs`, `[train] dynamics_updates_per_env_step`).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Transitions kept for sampling (bounded memory; oldest overwritten).
+    /// Replay slots (split evenly over the env streams; oldest overwritten per stream).
     #[arg(long, default_value_t = 300_000)]
     capacity: usize,
     /// Env steps between evaluations on the held-out transitions.
@@ -61,6 +65,13 @@ pub struct TrainArgs {
     /// Held-out random-play transitions used for the precision/recall figures.
     #[arg(long, default_value_t = 4096)]
     eval_transitions: usize,
+    /// Continue the run in --run-dir from its last checkpoint up to --steps env steps in total
+    /// (uses the run's config.toml; --env, --seed and --capacity must match the run).
+    #[arg(long)]
+    resume: bool,
+    /// Worker threads of the tensor kernels (see `skild bench dynamics --threads`).
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 /// Metadata stored beside the weights.
@@ -71,6 +82,24 @@ struct DynamicsCheckpointMeta {
     updates: u64,
     seed: u64,
     config: skild_core::dynamics::DynamicsConfig,
+    /// What `--resume` needs beyond the weights (absent in checkpoints of older runs).
+    #[serde(default)]
+    resume: Option<ResumeState>,
+}
+
+/// Loop state of a warm-up run at its checkpoint.
+#[derive(Clone, Serialize, Deserialize)]
+struct ResumeState {
+    /// Replay capacity (`--capacity`).
+    capacity: usize,
+    /// Fractional updates owed (updates per env step × steps − updates done).
+    credit: f64,
+    /// Env step of the next held-out evaluation.
+    next_eval: u64,
+    /// Episodes started per env slot (envs restart at the next one).
+    episodes: Vec<u64>,
+    /// Words of the action/sampling RNG.
+    rng: Vec<u64>,
 }
 
 /// Random-play transitions with their ground-truth graphs, in a bounded ring.
@@ -189,8 +218,9 @@ fn evaluate(
             next_obs: &buf.2,
         };
         let inference = trainer.infer(&batch)?;
-        for (g, &k) in inference.graphs.iter().zip(chunk) {
-            acc.add(g, &data.graphs[k]);
+        let n = spec.num_factors();
+        for (s, (g, &k)) in inference.graphs.iter().zip(chunk).enumerate() {
+            acc.add_with_change(g, &data.graphs[k], |i| inference.changed[s * n + i]);
         }
     }
     Ok(acc)
@@ -208,89 +238,313 @@ pub fn run(cmd: DynamicsCommand) -> Result<ExitCode> {
     }
 }
 
-fn train(args: TrainArgs) -> Result<ExitCode> {
-    let spec = spec_of(&args.env)?;
-    let mut cfg = match &args.config {
-        Some(path) => SkildConfig::load(path)?,
-        None => SkildConfig::default(),
-    };
-    cfg.env.id = args.env.clone();
-    cfg.validate()?;
-    if args.capacity < cfg.dynamics.batch_size {
-        bail!(
-            "--capacity {} is smaller than the dynamics batch {}",
-            args.capacity,
-            cfg.dynamics.batch_size
-        );
+/// Where a run keeps the files of its last checkpoint.
+struct CheckpointFiles {
+    dir: PathBuf,
+}
+
+impl CheckpointFiles {
+    fn new(run_dir: &Path) -> Self {
+        CheckpointFiles {
+            dir: run_dir.join("checkpoints").join("latest"),
+        }
     }
+    fn meta(&self) -> PathBuf {
+        self.dir.join("meta.json")
+    }
+    fn weights(&self) -> PathBuf {
+        self.dir.join("dynamics.safetensors")
+    }
+    fn trainer(&self) -> PathBuf {
+        self.dir.join("trainer_state.safetensors")
+    }
+    fn replay(&self) -> PathBuf {
+        self.dir.join("replay.bin")
+    }
+}
+
+/// Everything of a warm-up run that changes as it goes.
+struct WarmupState {
+    trainer: DynamicsTrainer,
+    replay: WarmupReplay,
+    env: AnyVecEnv,
+    rng: ChaCha8Rng,
+    steps: u64,
+    credit: f64,
+    next_eval: u64,
+    /// Step within the current episode, per env slot.
+    episode_step: Vec<u32>,
+}
+
+fn replay_settings(cfg: &SkildConfig, capacity: usize) -> ReplaySettings {
+    let mut settings = ReplaySettings::from_config(cfg, cfg.env.num_envs);
+    settings.capacity = capacity;
+    settings
+}
+
+/// A fresh run: new run directory, fresh model, empty replay.
+fn start_run(args: &TrainArgs, cfg: &SkildConfig, spec: &'static EnvSpec) -> Result<WarmupState> {
     if args.run_dir.exists() {
         bail!(
-            "run directory {} already exists; choose a new --run-dir",
+            "run directory {} already exists; choose a new --run-dir (or pass --resume)",
             args.run_dir.display()
         );
     }
-    let ckpt_dir = args.run_dir.join("checkpoints").join("latest");
-    std::fs::create_dir_all(&ckpt_dir)
-        .with_context(|| format!("creating {}", ckpt_dir.display()))?;
+    let files = CheckpointFiles::new(&args.run_dir);
+    std::fs::create_dir_all(&files.dir)
+        .with_context(|| format!("creating {}", files.dir.display()))?;
     std::fs::write(args.run_dir.join("config.toml"), cfg.to_toml())?;
-    let mut metrics =
-        std::io::BufWriter::new(std::fs::File::create(args.run_dir.join("metrics.csv"))?);
-    writeln!(metrics, "step,wall_time,name,value")?;
+    std::fs::write(
+        args.run_dir.join("metrics.csv"),
+        "step,wall_time,name,value\n",
+    )?;
+    let trainer = DynamicsTrainer::from_spec(spec, cfg.dynamics.clone(), args.seed)?;
+    Ok(WarmupState {
+        trainer,
+        replay: WarmupReplay::new(
+            spec,
+            replay_settings(cfg, args.capacity),
+            cfg.dynamics.batch_size,
+        )?,
+        env: AnyVecEnv::new(&args.env, cfg.env.num_envs, args.seed)?,
+        rng: ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(7)),
+        steps: 0,
+        credit: 0.0,
+        next_eval: args.eval_every.unwrap_or((args.steps / 10).max(1)),
+        episode_step: vec![0; cfg.env.num_envs],
+    })
+}
 
+/// Continue a run from its last checkpoint (the run's own config.toml is used; flags that would
+/// change what was trained are errors naming the flag).
+fn resume_run(args: &TrainArgs, spec: &'static EnvSpec) -> Result<(SkildConfig, WarmupState)> {
+    let files = CheckpointFiles::new(&args.run_dir);
+    let meta: DynamicsCheckpointMeta = serde_json::from_str(
+        &std::fs::read_to_string(files.meta())
+            .with_context(|| format!("--resume: reading {}", files.meta().display()))?,
+    )
+    .with_context(|| format!("{}: not a dynamics checkpoint", files.meta().display()))?;
+    let Some(resume) = meta.resume.clone() else {
+        bail!(
+            "--resume: {} was written without resume state (older format)",
+            files.meta().display()
+        );
+    };
+    let cfg = SkildConfig::load(&args.run_dir.join("config.toml"))?;
+    if meta.env != args.env {
+        bail!(
+            "--resume: --env {} but the run in {} trained {}",
+            args.env,
+            args.run_dir.display(),
+            meta.env
+        );
+    }
+    if meta.seed != args.seed {
+        bail!(
+            "--resume: --seed {} but the run was started with --seed {}",
+            args.seed,
+            meta.seed
+        );
+    }
+    if resume.capacity != args.capacity {
+        bail!(
+            "--resume: --capacity {} but the run's replay holds {}",
+            args.capacity,
+            resume.capacity
+        );
+    }
+    if let Some(path) = &args.config {
+        let given = SkildConfig::load(path)?;
+        if given.dynamics != cfg.dynamics
+            || given.env.num_envs != cfg.env.num_envs
+            || given.train.dynamics_updates_per_env_step != cfg.train.dynamics_updates_per_env_step
+        {
+            bail!(
+                "--resume: --config {} differs from the run's config.toml (dynamics, env.num_envs \
+                 or train.dynamics_updates_per_env_step)",
+                path.display()
+            );
+        }
+    }
     let mut trainer = DynamicsTrainer::from_spec(spec, cfg.dynamics.clone(), args.seed)?;
+    trainer.load_state(&files.trainer())?;
+    let replay = WarmupReplay::load(
+        &files.replay(),
+        spec,
+        replay_settings(&cfg, args.capacity),
+        cfg.dynamics.batch_size,
+    )
+    .with_context(|| format!("--resume: loading {}", files.replay().display()))?;
+    let mut env = AnyVecEnv::new(&args.env, cfg.env.num_envs, args.seed)?;
+    if resume.episodes.len() != env.batch() {
+        bail!(
+            "--resume: checkpoint has {} env slots, config {}",
+            resume.episodes.len(),
+            env.batch()
+        );
+    }
+    // Unfinished episodes are dropped: every env starts its next episode of the seed stream.
+    env.restart_at(args.seed, &resume.episodes);
+    let rng = skild_core::rng_state::rng_from_words(&resume.rng)
+        .map_err(|e| anyhow::anyhow!("--resume: rng state in {}: {e}", files.meta().display()))?;
+    let state = WarmupState {
+        trainer,
+        replay,
+        rng,
+        steps: meta.env_steps,
+        credit: resume.credit,
+        next_eval: resume.next_eval,
+        episode_step: vec![0; env.batch()],
+        env,
+    };
+    Ok((cfg, state))
+}
+
+/// Write weights, trainer state, replay and metadata (into a fresh folder, then swapped in).
+fn save_checkpoint(
+    run_dir: &Path,
+    args: &TrainArgs,
+    cfg: &SkildConfig,
+    st: &mut WarmupState,
+) -> Result<()> {
+    let files = CheckpointFiles::new(run_dir);
+    let tmp = CheckpointFiles {
+        dir: run_dir.join("checkpoints").join("latest.tmp"),
+    };
+    if tmp.dir.exists() {
+        std::fs::remove_dir_all(&tmp.dir)?;
+    }
+    std::fs::create_dir_all(&tmp.dir)?;
+    st.trainer.save_weights(&tmp.weights())?;
+    st.trainer.save_state(&tmp.trainer())?;
+    st.replay.save(&tmp.replay(), &st.trainer)?;
+    let meta = DynamicsCheckpointMeta {
+        env: args.env.clone(),
+        env_steps: st.steps,
+        updates: st.trainer.updates(),
+        seed: args.seed,
+        config: cfg.dynamics.clone(),
+        resume: Some(ResumeState {
+            capacity: args.capacity,
+            credit: st.credit,
+            next_eval: st.next_eval,
+            episodes: st.env.episodes_started().to_vec(),
+            rng: skild_core::rng_state::rng_words(&st.rng),
+        }),
+    };
+    std::fs::write(tmp.meta(), serde_json::to_string_pretty(&meta)?)?;
+    if files.dir.exists() {
+        std::fs::remove_dir_all(&files.dir)?;
+    }
+    std::fs::rename(&tmp.dir, &files.dir)?;
+    Ok(())
+}
+
+/// Step the envs once with random actions; every transition goes to the replay.
+fn collect_step(st: &mut WarmupState, actions: &mut [u32]) -> Result<()> {
+    let a = st.env.spec().num_actions() as u32;
+    for x in actions.iter_mut() {
+        *x = st.rng.random_range(0..a);
+    }
+    st.env.step(actions)?;
+    let v = st.env.spec().num_vars();
+    for (k, &action) in actions.iter().enumerate() {
+        let episode = st.env.episodes_started()[k].saturating_sub(1) as u32;
+        let (terminated, truncated) = (st.env.terminated()[k], st.env.truncated()[k]);
+        st.replay.push(
+            &RawTransition {
+                env: k as u16,
+                obs: &st.env.prev_obs()[k * v..(k + 1) * v],
+                action: action as u8,
+                next_obs: &st.env.next_obs()[k * v..(k + 1) * v],
+                true_graph: st.env.graphs()[k],
+                terminated,
+                truncated,
+                episode,
+                step: st.episode_step[k],
+            },
+            &st.trainer,
+        )?;
+        st.episode_step[k] = if terminated || truncated {
+            0
+        } else {
+            st.episode_step[k] + 1
+        };
+    }
+    Ok(())
+}
+
+fn train(args: TrainArgs) -> Result<ExitCode> {
+    crate::bench_cmd::set_kernel_threads(args.threads)?;
+    let spec = spec_of(&args.env)?;
+    let (cfg, mut st) = if args.resume {
+        resume_run(&args, spec)?
+    } else {
+        let mut cfg = match &args.config {
+            Some(path) => SkildConfig::load(path)?,
+            None => SkildConfig::default(),
+        };
+        cfg.env.id = args.env.clone();
+        cfg.validate()?;
+        if args.capacity < cfg.dynamics.batch_size.max(cfg.env.num_envs) {
+            bail!(
+                "--capacity {} is smaller than the dynamics batch {} or the env count {}",
+                args.capacity,
+                cfg.dynamics.batch_size,
+                cfg.env.num_envs
+            );
+        }
+        let st = start_run(&args, &cfg, spec)?;
+        (cfg, st)
+    };
+    let mut metrics = std::io::BufWriter::new(
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(args.run_dir.join("metrics.csv"))
+            .context("opening metrics.csv")?,
+    );
     let held_out = collect(
         &args.env,
         args.eval_transitions,
         args.seed.wrapping_add(1_000_003),
     )?;
-    let mut env = AnyVecEnv::new(&args.env, cfg.env.num_envs, args.seed)?;
-    let mut data = TransitionRing::new(spec, args.capacity);
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(7));
-    let mut actions = vec![0u32; env.batch()];
+    let mut actions = vec![0u32; st.env.batch()];
     let eval_every = args.eval_every.unwrap_or((args.steps / 10).max(1));
     let ratio = cfg.train.dynamics_updates_per_env_step;
     let names = spec.factor_names();
+    let batch = cfg.dynamics.batch_size;
 
     let bar = ProgressBar::new(args.steps);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} env steps  {msg}")?
             .progress_chars("=> "),
     );
+    bar.set_position(st.steps.min(args.steps));
     let start = Instant::now();
-    let (mut steps, mut credit, mut next_eval, mut last_loss) = (0u64, 0f64, eval_every, f32::NAN);
-    let mut batch_buf = (Vec::new(), Vec::new(), Vec::new());
-    let mut last_pr = (f64::NAN, f64::NAN);
-    while steps < args.steps {
-        random_play(&mut env, &mut rng, &mut actions, |o, a, no, g| {
-            data.push(o, a, no, g)
-        })?;
-        steps += env.batch() as u64;
-        credit += ratio * env.batch() as f64;
-        while credit >= 1.0 && data.len() >= cfg.dynamics.batch_size {
-            credit -= 1.0;
-            let idx: Vec<usize> = (0..cfg.dynamics.batch_size)
-                .map(|_| rng.random_range(0..data.len()))
-                .collect();
-            data.gather(&idx, &mut batch_buf);
-            let stats = trainer.update(&DynamicsBatch {
-                obs: &batch_buf.0,
-                actions: &batch_buf.1,
-                next_obs: &batch_buf.2,
-            })?;
+    let (start_steps, start_updates) = (st.steps, st.trainer.updates());
+    let (mut last_loss, mut last_pr) = (f32::NAN, (f64::NAN, f64::NAN));
+    while st.steps < args.steps {
+        collect_step(&mut st, &mut actions)?;
+        st.steps += st.env.batch() as u64;
+        st.credit += ratio * st.env.batch() as f64;
+        while st.credit >= 1.0 && st.replay.len() >= batch {
+            st.credit -= 1.0;
+            let stats = st.replay.update(&mut st.trainer, batch, &mut st.rng)?;
             last_loss = stats.loss;
         }
-        if steps >= next_eval || steps >= args.steps {
-            next_eval += eval_every;
-            let acc = evaluate(&trainer, &held_out, spec)?;
+        if st.steps >= st.next_eval || st.steps >= args.steps {
+            st.next_eval += eval_every;
+            let acc = evaluate(&st.trainer, &held_out, spec)?;
             let all = acc.overall();
             let wall = start.elapsed().as_secs_f64();
+            let steps = st.steps;
             for (name, value) in [
                 ("losses/dynamics", last_loss as f64),
                 ("graphs/precision", all.precision()),
                 ("graphs/recall", all.recall()),
                 ("graphs/exact_fraction", acc.exact_fraction()),
-                ("charts/SPS", steps as f64 / wall),
-                ("charts/updates", trainer.updates() as f64),
+                ("charts/SPS", (steps - start_steps) as f64 / wall),
+                ("charts/updates", st.trainer.updates() as f64),
             ] {
                 writeln!(metrics, "{steps},{wall:.3},{name},{value}")?;
             }
@@ -311,43 +565,42 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
             last_pr = (all.precision(), all.recall());
             tracing::info!(
                 env_steps = steps,
-                updates = trainer.updates(),
+                updates = st.trainer.updates(),
                 loss = last_loss,
                 precision = all.precision(),
                 recall = all.recall(),
                 exact = acc.exact_fraction(),
                 "held-out graph accuracy"
             );
+            save_checkpoint(&args.run_dir, &args, &cfg, &mut st)?;
         }
         let secs = start.elapsed().as_secs_f64().max(1e-9);
-        bar.set_position(steps.min(args.steps));
+        bar.set_position(st.steps.min(args.steps));
         bar.set_message(format!(
             "{:.0} steps/s  {:.1} updates/s  loss {:.4}  precision {:.3} recall {:.3}",
-            steps as f64 / secs,
-            trainer.updates() as f64 / secs,
+            (st.steps - start_steps) as f64 / secs,
+            (st.trainer.updates() - start_updates) as f64 / secs,
             last_loss,
             last_pr.0,
             last_pr.1
         ));
     }
     bar.finish();
-    trainer.save_weights(&ckpt_dir.join("dynamics.safetensors"))?;
-    let meta = DynamicsCheckpointMeta {
-        env: args.env.clone(),
-        env_steps: steps,
-        updates: trainer.updates(),
-        seed: args.seed,
-        config: cfg.dynamics.clone(),
-    };
-    std::fs::write(
-        ckpt_dir.join("meta.json"),
-        serde_json::to_string_pretty(&meta)?,
-    )?;
-    let acc = evaluate(&trainer, &held_out, spec)?;
+    if !CheckpointFiles::new(&args.run_dir).meta().exists() {
+        // Resumed at or past --steps: nothing ran, but leave a complete checkpoint.
+        save_checkpoint(&args.run_dir, &args, &cfg, &mut st)?;
+    }
+    let acc = evaluate(&st.trainer, &held_out, spec)?;
     let report = acc.report(&names);
     std::fs::write(args.run_dir.join("graph_eval.txt"), &report)?;
     println!("{report}");
-    println!("checkpoint: {}", ckpt_dir.display());
+    println!(
+        "checkpoint: {} ({} env steps, {} updates, {:.1} s)",
+        CheckpointFiles::new(&args.run_dir).dir.display(),
+        st.steps,
+        st.trainer.updates(),
+        start.elapsed().as_secs_f64()
+    );
     Ok(ExitCode::SUCCESS)
 }
 

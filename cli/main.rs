@@ -1,8 +1,13 @@
 //! `skild`: the one user-facing command. Thin: parses flags, sets up logging, and calls into the
 //! library crates (envs, core, actor, learner, model-server), which hold all the logic.
 
+mod alloc_tune;
+mod bench_cmd;
 mod dynamics_cmd;
 mod env_cmd;
+mod roles_cmd;
+mod service_cmd;
+mod train_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -20,12 +25,32 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Train skills (or a downstream task with frozen skills) in one process.
+    Train(train_cmd::TrainArgs),
+    /// Start model server, learner and N actors as processes on this host (`--local`).
+    Launch(roles_cmd::LaunchArgs),
+    /// The learner process: ingest (gRPC + iceoryx2), updates, weights to the model server, Stats.
+    Learner(roles_cmd::LearnerArgs),
+    /// An actor process: steps envs with the newest weights and ships transitions.
+    Actor(roles_cmd::ActorArgs),
+    /// Evaluate a checkpoint: induced-graph visitation with random skills, or task success.
+    #[command(subcommand)]
+    Eval(train_cmd::EvalCommand),
+    /// Draw a run's learning curves (metrics.csv) to a PNG.
+    Plot(train_cmd::PlotArgs),
     /// Factored environments: list, replay reference traces, render, benchmark.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
     /// The learned dynamics model alone: warm-up training on random play, graph evaluation.
     #[command(subcommand)]
     Dynamics(dynamics_cmd::DynamicsCommand),
+    /// Model server: keeps the last weight versions and broadcasts them to actors.
+    ModelServer(service_cmd::ModelServerArgs),
+    /// Query the Stats service of a learner or model server.
+    Stats(service_cmd::StatsArgs),
+    /// Benchmarks: dynamics updates and graph inference, transports, weight broadcast.
+    #[command(subcommand)]
+    Bench(bench_cmd::BenchCmd),
     /// Print the full resolved configuration (defaults, or a TOML file merged over them).
     Config {
         #[command(subcommand)]
@@ -44,6 +69,7 @@ enum ConfigCommand {
 }
 
 fn main() -> ExitCode {
+    alloc_tune::keep_freed_memory();
     let cli = Cli::parse();
     let filter = tracing_subscriber::EnvFilter::try_new(&cli.log).unwrap_or_else(|e| {
         eprintln!("error: --log {:?}: {e}", cli.log);
@@ -54,8 +80,17 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let result = match cli.command {
+        Command::Train(args) => train_cmd::train(args),
+        Command::Eval(cmd) => train_cmd::eval(cmd),
+        Command::Launch(args) => roles_cmd::launch(args),
+        Command::Learner(args) => roles_cmd::learner(args),
+        Command::Actor(args) => roles_cmd::actor(args),
+        Command::Plot(args) => train_cmd::plot(args),
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Dynamics(cmd) => dynamics_cmd::run(cmd),
+        Command::ModelServer(args) => service_cmd::model_server(args),
+        Command::Stats(args) => service_cmd::stats(args),
+        Command::Bench(cmd) => bench_cmd::run(cmd),
         Command::Config {
             cmd: ConfigCommand::Show { config },
         } => config_show(config),

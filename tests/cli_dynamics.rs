@@ -1,6 +1,6 @@
 //! `skild dynamics train/eval` through the real binary on a tiny budget: the run directory is
-//! written, held-out graph metrics are logged, a run directory is never clobbered, and the
-//! checkpoint evaluates.
+//! written, held-out graph metrics are logged, a run directory is never clobbered, the
+//! checkpoint evaluates, and `--resume` continues the run from it.
 
 use std::process::{Command, Output};
 
@@ -81,5 +81,64 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
         "{s}"
     );
     assert!(s.contains("transitions 150"), "{s}");
+
+    // --resume continues from the checkpoint up to the new total, appending to metrics.csv.
+    let mut resume = args.to_vec();
+    resume[5] = "800";
+    resume.push("--resume");
+    let out = skild(&resume);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("(800 env steps, 160 updates"),
+        "{}",
+        text(&out)
+    );
+    let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let steps: Vec<&str> = metrics
+        .lines()
+        .filter(|l| l.contains(",graphs/recall,"))
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(steps, ["200", "400", "600", "800"], "{metrics}");
+    assert_eq!(metrics.matches("step,wall_time").count(), 1, "{metrics}");
+    let eval = skild(&[
+        "dynamics",
+        "eval",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--episodes",
+        "1",
+    ]);
+    assert!(
+        text(&eval).contains("after 800 env steps (160 updates)"),
+        "{}",
+        text(&eval)
+    );
+
+    // A resume that would change what was trained is refused, naming the flag.
+    let mut wrong = resume.clone();
+    wrong[3] = "thawing";
+    let out = skild(&wrong);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("--env thawing"), "{}", text(&out));
     std::fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn resume_without_a_checkpoint_names_the_missing_file() {
+    let run = std::env::temp_dir().join(format!("skild-dyn-noresume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    let out = skild(&[
+        "dynamics",
+        "train",
+        "--env",
+        "installing_printer",
+        "--steps",
+        "100",
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--resume",
+    ]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("meta.json"), "{}", text(&out));
 }

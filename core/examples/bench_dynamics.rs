@@ -1,5 +1,5 @@
-//! Dynamics throughput at the paper envs' dimensions (until `skild bench dynamics` exists):
-//! `cargo run --release -p skild-core --example bench_dynamics [seconds] [batch]`.
+//! Dynamics throughput at the paper envs' dimensions (the CLI form is `skild bench dynamics`):
+//! `cargo run --release -p skild-core --example bench_dynamics [seconds] [batch] [env]`.
 
 use skild_core::dynamics::bench::bench_dynamics;
 
@@ -7,13 +7,27 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let seconds: f64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(10.0);
     let batch: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(128);
-    for id in ["installing_printer", "cleaning_car", "minecraft2d"] {
+    let ids: Vec<String> = match args.get(3) {
+        Some(id) => vec![id.clone()],
+        None => [
+            "installing_printer",
+            "thawing",
+            "cleaning_car",
+            "minecraft2d",
+        ]
+        .map(String::from)
+        .to_vec(),
+    };
+    for id in &ids {
         let spec = skild_envs::spec_of(id).expect("known env");
         match bench_dynamics(spec, batch, seconds) {
-            Ok((updates, graphs)) => println!(
-                "{:<18} N={:<2} batch={batch}: {updates:8.2} updates/s  {graphs:9.1} graphs/s",
+            Ok(b) => println!(
+                "{:<18} N={:<2} batch={batch} threads={}: {:8.2} updates/s  {:9.1} graphs/s",
                 spec.id,
-                spec.num_factors()
+                spec.num_factors(),
+                b.threads,
+                b.updates_per_sec,
+                b.graphs_per_sec
             ),
             Err(e) => eprintln!("{}: {e}", spec.id),
         }

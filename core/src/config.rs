@@ -98,6 +98,8 @@ pub struct TrainConfig {
     pub test_every_env_steps: u64,
     /// Env steps between checkpoints.
     pub checkpoint_every_env_steps: u64,
+    /// Env steps between weight publications to actors (also after every upper update).
+    pub publish_weights_every_env_steps: u64,
     /// Numbered checkpoints kept besides `latest`.
     pub keep_checkpoints: usize,
     /// Seed of every RNG stream of the run.
@@ -120,6 +122,7 @@ impl Default for TrainConfig {
             schedule_every_env_steps: 100_000,
             test_every_env_steps: 100_000,
             checkpoint_every_env_steps: 50_000,
+            publish_weights_every_env_steps: 500,
             keep_checkpoints: 3,
             seed: 0,
         }
@@ -403,6 +406,24 @@ impl SkildConfig {
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return invalid(key, v.to_string(), "must be a finite number ≥ 0");
+            }
+        }
+        for (key, v) in [
+            (
+                "train.publish_weights_every_env_steps",
+                self.train.publish_weights_every_env_steps,
+            ),
+            (
+                "train.upper_update_every_env_steps",
+                self.train.upper_update_every_env_steps,
+            ),
+            (
+                "train.schedule_every_env_steps",
+                self.train.schedule_every_env_steps,
+            ),
+        ] {
+            if v == 0 {
+                return invalid(key, "0".into(), "must be at least 1");
             }
         }
         if self.option.timeout == 0 {

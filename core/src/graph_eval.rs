@@ -48,6 +48,10 @@ pub struct GraphAccuracy {
     pub exact: u64,
     /// (ground-truth row, inferred row) → count, for non-trivial ground-truth or inferred rows.
     pub confusion: BTreeMap<(GraphRow, GraphRow), u64>,
+    /// Per child i, parent column j: ground-truth edges on rows whose factor did not change.
+    /// The post-rule "unchanged factor → self-only row" can never infer them, so they bound the
+    /// recall any model reaches (counted only by [`GraphAccuracy::add_with_change`]).
+    pub unreachable: Vec<Vec<u64>>,
 }
 
 impl GraphAccuracy {
@@ -55,6 +59,7 @@ impl GraphAccuracy {
     pub fn new(num_factors: usize) -> Self {
         GraphAccuracy {
             per_edge: vec![vec![EdgeCounts::default(); num_factors + 1]; num_factors],
+            unreachable: vec![vec![0; num_factors + 1]; num_factors],
             ..Default::default()
         }
     }
@@ -84,6 +89,36 @@ impl GraphAccuracy {
         }
         self.transitions += 1;
         self.exact += exact as u64;
+    }
+
+    /// [`GraphAccuracy::add`], also counting the ground-truth edges of rows whose factor did not
+    /// change (`changed(i)` false) as unreachable by the post-rule.
+    pub fn add_with_change(
+        &mut self,
+        inferred: &Graph,
+        truth: &Graph,
+        changed: impl Fn(usize) -> bool,
+    ) {
+        self.add(inferred, truth);
+        for i in 0..truth.num_factors() {
+            if changed(i) {
+                continue;
+            }
+            let gt = truth.row(i) & !(1u32 << i);
+            for (j, count) in self.unreachable[i].iter_mut().enumerate() {
+                *count += u64::from(gt >> j & 1);
+            }
+        }
+    }
+
+    /// Recall over the edges the post-rules leave reachable: TP / (TP + FN − unreachable).
+    pub fn reachable_recall(&self, i: usize, j: usize) -> f64 {
+        let c = &self.per_edge[i][j];
+        let unreachable = self.unreachable.get(i).and_then(|r| r.get(j)).copied();
+        ratio(
+            c.true_pos,
+            c.true_pos + c.false_neg - unreachable.unwrap_or(0).min(c.false_neg),
+        )
     }
 
     /// Counts summed over the parent columns of child factor i.
@@ -138,17 +173,21 @@ impl GraphAccuracy {
                 c.false_neg
             );
         }
-        s += "edge types seen in ground truth (parent -> child):\n";
+        s += "edge types seen in ground truth (parent -> child): precision  recall   (TP/FP/FN)  \
+              GT edges on unchanged rows (unreachable), recall over the reachable ones\n";
         for (i, j, c) in self.occurring_edges() {
             let parent = names.get(j).copied().unwrap_or("action");
+            let unreachable = self.unreachable.get(i).and_then(|r| r.get(j)).copied();
             s += &format!(
-                "  {:<32} {:>8.4} {:>8.4}   ({}/{}/{})\n",
+                "  {:<32} {:>8.4} {:>8.4}   ({}/{}/{})  unreachable {}  reachable recall {:.4}\n",
                 format!("{parent} -> {}", names[i]),
                 c.precision(),
                 c.recall(),
                 c.true_pos,
                 c.false_pos,
-                c.false_neg
+                c.false_neg,
+                unreachable.unwrap_or(0),
+                self.reachable_recall(i, j)
             );
         }
         s += "row confusion (ground truth => inferred: count):\n";
@@ -219,6 +258,17 @@ mod tests {
             }
         );
         assert_eq!(acc.occurring_edges().len(), 1);
+        // The same miss on a row whose factor did not change is unreachable by the post-rule.
+        let mut acc = GraphAccuracy::new(2);
+        acc.add_with_change(&Graph::identity(2), &truth, |_| false);
+        assert_eq!(acc.unreachable[0][2], 1);
+        assert_eq!(acc.overall().recall(), 0.0);
+        assert_eq!(acc.reachable_recall(0, 2), 1.0);
+        acc.add_with_change(&Graph::identity(2), &truth, |i| i == 0);
+        assert_eq!(acc.unreachable[0][2], 1);
+        assert_eq!(acc.reachable_recall(0, 2), 0.0);
+        let mut acc = GraphAccuracy::new(2);
+        acc.add(&unreliable, &truth);
         assert!(acc
             .report(&["agent", "printer"])
             .contains("agent, action -> agent => (unreliable): 1"));

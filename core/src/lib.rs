@@ -10,8 +10,11 @@
 //! - [`history`]: graph counts and the history of seen sub-graphs (spec §2.2).
 //! - [`nets`]: NoisyLinear, the wide Rainbow skill network, discriminator, PPO actor-critic.
 //! - [`replay`]: the lower replay — per-stream rings, PER trees, HER/n-step sampling (spec §2.6).
+//! - [`serde_pairs`]: maps with non-string keys as JSON pair lists (checkpoints).
+//! - [`rng_state`]: RNG streams as words for checkpoints.
 //! - [`transition`]: the compact transition batch actors ship and the learner stores.
 //! - [`transport`]: the one trait transitions are shipped through.
+//! - [`weights`]: the versioned acting-weights bundle the learner publishes to actors.
 
 pub mod algo;
 pub mod config;
@@ -20,7 +23,10 @@ pub mod graph_eval;
 pub mod history;
 pub mod nets;
 pub mod replay;
+pub mod rng_state;
+pub mod serde_pairs;
 pub mod transition;
 pub mod transport;
+pub mod weights;
 
 pub use skild_envs::{Graph, GraphRow};

@@ -175,3 +175,30 @@ fn any_vec_env_by_id() {
         assert_eq!(venv.render(1).width, venv.render(0).width);
     }
 }
+
+/// Restarting at the episode counters of a run that stopped at an episode boundary continues the
+/// very same episodes (what `train --resume` relies on).
+#[test]
+fn restart_at_an_episode_boundary_continues_the_same_episodes() {
+    let mut a = AnyVecEnv::new("installing_printer", 3, 11).unwrap();
+    let horizon = a.spec().horizon as usize;
+    let actions = |t: usize| -> Vec<u32> { (0..3).map(|k| ((t * 7 + k * 3) % 4) as u32).collect() };
+    for t in 0..horizon {
+        a.step(&actions(t)).unwrap();
+    }
+    assert!(
+        (0..3).all(|k| a.done(k)),
+        "all envs end together at the horizon"
+    );
+    let episodes = a.episodes_started().to_vec();
+    assert_eq!(episodes, vec![2, 2, 2]);
+    let mut b = AnyVecEnv::new("installing_printer", 3, 11).unwrap();
+    b.restart_at(11, &episodes);
+    assert_eq!(a.obs(), b.obs());
+    for t in 0..20 {
+        a.step(&actions(t)).unwrap();
+        b.step(&actions(t)).unwrap();
+        assert_eq!(a.next_obs(), b.next_obs(), "step {t}");
+        assert_eq!(a.graphs(), b.graphs(), "step {t}");
+    }
+}

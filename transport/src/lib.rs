@@ -3,7 +3,8 @@
 //!
 //! # Layout
 //! - [`wire`]: the one mapping between `TransitionBatch` and the protobuf message.
-//! - [`grpc`]: tonic client ([`GrpcSender`]) and ingest service / server ([`GrpcIngest`]).
+//! - [`grpc`]: tonic client ([`GrpcSender`]) and ingest service / server ([`GrpcIngest`]); the
+//!   plumbing every role's server shares ([`grpc::serve`]: health, reflection, Stats, `/metrics`).
 //! - [`iceoryx`]: shared-memory publish–subscribe ([`ShmSender`], [`ShmReceiver`]).
 //! - [`bench`]: `skild bench transport`: throughput of each transport next to a plain memcpy.
 //!

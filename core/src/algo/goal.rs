@@ -60,9 +60,30 @@ impl GoalLayout {
 
     /// Whole goal vector of a skill.
     pub fn encode(&self, goal: SkillGoal) -> Vec<f32> {
-        let mut v = self.encode_graph(goal.row);
-        v.extend((0..self.k).map(|c| if c == goal.z { 1.0 } else { 0.0 }));
+        let mut v = vec![0.0; self.goal_size()];
+        self.encode_into(goal, &mut v);
         v
+    }
+
+    /// Write the graph part of `row` into `out` (length [`GoalLayout::graph_size`]).
+    pub fn encode_graph_into(&self, row: GraphRow, out: &mut [f32]) {
+        debug_assert_eq!(out.len(), self.graph_size());
+        out.fill(0.0);
+        out[row.factor as usize] = 1.0;
+        for j in 0..=self.n {
+            let bit = (row.parents >> j & 1) as usize;
+            out[self.n + 2 * j + bit] = 1.0;
+        }
+    }
+
+    /// Write the whole goal vector of a skill into `out` (length [`GoalLayout::goal_size`]),
+    /// without allocating.
+    pub fn encode_into(&self, goal: SkillGoal, out: &mut [f32]) {
+        debug_assert_eq!(out.len(), self.goal_size());
+        let (graph, z) = out.split_at_mut(self.graph_size());
+        self.encode_graph_into(goal.row, graph);
+        z.fill(0.0);
+        z[goal.z] = 1.0;
     }
 
     /// Decode a goal vector (exact one-hots expected).

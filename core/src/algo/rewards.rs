@@ -127,6 +127,36 @@ impl AdaptiveDiaynGate {
     pub fn a_g(&self, row: GraphRow) -> f64 {
         self.scale.get(&row).copied().unwrap_or(0.0)
     }
+
+    /// The recorded flags per row, sorted by row (checkpoints; a_g is recomputed on load by
+    /// [`AdaptiveDiaynGate::update_schedules`]).
+    pub fn to_state(&self) -> Vec<(GraphRow, Vec<bool>)> {
+        let mut v: Vec<(GraphRow, Vec<bool>)> = self
+            .reached
+            .iter()
+            .map(|(r, q)| (*r, q.iter().copied().collect()))
+            .collect();
+        v.sort_by_key(|(r, _)| *r);
+        v
+    }
+
+    /// Rebuild from [`AdaptiveDiaynGate::to_state`] (all a_g = 0 until the next refresh).
+    pub fn from_state(kappa: f64, window: usize, state: Vec<(GraphRow, Vec<bool>)>) -> Self {
+        let mut gate = AdaptiveDiaynGate::new(kappa, window);
+        for (row, flags) in state {
+            for f in flags {
+                gate.record(row, f);
+            }
+        }
+        gate
+    }
+
+    /// Rows with recorded skill executions and their current a_g (for logs).
+    pub fn coefficients(&self) -> Vec<(GraphRow, f64)> {
+        let mut v: Vec<(GraphRow, f64)> = self.scale.iter().map(|(r, a)| (*r, *a)).collect();
+        v.sort_by_key(|(r, _)| *r);
+        v
+    }
 }
 
 /// Valid counts C_valid = max(C − threshold, 0), with the all-zero row forced to 0; raw counts

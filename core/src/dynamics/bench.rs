@@ -1,7 +1,6 @@
 //! Throughput of the dynamics learner step and of pCMI graph inference on synthetic transitions
 //! (for `skild bench dynamics`). The figures depend only on the env's dimensions (factor nvecs,
-//! action count), so [`PRINTER_DIMS`], [`CLEANING_CAR_DIMS`] and [`MINECRAFT_DIMS`] stand in for the
-//! envs (`shared/spec/envs.md` §2.2, §4.2, §5.3).
+//! action count), which come from the real env specs.
 
 use std::time::Instant;
 
@@ -36,14 +35,29 @@ pub fn random_transitions(spec: &EnvSpec, batch: usize, seed: u64) -> (Vec<u8>, 
     (obs, actions, next)
 }
 
+/// What [`bench_dynamics`] measured for one env.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DynamicsBench {
+    /// Dynamics learner steps per second (each includes the re-inference of its batch).
+    pub updates_per_sec: f64,
+    /// Transitions per second through the full masked N+2-pass graph inference.
+    pub graphs_per_sec: f64,
+    /// Updates timed.
+    pub updates: u64,
+    /// Inference batches timed.
+    pub inference_batches: u64,
+    /// Worker threads candle's CPU kernels use (`RAYON_NUM_THREADS` / `CANDLE_NUM_THREADS`).
+    pub threads: usize,
+}
+
 /// Run dynamics updates for `seconds / 2`, then graph inference for `seconds / 2`, on batches of
-/// `batch` transitions with the default (reference) config. Returns (updates/s, graphs/s).
+/// `batch` transitions with the default (reference) config. At least one of each is timed.
 /// One update includes the re-inference of its batch's graphs, as in the learner.
 pub fn bench_dynamics(
     spec: &EnvSpec,
     batch: usize,
     seconds: f64,
-) -> Result<(f64, f64), DynamicsError> {
+) -> Result<DynamicsBench, DynamicsError> {
     let cfg = DynamicsConfig {
         batch_size: batch,
         ..DynamicsConfig::default()
@@ -63,15 +77,18 @@ pub fn bench_dynamics(
         updates += 1;
     }
     let updates_per_sec = updates as f64 / start.elapsed().as_secs_f64();
-    let (start, mut graphs) = (Instant::now(), 0u64);
-    while graphs == 0 || start.elapsed().as_secs_f64() < budget {
+    let (start, mut batches) = (Instant::now(), 0u64);
+    while batches == 0 || start.elapsed().as_secs_f64() < budget {
         trainer.infer(&data)?;
-        graphs += batch as u64;
+        batches += 1;
     }
-    Ok((
+    Ok(DynamicsBench {
         updates_per_sec,
-        graphs as f64 / start.elapsed().as_secs_f64(),
-    ))
+        graphs_per_sec: (batches * batch as u64) as f64 / start.elapsed().as_secs_f64(),
+        updates,
+        inference_batches: batches,
+        threads: candle_core::utils::get_num_threads(),
+    })
 }
 
 #[cfg(test)]

@@ -36,7 +36,18 @@ impl SeededInit {
                     .map(|_| rng.random_range(lo as f32..=up as f32))
                     .collect()
             }
-            other => candle_core::bail!("seeded init supports Const and Uniform, got {other:?}"),
+            Init::Randn { mean, stdev } => {
+                let mut rng = self.rng.lock().expect("init rng lock poisoned");
+                (0..n)
+                    .map(|_| {
+                        let x: f64 = rng.sample(rand_distr::StandardNormal);
+                        (mean + stdev * x) as f32
+                    })
+                    .collect()
+            }
+            other => {
+                candle_core::bail!("seeded init supports Const, Uniform and Randn, got {other:?}")
+            }
         };
         Tensor::from_vec(values, shape.clone(), device)
     }

@@ -11,6 +11,7 @@
 //! - [`pcmi`]: graph inference from N+2 masked passes in one batched forward.
 //! - [`trainer`]: Adam + clipping, one `update(batch)` per dynamics step.
 //! - [`init`]: seeded weight initialisation behind candle's `VarBuilder`.
+//! - [`warmup`]: the warm-up's replay path (collection-time graphs, dynamics PER, write-back).
 //! - [`bench`]: throughput of updates and graph inference.
 
 pub mod bench;
@@ -22,6 +23,7 @@ pub mod mask;
 pub mod model;
 pub mod pcmi;
 pub mod trainer;
+pub mod warmup;
 
 pub use config::DynamicsConfig;
 pub use encoding::TokenLayout;
@@ -85,6 +87,9 @@ pub enum DynamicsError {
         value: usize,
         limit: usize,
     },
+    /// A saved trainer state that cannot be restored.
+    #[error("dynamics state {path}: {msg}")]
+    State { path: String, msg: String },
     /// The env has no factors or more than the graph type holds.
     #[error("dynamics for {factors} factors: need 1..={max}")]
     FactorCount { factors: usize, max: usize },

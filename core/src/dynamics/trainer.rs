@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use candle_core::{Device, Tensor, Var};
+use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -17,6 +17,7 @@ use super::mask::TokenMask;
 use super::model::DynamicsModel;
 use super::pcmi::{infer_graphs, GraphInference, GraphThresholds};
 use super::{DynamicsBatch, DynamicsConfig, DynamicsError, TokenLayout};
+use crate::nets::adam::Adam;
 
 /// What one update reports.
 #[derive(Debug, Clone)]
@@ -29,64 +30,6 @@ pub struct UpdateStats {
     pub skipped: bool,
     /// Graphs, NLLs and flags of the batch inferred with the pre-step weights.
     pub inference: GraphInference,
-}
-
-/// Adam (β = 0.9, 0.999, ε = 1e-8, no weight decay) over a fixed, name-sorted list of variables.
-struct Adam {
-    vars: Vec<(String, Var)>,
-    m: Vec<Tensor>,
-    v: Vec<Tensor>,
-    step: i32,
-    lr: f64,
-}
-
-impl Adam {
-    const BETA1: f64 = 0.9;
-    const BETA2: f64 = 0.999;
-    const EPS: f64 = 1e-8;
-
-    fn new(vars: Vec<(String, Var)>, lr: f64) -> candle_core::Result<Self> {
-        let zeros = |v: &Var| v.as_tensor().zeros_like();
-        let m = vars
-            .iter()
-            .map(|(_, v)| zeros(v))
-            .collect::<candle_core::Result<_>>()?;
-        let v = vars
-            .iter()
-            .map(|(_, v)| zeros(v))
-            .collect::<candle_core::Result<_>>()?;
-        Ok(Adam {
-            vars,
-            m,
-            v,
-            step: 0,
-            lr,
-        })
-    }
-
-    /// Apply `scale · grad` (the clip factor) to every variable that has a gradient.
-    fn step(
-        &mut self,
-        grads: &candle_core::backprop::GradStore,
-        scale: f64,
-    ) -> candle_core::Result<()> {
-        self.step += 1;
-        let bias1 = 1.0 - Self::BETA1.powi(self.step);
-        let bias2 = 1.0 - Self::BETA2.powi(self.step);
-        for (k, (_, var)) in self.vars.iter().enumerate() {
-            let Some(g) = grads.get(var.as_tensor()) else {
-                continue;
-            };
-            let g = (g * scale)?;
-            self.m[k] = ((&self.m[k] * Self::BETA1)? + (&g * (1.0 - Self::BETA1))?)?;
-            self.v[k] = ((&self.v[k] * Self::BETA2)? + (g.sqr()? * (1.0 - Self::BETA2))?)?;
-            let m_hat = (&self.m[k] / bias1)?;
-            let v_hat = (&self.v[k] / bias2)?;
-            let adjusted = (m_hat / (v_hat.sqrt()? + Self::EPS)?)?;
-            var.set(&(var.as_tensor() - (adjusted * self.lr)?)?)?;
-        }
-        Ok(())
-    }
 }
 
 /// The dynamics model with its optimiser and RNG streams (training masks, mixup).
@@ -134,6 +77,11 @@ impl DynamicsTrainer {
     /// The current model (for inference).
     pub fn model(&self) -> &DynamicsModel {
         &self.model
+    }
+
+    /// The variables (published to actors, checkpointed).
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
     }
 
     /// The config.
@@ -185,7 +133,7 @@ impl DynamicsTrainer {
         let loss = prediction_loss(&self.model, &tokens, &targets, &mask)?;
         let grads = loss.backward()?;
         let mut sq = 0f64;
-        for (_, var) in &self.adam.vars {
+        for (_, var) in self.adam.vars() {
             if let Some(g) = grads.get(var.as_tensor()) {
                 sq += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
             }
@@ -205,6 +153,75 @@ impl DynamicsTrainer {
             skipped,
             inference,
         })
+    }
+
+    /// Save everything a resumed run needs — weights (`model.*`), Adam moments (`adam.*`), the
+    /// mask/mixup RNG and the update count — as one safetensors file.
+    pub fn save_state(&self, path: &Path) -> Result<(), DynamicsError> {
+        let mut tensors: std::collections::HashMap<String, Tensor> =
+            std::collections::HashMap::new();
+        for (name, var) in sorted_vars(&self.varmap) {
+            tensors.insert(format!("model.{name}"), var.as_tensor().clone());
+        }
+        for (name, t) in self.adam.state()? {
+            tensors.insert(format!("adam.{name}"), t);
+        }
+        let mut words: Vec<i64> = crate::rng_state::rng_words(&self.rng)
+            .into_iter()
+            .map(|w| w as i64)
+            .collect();
+        words.push(self.updates as i64);
+        tensors.insert(
+            "trainer.rng_and_updates".into(),
+            Tensor::new(words, &Device::Cpu)?,
+        );
+        Ok(candle_core::safetensors::save(&tensors, path)?)
+    }
+
+    /// Restore [`DynamicsTrainer::save_state`]; errors name the file and the tensor at fault.
+    pub fn load_state(&mut self, path: &Path) -> Result<(), DynamicsError> {
+        let bad = |msg: String| DynamicsError::State {
+            path: path.display().to_string(),
+            msg,
+        };
+        let all =
+            candle_core::safetensors::load(path, &Device::Cpu).map_err(|e| bad(e.to_string()))?;
+        let vars = sorted_vars(&self.varmap);
+        for (name, var) in &vars {
+            let key = format!("model.{name}");
+            let t = all
+                .get(&key)
+                .ok_or_else(|| bad(format!("tensor `{key}` missing")))?;
+            if t.dims() != var.dims() {
+                return Err(bad(format!(
+                    "tensor `{key}` has shape {:?}; the model has {:?}",
+                    t.dims(),
+                    var.dims()
+                )));
+            }
+        }
+        let adam: std::collections::HashMap<String, Tensor> = all
+            .iter()
+            .filter_map(|(k, v)| k.strip_prefix("adam.").map(|n| (n.to_string(), v.clone())))
+            .collect();
+        self.adam
+            .load_state(&adam)
+            .map_err(|e| bad(e.to_string()))?;
+        let words = all
+            .get("trainer.rng_and_updates")
+            .ok_or_else(|| bad("tensor `trainer.rng_and_updates` missing".into()))?
+            .to_vec1::<i64>()
+            .map_err(|e| bad(e.to_string()))?;
+        let Some((&updates, rng)) = words.split_last() else {
+            return Err(bad("tensor `trainer.rng_and_updates` is empty".into()));
+        };
+        let rng: Vec<u64> = rng.iter().map(|&w| w as u64).collect();
+        self.rng = crate::rng_state::rng_from_words(&rng).map_err(|e| bad(e.to_string()))?;
+        self.updates = updates as u64;
+        for (name, var) in &vars {
+            var.set(&all[&format!("model.{name}")])?;
+        }
+        Ok(())
     }
 
     /// Save the weights (reference parameter names) as safetensors.

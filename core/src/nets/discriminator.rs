@@ -48,6 +48,29 @@ impl SpectralNormLinear {
         })
     }
 
+    /// The power-iteration vector u `(out,)` as iterated so far.
+    pub fn u(&self) -> Result<Tensor> {
+        Ok(self
+            .u
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("spectral-norm u poisoned".into()))?
+            .clone())
+    }
+
+    /// Replace u (checkpoint restore); the shape must be `(out,)`.
+    pub fn set_u(&self, u: Tensor) -> Result<()> {
+        let out = self.weight.dims()[0];
+        if u.dims() != [out] {
+            candle_core::bail!("spectral-norm u has shape {:?}, expected [{out}]", u.dims());
+        }
+        *self
+            .u
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("spectral-norm u poisoned".into()))? =
+            u.to_dtype(self.weight.dtype())?;
+        Ok(())
+    }
+
     /// Current estimate of σ(W) (uses the stored u; differentiable in W).
     fn sigma(&self, train: bool) -> Result<Tensor> {
         let mut u_guard = self
@@ -113,6 +136,31 @@ impl Discriminator {
         let h = self.layers[0].forward(x, train)?.relu()?;
         let h = self.layers[1].forward(&h, train)?.relu()?;
         self.layers[2].forward(&h, train)
+    }
+
+    /// The iterated power-iteration vectors, named `fc<k>.u` (not variables: they are not
+    /// trained, but a checkpoint must keep them for bit-identical resumption).
+    pub fn power_state(&self) -> Result<Vec<(String, Tensor)>> {
+        self.layers
+            .iter()
+            .enumerate()
+            .map(|(k, l)| Ok((format!("fc{k}.u"), l.u()?)))
+            .collect()
+    }
+
+    /// Restore vectors written by [`Discriminator::power_state`] (layer order).
+    pub fn set_power_state(&self, us: Vec<Tensor>) -> Result<()> {
+        if us.len() != self.layers.len() {
+            candle_core::bail!(
+                "{} power-iteration vectors for {} layers",
+                us.len(),
+                self.layers.len()
+            );
+        }
+        for (l, u) in self.layers.iter().zip(us) {
+            l.set_u(u)?;
+        }
+        Ok(())
     }
 
     /// log softmax over the classes `(batch, K)`.

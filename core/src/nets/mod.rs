@@ -6,12 +6,21 @@
 //! - [`skill_network`]: the wide Rainbow skill network (N dueling C51 heads, §2.4).
 //! - [`discriminator`]: the spectral-norm DIAYN discriminator (§2.3).
 //! - [`actor_critic`]: the PPO actor-critic of π_G / π_task (§2.5).
+//! - [`skill_input`]: the input vector of every lower net (obs ++ goal ++ counter, §2.4).
+//! - [`adam`]: the Adam optimiser every learner uses (fused step, checkpointable state).
+//!
+//! Seeded construction: build under [`SeededInit::var_builder`] (candle's own init sampling is
+//! not seedable), so one seed gives bit-identical weights.
 
 pub mod actor_critic;
+pub mod adam;
 pub mod discriminator;
 pub mod noisy_linear;
+pub mod skill_input;
 pub mod skill_network;
 pub mod torch_linear;
+
+pub use crate::dynamics::init::{sorted_vars, SeededInit};
 
 #[cfg(test)]
 mod tests {

@@ -97,6 +97,69 @@ impl NoisyLinear {
         Ok(())
     }
 
+    /// The current factorised noise: f(ε_in) `(F, in)` and f(ε_out) `(F, out)`.
+    pub fn noise(&self) -> Result<(Tensor, Tensor)> {
+        let n = self
+            .noise
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("noise lock poisoned".into()))?;
+        Ok((n.eps_in.clone(), n.eps_out.clone()))
+    }
+
+    /// Replace the noise (checkpoint restore, target-network copy); shapes must be
+    /// `(F, in)` and `(F, out)`.
+    pub fn set_noise(&self, eps_in: Tensor, eps_out: Tensor) -> Result<()> {
+        let (f, i, o) = (self.cfg.copies, self.cfg.in_dim, self.cfg.out_dim);
+        if eps_in.dims() != [f, i] || eps_out.dims() != [f, o] {
+            candle_core::bail!(
+                "noise shapes {:?} / {:?}, expected [{f}, {i}] / [{f}, {o}]",
+                eps_in.dims(),
+                eps_out.dims()
+            );
+        }
+        let dtype = self.mu_w.dtype();
+        *self
+            .noise
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("noise lock poisoned".into()))? = Noise {
+            eps_in: eps_in.to_dtype(dtype)?,
+            eps_out: eps_out.to_dtype(dtype)?,
+        };
+        Ok(())
+    }
+
+    /// The layer's config.
+    pub fn config(&self) -> &NoisyLinearConfig {
+        &self.cfg
+    }
+
+    /// Effective weight `(F, out, in)` and bias `(F, out)`: μ + σ·ε when `noisy`, else μ.
+    /// Compose once and reuse with [`NoisyLinear::forward_with`] for several inputs.
+    pub fn weights(&self, noisy: bool) -> Result<(Tensor, Tensor)> {
+        if !noisy {
+            return Ok((self.mu_w.clone(), self.mu_b.clone()));
+        }
+        let n = self
+            .noise
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("noise lock poisoned".into()))?
+            .clone();
+        let outer = n
+            .eps_out
+            .unsqueeze(2)?
+            .broadcast_mul(&n.eps_in.unsqueeze(1)?)?;
+        Ok((
+            (&self.mu_w + self.sigma_w.mul(&outer)?)?,
+            (&self.mu_b + self.sigma_b.mul(&n.eps_out)?)?,
+        ))
+    }
+
+    /// `(F, batch, in)` → `(F, batch, out)` with weights from [`NoisyLinear::weights`].
+    pub fn forward_with(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+        x.matmul(&w.transpose(1, 2)?)?
+            .broadcast_add(&b.unsqueeze(1)?)
+    }
+
     /// `(F, batch, in)` → `(F, batch, out)`; `noisy` = training mode (μ + σ·ε), else μ.
     pub fn forward(&self, x: &Tensor, noisy: bool) -> Result<Tensor> {
         let (w, b) = if noisy {

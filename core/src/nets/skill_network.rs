@@ -88,16 +88,51 @@ impl SkillNetwork {
     /// Per-factor inputs `(factors, batch, input)` → probabilities `(factors, batch, actions, atoms)`.
     /// Each factor net sees only its own rows, so summing per-factor losses trains them independently.
     pub fn forward_per_factor(&self, x: &Tensor, noisy: bool) -> Result<Tensor> {
-        let (f, b, _) = x.dims3()?;
-        let h = self.trunk[0].forward(x)?.relu()?;
-        let h = self.trunk[1].forward(&h)?.relu()?;
-        let q = self.adv[1].forward(&self.adv[0].forward(&h, noisy)?.relu()?, noisy)?;
-        let q = q.reshape((f, b, self.cfg.num_actions, self.cfg.num_atoms))?;
-        let v = self.val[1].forward(&self.val[0].forward(&h, noisy)?.relu()?, noisy)?;
-        let v = v.reshape((f, b, 1, self.cfg.num_atoms))?;
-        let logits = q.broadcast_sub(&q.mean_keepdim(2)?)?.broadcast_add(&v)?;
-        // softmax_last_dim has no backward pass in candle 0.11; the composed form does.
-        candle_nn::ops::softmax(&logits, D::Minus1)
+        let mut out = self.forward_many(&[x], noisy)?;
+        Ok(out.remove(0))
+    }
+
+    /// [`SkillNetwork::forward_per_factor`] of several inputs with the noisy weights composed
+    /// once (a learn step evaluates s and s' under the same noise).
+    pub fn forward_many(&self, xs: &[&Tensor], noisy: bool) -> Result<Vec<Tensor>> {
+        let layers = [
+            self.adv[0].weights(noisy)?,
+            self.adv[1].weights(noisy)?,
+            self.val[0].weights(noisy)?,
+            self.val[1].weights(noisy)?,
+        ];
+        let fwd = NoisyLinear::forward_with;
+        xs.iter()
+            .map(|x| {
+                let (f, b, _) = x.dims3()?;
+                let h = self.trunk[0].forward(x)?.relu()?;
+                let h = self.trunk[1].forward(&h)?.relu()?;
+                let (a0, a1, v0, v1) = (&layers[0], &layers[1], &layers[2], &layers[3]);
+                let q = fwd(&fwd(&h, &a0.0, &a0.1)?.relu()?, &a1.0, &a1.1)?;
+                let q = q.reshape((f, b, self.cfg.num_actions, self.cfg.num_atoms))?;
+                let v = fwd(&fwd(&h, &v0.0, &v0.1)?.relu()?, &v1.0, &v1.1)?;
+                let v = v.reshape((f, b, 1, self.cfg.num_atoms))?;
+                let logits = q.broadcast_sub(&q.mean_keepdim(2)?)?.broadcast_add(&v)?;
+                // softmax_last_dim has no backward pass in candle 0.11; the composed form does.
+                candle_nn::ops::softmax(&logits, D::Minus1)
+            })
+            .collect()
+    }
+
+    /// The noisy layers with their key prefixes (`adv0`, `adv1`, `val0`, `val1`), for
+    /// checkpointing and copying the NoisyNet noise.
+    pub fn noisy_layers(&self) -> [(&'static str, &NoisyLinear); 4] {
+        [
+            ("adv0", &self.adv[0]),
+            ("adv1", &self.adv[1]),
+            ("val0", &self.val[0]),
+            ("val1", &self.val[1]),
+        ]
+    }
+
+    /// The sizes.
+    pub fn config(&self) -> &SkillNetworkConfig {
+        &self.cfg
     }
 
     /// One shared input `(batch, input)` for all nets (acting) → `(batch, factors, actions, atoms)`.

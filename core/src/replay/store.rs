@@ -537,6 +537,12 @@ impl LowerReplay {
         }
     }
 
+    /// The dense C_valid table (N, 2^{N+1}) of the current counts (upper rewards, §3.1).
+    pub fn valid_table(&mut self) -> &[Vec<u64>] {
+        self.refresh_valid();
+        &self.valid
+    }
+
     /// C_valid(i, c) of the current counts.
     pub fn valid_count(&self, i: usize, c: u32) -> u64 {
         self.counts.valid_count(i, c).max(0) as u64

@@ -63,6 +63,16 @@ impl AnyVecEnv {
         each!(self, v => v.step(actions))
     }
 
+    /// See [`VecEnv::episodes_started`].
+    pub fn episodes_started(&self) -> &[u64] {
+        each!(self, v => v.episodes_started())
+    }
+
+    /// See [`VecEnv::restart_at`].
+    pub fn restart_at(&mut self, seed: u64, episodes: &[u64]) {
+        each!(self, v => v.restart_at(seed, episodes))
+    }
+
     /// See [`VecEnv::reset_all`].
     pub fn reset_all(&mut self, seed: u64) {
         each!(self, v => v.reset_all(seed))

@@ -125,6 +125,25 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
         self.finished.clear();
     }
 
+    /// Episodes started so far per env (index of each env's next reset seed).
+    pub fn episodes_started(&self) -> &[u64] {
+        &self.episodes
+    }
+
+    /// Restart every env as if it had already started `episodes[k]` episodes of seed stream
+    /// `seed`: env k resets with [`episode_seed`]`(seed, k, episodes[k])`. Resuming a run that
+    /// stopped at an episode boundary this way continues the very same episode sequence.
+    pub fn restart_at(&mut self, seed: u64, episodes: &[u64]) {
+        assert_eq!(episodes.len(), self.envs.len(), "one episode count per env");
+        self.reset_all(seed);
+        self.episodes.copy_from_slice(episodes);
+        for k in 0..self.envs.len() {
+            self.reset_env(k);
+        }
+        self.prev_obs.copy_from_slice(&self.obs);
+        self.next_obs.copy_from_slice(&self.obs);
+    }
+
     /// Reset env k with its next seed and observe into `obs`.
     fn reset_env(&mut self, k: usize) {
         self.envs[k].reset(episode_seed(self.seed, k, self.episodes[k]));

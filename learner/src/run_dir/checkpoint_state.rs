@@ -9,7 +9,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -74,38 +73,14 @@ impl StateFile {
     }
 }
 
-/// The words that rebuild a ChaCha8 stream exactly: 4 seed words, the stream id, and the 128-bit
-/// word position as (low, high).
-pub fn rng_words(rng: &ChaCha8Rng) -> Vec<u64> {
-    let seed = rng.get_seed();
-    let mut words: Vec<u64> = seed
-        .chunks_exact(8)
-        .map(|c| u64::from_le_bytes(c.try_into().expect("8-byte chunk")))
-        .collect();
-    let pos = rng.get_word_pos();
-    words.extend([rng.get_stream(), pos as u64, (pos >> 64) as u64]);
-    words
-}
+pub use skild_core::rng_state::rng_words;
 
 /// Rebuild a ChaCha8 stream from [`rng_words`]; `name` labels the error.
 pub fn rng_from_words(name: &str, words: &[u64]) -> Result<ChaCha8Rng> {
-    let [s0, s1, s2, s3, stream, pos_lo, pos_hi] = words[..] else {
-        return Err(RunDirError::Json {
-            path: "state.json".into(),
-            msg: format!(
-                "`training.rng.{name}`: expected 7 words, found {}",
-                words.len()
-            ),
-        });
-    };
-    let mut seed = [0u8; 32];
-    for (chunk, w) in seed.chunks_exact_mut(8).zip([s0, s1, s2, s3]) {
-        chunk.copy_from_slice(&w.to_le_bytes());
-    }
-    let mut rng = ChaCha8Rng::from_seed(seed);
-    rng.set_stream(stream);
-    rng.set_word_pos(u128::from(pos_lo) | (u128::from(pos_hi) << 64));
-    Ok(rng)
+    skild_core::rng_state::rng_from_words(words).map_err(|e| RunDirError::Json {
+        path: "state.json".into(),
+        msg: format!("`training.rng.{name}`: expected 7 words, found {}", e.found),
+    })
 }
 
 /// A stable 64-bit FNV-1a hash of a config's TOML text, as 16 hex digits.
@@ -199,7 +174,7 @@ fn flatten(prefix: &str, value: &toml::Value, out: &mut BTreeMap<String, String>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand_chacha::rand_core::RngCore;
+    use rand_chacha::rand_core::{RngCore, SeedableRng};
 
     #[test]
     fn rng_words_resume_the_same_sequence() {

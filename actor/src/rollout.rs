@@ -1,0 +1,488 @@
+//! Where a transition is born (spec §1.3): one vector step of E envs — skill (re)selection, the
+//! active factor net's action, env step, graph inference, reached-graph counters and flags — into
+//! the compact [`TransitionBatch`] the transport ships.
+
+use crate::acting::{ActingError, ActingPolicies};
+use crate::skill_choice::{random_graph, SuccessTracker};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use skild_core::algo::goal::SkillGoal;
+use skild_core::algo::rewards::reached_graph;
+use skild_core::config::{GraphSource, Mode, SkildConfig};
+use skild_core::dynamics::DynamicsBatch;
+use skild_core::rng_state::{rng_from_words, rng_words};
+use skild_core::transition::{
+    BatchDims, BatchError, Skill, TransitionBatch, TransitionFlags, TransitionRecord,
+};
+use skild_core::weights::WeightsBundle;
+use skild_envs::vec_env::{AnyVecEnv, FinishedEpisode};
+use skild_envs::{EnvError, EnvSpec, Graph, GraphRow, MAX_TASKS};
+
+/// Errors of one vector step.
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Acting(#[from] ActingError),
+    #[error(transparent)]
+    Batch(#[from] BatchError),
+    #[error("actor state: {0}")]
+    State(String),
+}
+
+/// Who chooses skills and primitive actions (spec §1.1 phases).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CollectMode {
+    /// Random sub-graph and uniformly random primitive actions (pre-fill, dynamics warm-up).
+    RandomAll,
+    /// Random sub-graph; the skill networks act (ground-truth lower warm-up, `eval graphs`).
+    RandomUpper,
+    /// π_G (or π_task) picks history rows; the skill networks act.
+    Policy,
+}
+
+impl CollectMode {
+    /// Name carried in weight bundles.
+    pub fn name(self) -> &'static str {
+        match self {
+            CollectMode::RandomAll => "random-all",
+            CollectMode::RandomUpper => "random-upper",
+            CollectMode::Policy => "policy",
+        }
+    }
+
+    /// Parse [`CollectMode::name`].
+    pub fn parse(name: &str) -> Option<Self> {
+        [
+            CollectMode::RandomAll,
+            CollectMode::RandomUpper,
+            CollectMode::Policy,
+        ]
+        .into_iter()
+        .find(|m| m.name() == name)
+    }
+}
+
+/// A skill execution that ended in the last step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SkillEnd {
+    /// Env slot.
+    pub env: usize,
+    /// Desired row.
+    pub row: GraphRow,
+    /// Was the desired row induced at least once?
+    pub reached_once: bool,
+}
+
+/// What the last vector step produced besides transitions.
+#[derive(Debug, Clone, Default)]
+pub struct StepReport {
+    /// Episodes that ended.
+    pub finished: Vec<FinishedEpisode>,
+    /// Skill executions that ended.
+    pub skills_ended: Vec<SkillEnd>,
+    /// Graphs of this step (env slot order), for evaluation.
+    pub graphs: Vec<Graph>,
+}
+
+/// Per env slot: the active skill and its counters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+struct Slot {
+    factor: u8,
+    parents: u32,
+    z: u8,
+    time_lower: u32,
+    counter: u8,
+    reached_once: bool,
+    needs_resample: bool,
+    episode: u32,
+    step: u32,
+}
+
+/// Everything an actor needs to continue its streams after a restart (checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActorState {
+    rng: Vec<u64>,
+    slots: Vec<Slot>,
+    tracker: SuccessTracker,
+    episodes_started: Vec<u64>,
+    env_seed: u64,
+}
+
+/// Settings of one actor, derived from the run config.
+#[derive(Debug, Clone)]
+pub struct ActorSettings {
+    /// Actor id (stream key, stats label).
+    pub actor_id: u32,
+    /// Envs stepped together.
+    pub num_envs: usize,
+    /// Seed of the envs and of this actor's RNG.
+    pub seed: u64,
+}
+
+/// One actor: E envs, the acting policies, and the skill bookkeeping of every env slot.
+pub struct SkillActor {
+    spec: &'static EnvSpec,
+    cfg: SkildConfig,
+    settings: ActorSettings,
+    envs: AnyVecEnv,
+    policies: ActingPolicies,
+    slots: Vec<Slot>,
+    tracker: SuccessTracker,
+    rng: ChaCha8Rng,
+    // Reused per-step buffers.
+    actions: Vec<u32>,
+    goals: Vec<SkillGoal>,
+    counters: Vec<u8>,
+    flat: Vec<f32>,
+    dyn_actions: Vec<u8>,
+    resample: Vec<bool>,
+}
+
+impl SkillActor {
+    /// An actor for `cfg.env.id` (learned graphs need the dynamics weights before stepping).
+    pub fn new(cfg: &SkildConfig, settings: ActorSettings) -> Result<Self, RolloutError> {
+        let envs = AnyVecEnv::new(&cfg.env.id, settings.num_envs, settings.seed)?;
+        let spec = envs.spec();
+        let learned = cfg.train.graphs == GraphSource::Learned;
+        let policies = ActingPolicies::new(spec, cfg, learned)?;
+        let slot = Slot {
+            factor: 0,
+            parents: 0,
+            z: 0,
+            time_lower: 0,
+            counter: 0,
+            reached_once: false,
+            needs_resample: true,
+            episode: 0,
+            step: 0,
+        };
+        let e = settings.num_envs;
+        Ok(SkillActor {
+            spec,
+            cfg: cfg.clone(),
+            rng: ChaCha8Rng::seed_from_u64(settings.seed ^ 0xAC70_0000 ^ settings.actor_id as u64),
+            settings,
+            envs,
+            policies,
+            slots: vec![slot; e],
+            tracker: SuccessTracker::default(),
+            actions: vec![0; e],
+            goals: vec![
+                SkillGoal {
+                    row: GraphRow {
+                        factor: 0,
+                        parents: 0
+                    },
+                    z: 0
+                };
+                e
+            ],
+            counters: vec![0; e],
+            flat: Vec::new(),
+            dyn_actions: vec![0; e],
+            resample: vec![false; e],
+        })
+    }
+
+    /// The env spec.
+    pub fn spec(&self) -> &'static EnvSpec {
+        self.spec
+    }
+
+    /// Actor id.
+    pub fn actor_id(&self) -> u32 {
+        self.settings.actor_id
+    }
+
+    /// Envs stepped per vector step.
+    pub fn num_envs(&self) -> usize {
+        self.settings.num_envs
+    }
+
+    /// Version of the acting weights (0 = none yet).
+    pub fn weights_version(&self) -> u64 {
+        self.policies.version()
+    }
+
+    /// Swap in new weights (between steps). The NoisyNet noise is drawn from (actor seed, actor
+    /// id, version), so actors explore differently and a reload of a version is exact.
+    pub fn load_weights(&mut self, bundle: &WeightsBundle) -> Result<(), RolloutError> {
+        let noise_seed = self.settings.seed
+            ^ (u64::from(self.settings.actor_id) << 40)
+            ^ bundle.version.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        self.policies.load(bundle, noise_seed)?;
+        Ok(())
+    }
+
+    /// An empty batch of this actor's shape with room for one vector step.
+    pub fn new_batch(&self) -> TransitionBatch {
+        TransitionBatch::with_capacity(
+            self.settings.actor_id,
+            BatchDims::of(self.spec),
+            self.settings.num_envs,
+        )
+    }
+
+    /// Do all env slots start a new episode at the next step? (checkpoints are taken there, so
+    /// a resumed run continues the same episodes)
+    pub fn at_episode_boundary(&self) -> bool {
+        self.slots.iter().all(|s| s.step == 0)
+    }
+
+    /// One vector step; appends E transitions to `out`. `eval` acts with the mean (noise-free)
+    /// skill weights.
+    pub fn step(
+        &mut self,
+        mode: CollectMode,
+        eval: bool,
+        out: &mut TransitionBatch,
+    ) -> Result<StepReport, RolloutError> {
+        let (e, n, v) = (
+            self.settings.num_envs,
+            self.spec.num_factors(),
+            self.spec.num_vars(),
+        );
+        self.choose_skills(mode)?;
+        // Primitive actions.
+        if mode == CollectMode::RandomAll {
+            let a = self.spec.num_actions() as u32;
+            for act in &mut self.actions {
+                *act = self.rng.random_range(0..a);
+            }
+        } else {
+            for k in 0..e {
+                let s = &self.slots[k];
+                self.goals[k] = SkillGoal {
+                    row: GraphRow {
+                        factor: s.factor,
+                        parents: s.parents,
+                    },
+                    z: s.z as usize,
+                };
+                self.counters[k] = s.counter;
+            }
+            let obs = self.envs.obs().to_vec();
+            self.policies.lower_actions(
+                &obs,
+                &self.goals,
+                &self.counters,
+                !eval,
+                &mut self.actions,
+            )?;
+            let eps = self.cfg.lower.epsilon;
+            if eps > 0.0 && !eval {
+                let a = self.spec.num_actions() as u32;
+                for act in &mut self.actions {
+                    if self.rng.random::<f64>() < eps {
+                        *act = self.rng.random_range(0..a);
+                    }
+                }
+            }
+        }
+        self.envs.step(&self.actions)?;
+        // Graphs of the step: learned (pCMI with the current dynamics) or the env's.
+        let graphs: Vec<Graph> = match self.cfg.train.graphs {
+            GraphSource::GroundTruth => self.envs.graphs().to_vec(),
+            GraphSource::Learned => {
+                for (d, a) in self.dyn_actions.iter_mut().zip(&self.actions) {
+                    *d = *a as u8;
+                }
+                let batch = DynamicsBatch {
+                    obs: self.envs.prev_obs(),
+                    actions: &self.dyn_actions,
+                    next_obs: self.envs.next_obs(),
+                };
+                self.policies.infer_graphs(&batch)?.graphs
+            }
+        };
+        let timeout = self.cfg.option.timeout;
+        let t = self.spec.tasks.len();
+        let mut report = StepReport {
+            finished: self.envs.finished_episodes().to_vec(),
+            skills_ended: Vec::new(),
+            graphs: Vec::with_capacity(e),
+        };
+        for (k, graph) in graphs.iter().enumerate() {
+            let done = self.envs.done(k);
+            let s = &mut self.slots[k];
+            s.time_lower += 1;
+            let counter_before = s.counter;
+            let reached = reached_graph(s.parents, graph.row(s.factor as usize));
+            s.counter = s.counter.max(u8::from(reached));
+            s.reached_once |= reached;
+            let skill_done = s.time_lower >= timeout || done;
+            let mut rewards = [0f32; MAX_TASKS];
+            rewards[..t].copy_from_slice(&self.envs.rewards()[k * t..(k + 1) * t]);
+            let success = self.envs.success()[k * t..(k + 1) * t]
+                .iter()
+                .enumerate()
+                .fold(0u8, |acc, (j, &ok)| acc | (u8::from(ok) << j));
+            out.push(&TransitionRecord {
+                env: k as u16,
+                obs: &self.envs.prev_obs()[k * v..(k + 1) * v],
+                next_obs: &self.envs.next_obs()[k * v..(k + 1) * v],
+                action: self.actions[k] as u16,
+                skill: Skill {
+                    factor: s.factor,
+                    parents: s.parents,
+                    z: s.z,
+                },
+                counter_before,
+                counter_after: s.counter,
+                graph: *graph,
+                true_graph: self.envs.graphs()[k],
+                rewards,
+                task_success: success,
+                flags: TransitionFlags {
+                    terminated: self.envs.terminated()[k],
+                    truncated: self.envs.truncated()[k],
+                    skill_done,
+                    option_resample: self.resample[k],
+                },
+                episode: s.episode,
+                step: s.step,
+            })?;
+            let row = GraphRow {
+                factor: s.factor,
+                parents: s.parents,
+            };
+            if skill_done {
+                self.tracker.record(row, s.reached_once);
+                report.skills_ended.push(SkillEnd {
+                    env: k,
+                    row,
+                    reached_once: s.reached_once,
+                });
+                s.needs_resample = true;
+            }
+            if done {
+                s.episode += 1;
+                s.step = 0;
+            } else {
+                s.step += 1;
+            }
+        }
+        debug_assert!(graphs.iter().all(|g| g.num_factors() == n));
+        report.graphs = graphs;
+        Ok(report)
+    }
+
+    /// Pick new skills for the slots that need one (spec §1.3 step 1, §2.5).
+    fn choose_skills(&mut self, mode: CollectMode) -> Result<(), RolloutError> {
+        let (e, n) = (self.settings.num_envs, self.spec.num_factors());
+        let k_classes = self.cfg.option.num_diversity_classes;
+        for k in 0..e {
+            self.resample[k] = self.slots[k].needs_resample;
+        }
+        if !self.resample.iter().any(|r| *r) {
+            return Ok(());
+        }
+        let history = self.policies.history().to_vec();
+        let use_policy = mode == CollectMode::Policy && !history.is_empty();
+        let policy_ids = if use_policy {
+            let d = self.spec.flat_dim();
+            let v = self.spec.num_vars();
+            self.flat.resize(e * d, 0.0);
+            let obs = self.envs.obs();
+            for k in 0..e {
+                self.spec
+                    .one_hot_into(&obs[k * v..(k + 1) * v], &mut self.flat[k * d..(k + 1) * d]);
+            }
+            let mask = self.upper_mask(history.len());
+            Some(
+                self.policies
+                    .upper_actions(&self.flat, &mask, false, &mut self.rng)?,
+            )
+        } else {
+            None
+        };
+        let cap = self.cfg.upper.action_space_n;
+        for k in 0..e {
+            if !self.resample[k] {
+                continue;
+            }
+            let (row, z) = match &policy_ids {
+                Some(ids) => {
+                    let id = ids[k];
+                    let row = history[(id % cap).min(history.len() - 1)];
+                    let z = if self.task_selects_z() {
+                        id / cap
+                    } else {
+                        self.rng.random_range(0..k_classes)
+                    };
+                    (row, z)
+                }
+                None => {
+                    let (_, row) = random_graph(&history, &self.tracker, n, &mut self.rng);
+                    (row, self.rng.random_range(0..k_classes))
+                }
+            };
+            let s = &mut self.slots[k];
+            s.factor = row.factor;
+            s.parents = row.parents;
+            s.z = z as u8;
+            s.time_lower = 0;
+            s.counter = 0;
+            s.reached_once = false;
+            s.needs_resample = false;
+        }
+        Ok(())
+    }
+
+    fn task_selects_z(&self) -> bool {
+        self.cfg.train.mode == Mode::TaskLearning && self.cfg.upper.task_policy_selects_z
+    }
+
+    /// π's action mask: the ids of the history entries (tiled K times when π also picks z).
+    fn upper_mask(&self, entries: usize) -> Vec<bool> {
+        let cap = self.cfg.upper.action_space_n;
+        let tiles = if self.task_selects_z() {
+            self.cfg.option.num_diversity_classes
+        } else {
+            1
+        };
+        (0..cap * tiles).map(|id| id % cap < entries).collect()
+    }
+
+    /// State for a checkpoint.
+    pub fn state(&self) -> ActorState {
+        ActorState {
+            rng: rng_words(&self.rng),
+            slots: self.slots.clone(),
+            tracker: self.tracker.clone(),
+            episodes_started: self.envs.episodes_started().to_vec(),
+            env_seed: self.settings.seed,
+        }
+    }
+
+    /// Continue from a checkpoint state. At an episode boundary this continues the very same
+    /// episodes; otherwise the interrupted episodes restart as new ones.
+    pub fn restore(&mut self, state: &ActorState) -> Result<(), RolloutError> {
+        if state.slots.len() != self.settings.num_envs
+            || state.episodes_started.len() != self.settings.num_envs
+        {
+            return Err(RolloutError::State(format!(
+                "checkpoint has {} env slots; this actor runs {}",
+                state.slots.len(),
+                self.settings.num_envs
+            )));
+        }
+        self.rng = rng_from_words(&state.rng).map_err(|e| RolloutError::State(e.to_string()))?;
+        self.tracker = state.tracker.clone();
+        let boundary = state.slots.iter().all(|s| s.step == 0);
+        self.slots = state.slots.clone();
+        if !boundary {
+            for s in &mut self.slots {
+                s.needs_resample = true;
+                s.episode += 1;
+                s.step = 0;
+            }
+        }
+        self.envs
+            .restart_at(state.env_seed, &state.episodes_started);
+        Ok(())
+    }
+}

@@ -1,0 +1,174 @@
+//! `skild actor`: an actor as its own process. Steps its envs with the newest weights from the
+//! model server (swapped in between steps, never waiting for them after the first), and ships
+//! every vector step over iceoryx2 (same host) or gRPC. The transports' windows block `send`
+//! when the learner falls behind, so the actor never outruns the update ratios.
+
+use crate::rollout::{ActorSettings, CollectMode, SkillActor};
+use skild_core::config::SkildConfig;
+use skild_core::transition::TransitionBatch;
+use skild_core::transport::{SenderConfig, TransitionSender, TransportError, TrySendError};
+use skild_core::weights::WeightsBundle;
+use skild_model_server::client::{SubscriberConfig, WeightsSubscriber};
+use skild_transport::grpc::serve::endpoint_url;
+use skild_transport::grpc::GrpcSender;
+use skild_transport::iceoryx::{ShmConfig, ShmSender};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// How an actor ships transitions.
+#[derive(Debug, Clone)]
+pub enum ActorTransport {
+    /// gRPC to the learner's ingest address.
+    Grpc(String),
+    /// iceoryx2 shared memory, run name.
+    Iceoryx(String),
+}
+
+/// Options of one actor process.
+#[derive(Debug, Clone)]
+pub struct ActorServiceOptions {
+    /// Actor id (stream key).
+    pub actor_id: u32,
+    /// Transport to the learner.
+    pub transport: ActorTransport,
+    /// Model server address.
+    pub model_server: String,
+    /// Seed of this actor's envs and RNG.
+    pub seed: u64,
+}
+
+/// What an actor did before it stopped.
+#[derive(Debug, Clone, Default)]
+pub struct ActorSummary {
+    /// Env steps stepped and shipped.
+    pub env_steps: u64,
+    /// Weight versions loaded, in order.
+    pub versions_loaded: Vec<u64>,
+}
+
+/// Run until `stop` is set or the learner goes away.
+pub fn run_actor_service(
+    cfg: &SkildConfig,
+    opts: &ActorServiceOptions,
+    stop: &AtomicBool,
+) -> anyhow::Result<ActorSummary> {
+    let mut actor = SkillActor::new(
+        cfg,
+        ActorSettings {
+            actor_id: opts.actor_id,
+            num_envs: cfg.env.num_envs,
+            seed: opts.seed,
+        },
+    )?;
+    let subscriber = WeightsSubscriber::start(
+        &opts.model_server,
+        SubscriberConfig::new(format!("actor-{}", opts.actor_id)),
+    )?;
+    let mut sender = connect_with_retry(opts, stop)?;
+    let mut summary = ActorSummary::default();
+    let mut mode = CollectMode::RandomAll;
+    let waiting = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        let newest = subscriber.newest();
+        if let Some(w) = newest.filter(|w| w.version > actor.weights_version()) {
+            let bundle = WeightsBundle::from_safetensors(&w.safetensors)?;
+            actor.load_weights(&bundle)?;
+            mode = CollectMode::parse(&bundle.collect_mode).unwrap_or(CollectMode::RandomAll);
+            summary.versions_loaded.push(bundle.version);
+            tracing::info!(
+                actor = opts.actor_id,
+                version = bundle.version,
+                mode = mode.name(),
+                "loaded weights"
+            );
+        }
+        if actor.weights_version() == 0 {
+            if waiting.elapsed() > Duration::from_secs(120) {
+                anyhow::bail!(
+                    "no weights from the model server {} after 120 s",
+                    opts.model_server
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+            continue;
+        }
+        let mut batch = actor.new_batch();
+        actor.step(mode, false, &mut batch)?;
+        let n = batch.len() as u64;
+        match send_until_stopped(sender.as_mut(), batch, stop) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(e) => {
+                tracing::info!(actor = opts.actor_id, error = %e, "learner unreachable; stopping");
+                break;
+            }
+        }
+        summary.env_steps += n;
+    }
+    let _ = sender.flush(Duration::from_secs(2));
+    subscriber.stop();
+    Ok(summary)
+}
+
+/// The learner may start after the actor: retry the transport for up to a minute.
+fn connect_with_retry(
+    opts: &ActorServiceOptions,
+    stop: &AtomicBool,
+) -> anyhow::Result<Box<dyn TransitionSender>> {
+    let started = Instant::now();
+    let mut delay = Duration::from_millis(100);
+    loop {
+        let attempt: Result<Box<dyn TransitionSender>, _> = match &opts.transport {
+            ActorTransport::Grpc(addr) => {
+                GrpcSender::connect(&endpoint_url(addr), opts.actor_id, SenderConfig::default())
+                    .map(|s| Box::new(s) as Box<dyn TransitionSender>)
+            }
+            ActorTransport::Iceoryx(run) => {
+                ShmSender::connect(&ShmConfig::new(run), opts.actor_id, SenderConfig::default())
+                    .map(|s| Box::new(s) as Box<dyn TransitionSender>)
+            }
+        };
+        match attempt {
+            Ok(sender) => return Ok(sender),
+            Err(e)
+                if started.elapsed() < Duration::from_secs(60) && !stop.load(Ordering::Relaxed) =>
+            {
+                tracing::debug!(actor = opts.actor_id, error = %e, "learner not reachable yet; retrying");
+                std::thread::sleep(delay);
+                delay = (delay * 2).min(Duration::from_secs(2));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+}
+
+/// Ship `batch`, waiting while the window is full (backpressure) but giving up when `stop` is
+/// set; a window that sees no ack for a while reconnects and resends. Ok(false) = stopped.
+fn send_until_stopped(
+    sender: &mut dyn TransitionSender,
+    mut batch: TransitionBatch,
+    stop: &AtomicBool,
+) -> Result<bool, TransportError> {
+    let mut stalled = Instant::now();
+    loop {
+        match sender.try_send(batch) {
+            Ok(_) => return Ok(true),
+            Err(TrySendError::Transport(e)) => return Err(e),
+            Err(TrySendError::Full { batch: back, .. }) => {
+                batch = *back;
+                if stop.load(Ordering::Relaxed) {
+                    return Ok(false);
+                }
+                let before = sender.in_flight();
+                sender.poll_acks()?;
+                if sender.in_flight() < before {
+                    stalled = Instant::now();
+                } else if stalled.elapsed() > Duration::from_secs(5) {
+                    sender.reconnect()?;
+                    stalled = Instant::now();
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+    }
+}

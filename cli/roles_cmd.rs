@@ -1,0 +1,358 @@
+//! The service roles as processes: `skild learner`, `skild actor`, and `skild launch --local`,
+//! which starts a model server, a learner and N actors as child processes on this host, shows
+//! the learner's progress, and stops them all on Ctrl-C or when the learner is done.
+
+use crate::train_cmd::RunConfigArgs;
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use skild_actor::service::{run_actor_service, ActorServiceOptions, ActorTransport};
+use skild_core::config::SkildConfig;
+use skild_learner::run_dir::ShutdownSignal;
+use skild_learner::service::{run_learner_service, LearnerServiceOptions};
+use std::net::{SocketAddr, TcpListener};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Flags of `skild learner`.
+#[derive(Args)]
+pub struct LearnerArgs {
+    #[command(flatten)]
+    run: RunConfigArgs,
+    /// Run directory.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Continue the run from its latest checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// gRPC transition ingest address.
+    #[arg(long, default_value = "0.0.0.0:50051")]
+    ingest_addr: SocketAddr,
+    /// Stats / health / reflection address.
+    #[arg(long, default_value = "0.0.0.0:50052")]
+    stats_addr: SocketAddr,
+    /// Prometheus /metrics address.
+    #[arg(long)]
+    metrics_addr: Option<SocketAddr>,
+    /// iceoryx2 run name for actors on this host (omit for gRPC only).
+    #[arg(long)]
+    iceoryx_run: Option<String>,
+    /// Model server address.
+    #[arg(long, default_value = "127.0.0.1:50061")]
+    model_server: String,
+    /// Env streams expected: actors × envs per actor.
+    #[arg(long, default_value_t = 64)]
+    streams: usize,
+}
+
+/// `skild learner`.
+pub fn learner(a: LearnerArgs) -> Result<ExitCode> {
+    let cfg = a.run.resolve(SkildConfig::default())?;
+    let stop = ShutdownSignal::install()?;
+    let s = run_learner_service(
+        &cfg,
+        &LearnerServiceOptions {
+            run_dir: a.run_dir,
+            resume: a.resume,
+            ingest_addr: a.ingest_addr,
+            stats_addr: a.stats_addr,
+            metrics_addr: a.metrics_addr,
+            shm_run: a.iceoryx_run,
+            model_server: a.model_server,
+            max_streams: a.streams,
+            command_line: std::env::args().collect(),
+        },
+        &stop,
+    )?;
+    println!(
+        "learner {} at {} env steps: {} gradient steps, weights v{}, transitions per actor {:?}",
+        if s.interrupted { "stopped" } else { "finished" },
+        s.env_steps,
+        s.gradient_steps,
+        s.weights_version,
+        s.transitions_per_actor
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `--transport`.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum TransportFlag {
+    /// iceoryx2 shared memory (same host as the learner).
+    Iceoryx,
+    /// gRPC (any host).
+    Grpc,
+}
+
+/// Flags of `skild actor`.
+#[derive(Args)]
+pub struct ActorArgs {
+    #[command(flatten)]
+    run: RunConfigArgs,
+    /// Actor id (distinct per actor of a run).
+    #[arg(long)]
+    id: u32,
+    /// How to ship transitions.
+    #[arg(long, value_enum, default_value = "grpc")]
+    transport: TransportFlag,
+    /// Learner gRPC ingest address (with --transport grpc).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    learner: String,
+    /// iceoryx2 run name (with --transport iceoryx).
+    #[arg(long, default_value = "skild")]
+    iceoryx_run: String,
+    /// Model server address.
+    #[arg(long, default_value = "127.0.0.1:50061")]
+    model_server: String,
+}
+
+/// `skild actor`.
+pub fn actor(a: ActorArgs) -> Result<ExitCode> {
+    let cfg = a.run.resolve(SkildConfig::default())?;
+    let stop = ShutdownSignal::install()?;
+    let flag = Arc::new(AtomicBool::new(false));
+    {
+        let (stop, flag) = (stop.clone(), flag.clone());
+        std::thread::spawn(move || loop {
+            if stop.is_requested() {
+                flag.store(true, std::sync::atomic::Ordering::Relaxed);
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        });
+    }
+    let transport = match a.transport {
+        TransportFlag::Grpc => ActorTransport::Grpc(a.learner),
+        TransportFlag::Iceoryx => ActorTransport::Iceoryx(a.iceoryx_run),
+    };
+    let s = run_actor_service(
+        &cfg,
+        &ActorServiceOptions {
+            actor_id: a.id,
+            transport,
+            model_server: a.model_server,
+            seed: cfg.train.seed.wrapping_add(1000 * (a.id as u64 + 1)),
+        },
+        &flag,
+    )?;
+    println!(
+        "actor {}: {} env steps shipped; weight versions loaded {:?}",
+        a.id, s.env_steps, s.versions_loaded
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Flags of `skild launch`.
+#[derive(Args)]
+pub struct LaunchArgs {
+    /// Start every role on this host (iceoryx2 between actors and learner).
+    #[arg(long)]
+    local: bool,
+    #[command(flatten)]
+    run: RunConfigArgs,
+    /// Actor processes.
+    #[arg(long, default_value_t = 2)]
+    actors: u32,
+    /// How many of the actors ship over gRPC instead of iceoryx2 (mixed-transport runs).
+    #[arg(long, default_value_t = 0)]
+    grpc_actors: u32,
+    /// Run directory (default /tmp/skild-runs/<env>-launch-s<seed>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+}
+
+fn free_addr() -> Result<SocketAddr> {
+    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?)
+}
+
+struct Role {
+    name: String,
+    child: Child,
+}
+
+fn spawn(name: &str, args: &[String], logs: &std::path::Path) -> Result<Role> {
+    let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
+    let child = Command::new(std::env::current_exe()?)
+        .args(args)
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .stdin(Stdio::null())
+        .spawn()
+        .with_context(|| format!("starting {name}"))?;
+    Ok(Role {
+        name: name.to_string(),
+        child,
+    })
+}
+
+fn terminate(role: &mut Role) {
+    if let Ok(None) = role.child.try_wait() {
+        // SIGTERM lets the role checkpoint / flush; SIGKILL after a grace period.
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(role.child.id().to_string())
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = role.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = role.child.kill();
+        let _ = role.child.wait();
+        tracing::warn!(role = %role.name, "did not stop after SIGTERM; killed");
+    }
+}
+
+/// `skild launch --local`.
+pub fn launch(a: LaunchArgs) -> Result<ExitCode> {
+    if !a.local {
+        bail!("only `skild launch --local` (all roles on this host) is implemented; use deploy/compose for containers");
+    }
+    if a.actors == 0 || a.grpc_actors > a.actors {
+        bail!("--actors must be ≥ 1 and --grpc-actors ≤ --actors");
+    }
+    let cfg = a.run.resolve(SkildConfig::default())?;
+    let run_dir = a.run_dir.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "/tmp/skild-runs/{}-launch-s{}",
+            cfg.env.id, cfg.train.seed
+        ))
+    });
+    let pid = std::process::id();
+    let scratch = std::env::temp_dir().join(format!("skild-launch-{pid}"));
+    std::fs::create_dir_all(&scratch)?;
+    let config_path = scratch.join("config.toml");
+    std::fs::write(&config_path, cfg.to_toml())?;
+    let (model, ingest, stats, metrics) = (free_addr()?, free_addr()?, free_addr()?, free_addr()?);
+    let shm_run = format!("launch-{pid}");
+    let common = vec!["--config".to_string(), config_path.display().to_string()];
+    let stop = ShutdownSignal::install()?;
+    let mut roles = vec![spawn(
+        "model-server",
+        &["model-server".into(), "--addr".into(), model.to_string()],
+        &scratch,
+    )?];
+    let mut learner_args = vec![
+        "learner".to_string(),
+        "--run-dir".into(),
+        run_dir.display().to_string(),
+        "--ingest-addr".into(),
+        ingest.to_string(),
+        "--stats-addr".into(),
+        stats.to_string(),
+        "--metrics-addr".into(),
+        metrics.to_string(),
+        "--iceoryx-run".into(),
+        shm_run.clone(),
+        "--model-server".into(),
+        model.to_string(),
+        "--streams".into(),
+        (a.actors as usize * cfg.env.num_envs).to_string(),
+    ];
+    learner_args.extend(common.clone());
+    roles.push(spawn("learner", &learner_args, &scratch)?);
+    for id in 0..a.actors {
+        let grpc = id >= a.actors - a.grpc_actors;
+        let mut args = vec![
+            "actor".to_string(),
+            "--id".into(),
+            id.to_string(),
+            "--model-server".into(),
+            model.to_string(),
+        ];
+        if grpc {
+            args.extend([
+                "--transport".into(),
+                "grpc".into(),
+                "--learner".into(),
+                ingest.to_string(),
+            ]);
+        } else {
+            args.extend([
+                "--transport".into(),
+                "iceoryx".into(),
+                "--iceoryx-run".into(),
+                shm_run.clone(),
+            ]);
+        }
+        args.extend(common.clone());
+        roles.push(spawn(&format!("actor-{id}"), &args, &scratch)?);
+    }
+    println!("model server {model}");
+    println!("learner stats {stats} (gRPC: skild stats --addr {stats}), metrics http://{metrics}/metrics");
+    println!(
+        "logs in {}, run dir {}",
+        scratch.display(),
+        run_dir.display()
+    );
+    // Follow the learner's stats until it exits.
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let bar = indicatif::ProgressBar::new(cfg.train.env_steps);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} env steps | {msg}")
+            .expect("valid template"),
+    );
+    let mut client = None;
+    let learner_index = 1;
+    let code = loop {
+        if stop.is_requested() {
+            break 130;
+        }
+        if let Ok(Some(status)) = roles[learner_index].child.try_wait() {
+            break status.code().unwrap_or(1);
+        }
+        let failed = (0..roles.len()).find(|&i| {
+            i != learner_index && matches!(roles[i].child.try_wait(), Ok(Some(s)) if !s.success())
+        });
+        if let Some(i) = failed {
+            eprintln!(
+                "{} failed; see {}/{}.log",
+                roles[i].name,
+                scratch.display(),
+                roles[i].name
+            );
+            break 1;
+        }
+        if client.is_none() {
+            client = runtime
+                .block_on(skild_transport::grpc::StatsClient::connect(
+                    &stats.to_string(),
+                    Duration::from_millis(500),
+                ))
+                .ok();
+        }
+        if let Some(c) = client.as_mut() {
+            if let Ok(s) = runtime.block_on(c.get()) {
+                bar.set_position(s.env_steps.min(cfg.train.env_steps));
+                bar.set_message(format!(
+                    "{} actors | updates {} | weights v{} | graphs {}",
+                    s.actors_connected,
+                    s.updates.values().sum::<u64>(),
+                    s.weight_version,
+                    s.graph_coverage
+                ));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    bar.finish();
+    // Actors first (the learner is gone or going), then the learner, then the model server.
+    for i in (0..roles.len()).rev() {
+        terminate(&mut roles[i]);
+    }
+    if code == 0 {
+        let summary =
+            std::fs::read_to_string(run_dir.join("learner_summary.json")).unwrap_or_default();
+        println!("learner summary: {summary}");
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!("stopped (code {code}); logs in {}", scratch.display());
+        Ok(ExitCode::from(code.clamp(1, 255) as u8))
+    }
+}

@@ -1,0 +1,310 @@
+//! Service commands: `skild model-server` (the weights broadcast role), `skild stats` (the client
+//! users query any role's Stats service with) and `skild bench weights` (broadcast latency).
+
+use anyhow::Context as _;
+use clap::{Args, Subcommand};
+use skild_model_server::bench::{WeightsBenchConfig, WeightsBenchRow};
+use skild_model_server::{ModelServerConfig, RunningModelServer};
+use skild_proto::v1::StatsSnapshot;
+use skild_transport::grpc::serve::shutdown_signal;
+use skild_transport::grpc::{Shutdown, StatsClient};
+use std::collections::BTreeMap;
+use std::io::Write as _;
+use std::net::SocketAddr;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// `skild model-server`.
+#[derive(Args, Debug)]
+pub struct ModelServerArgs {
+    /// gRPC address to serve ModelServer, Stats, health and reflection on (port 0 = any free port).
+    #[arg(long, default_value = "127.0.0.1:50052")]
+    addr: SocketAddr,
+    /// Address of the Prometheus `/metrics` endpoint (none when absent).
+    #[arg(long)]
+    metrics_addr: Option<SocketAddr>,
+    /// Weight versions kept for GetWeights (older ones answer NOT_FOUND).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
+    keep: u64,
+    /// Largest weights payload accepted, in MiB.
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u64).range(1..=1024))]
+    max_weights_mib: u64,
+}
+
+/// `skild stats`.
+#[derive(Args, Debug)]
+pub struct StatsArgs {
+    /// Stats address of a learner or model server (`HOST:PORT`).
+    #[arg(long)]
+    addr: String,
+    /// One JSON object per snapshot instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Keep printing a snapshot every `--interval-ms` until Ctrl-C.
+    #[arg(long)]
+    watch: bool,
+    /// Interval of `--watch` in milliseconds (the server clamps it to 50..=60000).
+    #[arg(long, default_value_t = 1000)]
+    interval_ms: u32,
+    /// How long to try to reach the server, in milliseconds.
+    #[arg(long, default_value_t = 5000)]
+    timeout_ms: u64,
+}
+
+/// `skild bench …`.
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Weight-broadcast latency from PublishWeights to receipt by N subscribers over loopback.
+    Weights(BenchWeightsArgs),
+}
+
+/// `skild bench weights`.
+#[derive(Args, Debug)]
+pub struct BenchWeightsArgs {
+    /// Payload sizes in MB (10^6 bytes), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "4,26")]
+    sizes_mb: Vec<f64>,
+    /// Subscriber counts, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,4,16")]
+    subscribers: Vec<usize>,
+    /// Timed publications per case.
+    #[arg(long, default_value_t = 10)]
+    publications: usize,
+    /// One JSON object per case instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")
+}
+
+/// Serve until Ctrl-C or SIGTERM.
+pub fn model_server(args: ModelServerArgs) -> anyhow::Result<ExitCode> {
+    let config = ModelServerConfig {
+        grpc_addr: args.addr,
+        metrics_addr: args.metrics_addr,
+        keep: args.keep as usize,
+        max_weights_bytes: (args.max_weights_mib as usize) << 20,
+    };
+    runtime()?.block_on(async {
+        let shutdown = Shutdown::new();
+        let server = RunningModelServer::start(&config, shutdown.clone()).await?;
+        // Printed on stdout so scripts (and `skild launch`) can read the bound ports.
+        println!("model-server grpc {}", server.grpc_addr());
+        if let Some(m) = server.metrics_addr() {
+            println!("model-server metrics http://{m}/metrics");
+        }
+        std::io::stdout().flush().ok();
+        tokio::spawn(async move {
+            shutdown_signal().await;
+            tracing::info!("stop signal received; shutting down");
+            shutdown.trigger();
+        });
+        server.stopped().await?;
+        eprintln!("model-server stopped");
+        Ok(ExitCode::SUCCESS)
+    })
+}
+
+/// Query a Stats service; exit 1 when it cannot be reached or fails.
+pub fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
+    runtime()?.block_on(async {
+        let timeout = Duration::from_millis(args.timeout_ms);
+        let mut client = match StatsClient::connect(&args.addr, timeout).await {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("error: no stats from {}: {e}", args.addr);
+                return Ok(ExitCode::from(1));
+            }
+        };
+        if !args.watch {
+            return Ok(match client.get().await {
+                Ok(s) => {
+                    print_snapshot(&args, &s);
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::from(1)
+                }
+            });
+        }
+        let mut stream = match client.watch(args.interval_ms).await {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return Ok(ExitCode::from(1));
+            }
+        };
+        loop {
+            let next = tokio::select! {
+                next = stream.message() => next,
+                _ = shutdown_signal() => return Ok(ExitCode::SUCCESS),
+            };
+            match next {
+                Ok(Some(s)) => print_snapshot(&args, &s),
+                Ok(None) => {
+                    eprintln!("{} ended the stats stream", args.addr);
+                    return Ok(ExitCode::SUCCESS);
+                }
+                Err(status) => {
+                    eprintln!("error: {}", client.status(status));
+                    return Ok(ExitCode::from(1));
+                }
+            }
+        }
+    })
+}
+
+fn print_snapshot(args: &StatsArgs, s: &StatsSnapshot) {
+    if args.json {
+        println!("{}", snapshot_json(s));
+    } else {
+        print!("{}", snapshot_table(&args.addr, s));
+    }
+    std::io::stdout().flush().ok();
+}
+
+/// The snapshot as one JSON object (maps with sorted keys, actors by id).
+pub fn snapshot_json(s: &StatsSnapshot) -> serde_json::Value {
+    let mut actors: Vec<_> = s.actors.iter().collect();
+    actors.sort_by_key(|a| a.actor_id);
+    let actors: Vec<_> = actors
+        .iter()
+        .map(|a| {
+            serde_json::json!({
+                "actor_id": a.actor_id,
+                "transitions_received": a.transitions_received,
+                "batches_received": a.batches_received,
+                "duplicates_dropped": a.duplicates_dropped,
+                "gaps_dropped": a.gaps_dropped,
+                "connected": a.connected,
+            })
+        })
+        .collect();
+    let updates: BTreeMap<_, _> = s.updates.iter().collect();
+    // JSON has no NaN/Inf: such losses become null.
+    let losses: BTreeMap<_, _> = s
+        .losses
+        .iter()
+        .map(|(k, v)| (k, serde_json::Number::from_f64(*v)))
+        .collect();
+    serde_json::json!({
+        "protocol_version": s.protocol_version,
+        "env_steps": s.env_steps,
+        "actors": actors,
+        "updates": updates,
+        "replay_size": s.replay_size,
+        "graph_coverage": s.graph_coverage,
+        "losses": losses,
+        "weight_version": s.weight_version,
+        "actors_connected": s.actors_connected,
+        "uptime_s": s.uptime_s,
+    })
+}
+
+/// The snapshot as a human-readable table.
+pub fn snapshot_table(addr: &str, s: &StatsSnapshot) -> String {
+    let mut out = format!("stats of {addr} (up {:.1} s)\n", s.uptime_s);
+    for (name, value) in [
+        ("env steps", s.env_steps.to_string()),
+        ("replay size", s.replay_size.to_string()),
+        ("graph coverage", s.graph_coverage.to_string()),
+        ("weight version", s.weight_version.to_string()),
+        ("actors connected", s.actors_connected.to_string()),
+    ] {
+        out.push_str(&format!("  {name:<18}{value}\n"));
+    }
+    if !s.actors.is_empty() {
+        out.push_str("  actor   transitions    batches  duplicates   gaps  connected\n");
+        let mut actors: Vec<_> = s.actors.iter().collect();
+        actors.sort_by_key(|a| a.actor_id);
+        for a in actors {
+            out.push_str(&format!(
+                "  {:<6}{:>13}{:>11}{:>12}{:>7}  {}\n",
+                a.actor_id,
+                a.transitions_received,
+                a.batches_received,
+                a.duplicates_dropped,
+                a.gaps_dropped,
+                if a.connected { "yes" } else { "no" }
+            ));
+        }
+    }
+    let updates: BTreeMap<_, _> = s.updates.iter().collect();
+    for (learner, n) in updates {
+        out.push_str(&format!("  updates {learner:<10}{n}\n"));
+    }
+    let losses: BTreeMap<_, _> = s.losses.iter().collect();
+    for (loss, v) in losses {
+        out.push_str(&format!("  {loss:<18}{v:.6}\n"));
+    }
+    out
+}
+
+/// Run a benchmark.
+pub fn bench(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
+    match cmd {
+        BenchCommand::Weights(args) => bench_weights(args),
+    }
+}
+
+/// `skild bench weights`: print the broadcast latency table (or JSON lines).
+pub fn bench_weights(args: BenchWeightsArgs) -> anyhow::Result<ExitCode> {
+    if let Some(bad) = args
+        .sizes_mb
+        .iter()
+        .find(|mb| !(mb.is_finite() && **mb > 0.0))
+    {
+        anyhow::bail!("--sizes-mb {bad}: sizes must be positive");
+    }
+    if args.subscribers.contains(&0) || args.publications == 0 {
+        anyhow::bail!("--subscribers and --publications must be at least 1");
+    }
+    let config = WeightsBenchConfig {
+        sizes: args.sizes_mb.iter().map(|mb| (mb * 1e6) as usize).collect(),
+        subscribers: args.subscribers.clone(),
+        publications: args.publications,
+    };
+    let rows = skild_model_server::bench::run(&config)?;
+    if args.json {
+        for r in &rows {
+            println!("{}", bench_json(r));
+        }
+    } else {
+        println!(
+            "weight broadcast over loopback, PublishWeights → subscriber holds the checked version"
+        );
+        println!(
+            "     MB  subscribers  publications  median each (ms)  median all (ms)  max all (ms)"
+        );
+        for r in &rows {
+            println!(
+                "{:>7.1}  {:>11}  {:>12}  {:>16.1}  {:>15.1}  {:>12.1}",
+                r.bytes as f64 / 1e6,
+                r.subscribers,
+                r.publications,
+                r.median_each_s * 1e3,
+                r.median_all_s * 1e3,
+                r.max_all_s * 1e3
+            );
+        }
+        println!("(each: one subscriber's receipt; all: until the last subscriber has it)");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn bench_json(r: &WeightsBenchRow) -> serde_json::Value {
+    serde_json::json!({
+        "bytes": r.bytes,
+        "subscribers": r.subscribers,
+        "publications": r.publications,
+        "median_each_ms": r.median_each_s * 1e3,
+        "median_all_ms": r.median_all_s * 1e3,
+        "max_all_ms": r.max_all_s * 1e3,
+    })
+}

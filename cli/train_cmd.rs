@@ -1,0 +1,379 @@
+//! `skild train --local`, `skild eval graphs|task`, `skild plot`: flags and config in, the
+//! learner crate's local run and evaluation out.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand, ValueEnum};
+use skild_core::config::{GraphSource, Mode, SkildConfig};
+use skild_learner::evaluation::{graph_visitation, run_episodes, EVAL_SEED_OFFSET};
+use skild_learner::local_run::{run_local, task_index, LocalRunOptions};
+use skild_learner::ppo_baseline::run_ppo_baseline;
+use skild_learner::run_dir::{load_checkpoint, plot_run, ShutdownSignal};
+use skild_learner::skill_learner::SkillLearner;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// `--graphs`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum GraphsFlag {
+    /// Learned dynamics model + pCMI.
+    Learned,
+    /// The env's ground-truth graphs.
+    GroundTruth,
+}
+
+/// The flags every run role shares (`train`, `launch`, `learner`, `actor`).
+#[derive(Args, Clone)]
+pub struct RunConfigArgs {
+    /// Env id (default: the config's, `installing_printer`).
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Env steps to train (counted after the random pre-fill; `train --local` stops at the
+    /// first episode boundary at or after it).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Seed of every RNG stream.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Where per-transition graphs come from.
+    #[arg(long, value_enum)]
+    pub graphs: Option<GraphsFlag>,
+    /// TOML config merged over the defaults (unknown keys and bad values are errors).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+impl RunConfigArgs {
+    /// `--config` (or `base`) with the flags applied on top, validated.
+    pub fn resolve(&self, base: SkildConfig) -> Result<SkildConfig> {
+        let mut cfg = match &self.config {
+            Some(path) => SkildConfig::load(path)?,
+            None => base,
+        };
+        if let Some(env) = &self.env {
+            cfg.env.id = env.clone();
+        }
+        if let Some(steps) = self.steps {
+            cfg.train.env_steps = steps;
+        }
+        if let Some(seed) = self.seed {
+            cfg.train.seed = seed;
+        }
+        if let Some(g) = self.graphs {
+            cfg.train.graphs = match g {
+                GraphsFlag::Learned => GraphSource::Learned,
+                GraphsFlag::GroundTruth => GraphSource::GroundTruth,
+            };
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// Flags of `skild train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Run actor and learner in this process (the only placement of `train`; `skild launch`
+    /// runs them as separate processes).
+    #[arg(long)]
+    local: bool,
+    #[command(flatten)]
+    run: RunConfigArgs,
+    /// Run directory (default /tmp/skild-runs/<env>-<mode>-s<seed>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Continue the run in --run-dir from its latest checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// On --resume, accept a config that differs from the run's (logged in run.json).
+    #[arg(long)]
+    allow_config_change: bool,
+    /// Downstream task (task phase with frozen skills; needs --skills).
+    #[arg(long)]
+    task: Option<String>,
+    /// Skill-phase checkpoint folder (e.g. <run>/checkpoints/latest) whose skills are frozen.
+    #[arg(long)]
+    skills: Option<PathBuf>,
+    /// Periodic log lines instead of a progress bar.
+    #[arg(long)]
+    no_bar: bool,
+    /// Train a baseline instead of SkiLD: `ppo` = flat PPO over primitive actions on --task.
+    #[arg(long, value_enum)]
+    baseline: Option<BaselineFlag>,
+}
+
+/// `--baseline`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum BaselineFlag {
+    /// Vanilla PPO over primitive actions, no skills.
+    Ppo,
+}
+
+/// Resolve the config: run config (on resume) or defaults, then --config, then flags.
+fn resolve_config(a: &TrainArgs, run_dir: &Path) -> Result<SkildConfig> {
+    let base = if a.resume && a.run.config.is_none() {
+        let path = run_dir.join("config.toml");
+        SkildConfig::load(&path).with_context(|| format!("--resume: reading {}", path.display()))?
+    } else {
+        SkildConfig::default()
+    };
+    let mut cfg = a.run.resolve(base)?;
+    if let Some(task) = &a.task {
+        cfg.env.task = task.clone();
+        cfg.train.mode = Mode::TaskLearning;
+        // Spec §1.2: the task phase needs no graphs to learn (they are only logged).
+        cfg.train.graphs = GraphSource::GroundTruth;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// `skild train`.
+pub fn train(a: TrainArgs) -> Result<ExitCode> {
+    if !a.local {
+        bail!("`skild train` runs in one process and needs --local; for separate processes use `skild launch --local`");
+    }
+    if a.resume && a.run_dir.is_none() {
+        bail!("--resume needs --run-dir (the run to continue)");
+    }
+    if a.skills.is_some() && a.task.is_none() && !a.resume {
+        bail!("--skills is for the task phase: also pass --task <task>");
+    }
+    let provisional = a.run_dir.clone().unwrap_or_default();
+    let cfg = resolve_config(&a, &provisional)?;
+    let run_dir = a.run_dir.clone().unwrap_or_else(|| {
+        let mode = match cfg.train.mode {
+            _ if a.baseline.is_some() => format!("ppo-{}", cfg.env.task),
+            Mode::SkillLearning => "skills".to_string(),
+            Mode::TaskLearning => format!("task-{}", cfg.env.task),
+        };
+        PathBuf::from(format!(
+            "/tmp/skild-runs/{}-{}-s{}",
+            cfg.env.id, mode, cfg.train.seed
+        ))
+    });
+    // --steps may grow on resume without counting as a config change.
+    let allow_change = a.allow_config_change || (a.resume && only_steps_changed(&run_dir, &cfg));
+    let skills = match &a.skills {
+        Some(p) => Some(resolve_checkpoint(p)?),
+        None => None,
+    };
+    let shutdown = ShutdownSignal::install()?;
+    if a.baseline.is_some() {
+        if a.task.is_none() {
+            bail!("--baseline ppo trains on a task reward: pass --task <task>");
+        }
+        eprintln!(
+            "skild train --local --baseline ppo: env {}, task {}, {} env steps, run dir {}",
+            cfg.env.id,
+            cfg.env.task,
+            cfg.train.env_steps,
+            run_dir.display()
+        );
+        let s = run_ppo_baseline(&cfg, &run_dir, std::env::args().collect(), &shutdown)?;
+        println!(
+            "baseline ppo finished at {} env steps, {} PPO updates, test success {:.3}",
+            s.env_steps, s.updates, s.test_success
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    eprintln!(
+        "skild train --local: env {} ({} graphs, {}), {} env steps, run dir {}",
+        cfg.env.id,
+        match cfg.train.graphs {
+            GraphSource::Learned => "learned",
+            GraphSource::GroundTruth => "ground-truth",
+        },
+        match cfg.train.mode {
+            Mode::SkillLearning => "skill learning".to_string(),
+            Mode::TaskLearning => format!("task {}", cfg.env.task),
+        },
+        cfg.train.env_steps,
+        run_dir.display()
+    );
+    let summary = run_local(
+        &cfg,
+        &LocalRunOptions {
+            run_dir: run_dir.clone(),
+            resume: a.resume,
+            allow_config_change: allow_change,
+            skills,
+            command_line: std::env::args().collect(),
+            progress_bar: if a.no_bar { Some(false) } else { None },
+        },
+        &shutdown,
+    )?;
+    println!(
+        "{} at {} env steps, {} gradient steps, {} graph-history rows",
+        if summary.interrupted {
+            "stopped"
+        } else {
+            "finished"
+        },
+        summary.env_steps,
+        summary.gradient_steps,
+        summary.history_rows
+    );
+    if let Some(t) = &summary.last_test {
+        println!(
+            "last test: success {:.3}, return {:.3}, reached graph {:.3} ({} episodes)",
+            t.success, t.mean_return, t.reached_graph, t.episodes
+        );
+    }
+    println!("checkpoint: {}", summary.checkpoint.display());
+    println!(
+        "continue with: skild train --local --run-dir {} --resume --steps <more>",
+        run_dir.display()
+    );
+    Ok(if summary.interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn only_steps_changed(run_dir: &Path, cfg: &SkildConfig) -> bool {
+    match SkildConfig::load(&run_dir.join("config.toml")) {
+        Ok(mut saved) => {
+            saved.train.env_steps = cfg.train.env_steps;
+            saved == *cfg
+        }
+        Err(_) => false,
+    }
+}
+
+/// A checkpoint path: a folder, or a `latest` pointer file / a run's `checkpoints` folder.
+pub fn resolve_checkpoint(p: &Path) -> Result<PathBuf> {
+    let pointer = if p.is_file() {
+        Some(p.to_path_buf())
+    } else if p.join("latest").is_file() {
+        Some(p.join("latest"))
+    } else if p.join("checkpoints").join("latest").is_file() {
+        Some(p.join("checkpoints").join("latest"))
+    } else {
+        None
+    };
+    let folder = match pointer {
+        Some(latest) => {
+            let name = std::fs::read_to_string(&latest)
+                .with_context(|| format!("reading {}", latest.display()))?;
+            latest
+                .parent()
+                .expect("a file has a parent")
+                .join(name.trim())
+        }
+        None => p.to_path_buf(),
+    };
+    if !folder.join("state.json").is_file() {
+        bail!(
+            "{} is not a checkpoint (no state.json); pass a checkpoint folder, a run dir or its checkpoints/latest",
+            folder.display()
+        );
+    }
+    Ok(folder)
+}
+
+/// `skild eval …`.
+#[derive(Subcommand)]
+pub enum EvalCommand {
+    /// Induced-graph visitation with random skills (spec §6.3).
+    Graphs(EvalArgs),
+    /// Task success rate of a task-phase checkpoint (or of a skill checkpoint's π_G).
+    Task(EvalArgs),
+}
+
+/// Flags of `skild eval graphs|task`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Checkpoint folder, `<run>/checkpoints/latest`, or the run dir.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Episodes to roll out.
+    #[arg(long, default_value_t = 500)]
+    episodes: usize,
+    /// Seed of the evaluation envs.
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+/// Load a checkpoint's config and learner, then publish its weights for an evaluation actor.
+fn load_for_eval(checkpoint: &Path) -> Result<(SkildConfig, skild_core::weights::WeightsBundle)> {
+    let folder = resolve_checkpoint(checkpoint)?;
+    let cfg = SkildConfig::load(&folder.join("config.toml"))?;
+    load_checkpoint(&folder, &cfg, false, &candle_core::Device::Cpu)?;
+    let mut learner = SkillLearner::new(&cfg, cfg.env.num_envs)?;
+    learner
+        .load(&folder)
+        .with_context(|| format!("loading {}", folder.display()))?;
+    Ok((cfg, learner.publish()?))
+}
+
+/// `skild eval`.
+pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
+    match cmd {
+        EvalCommand::Graphs(a) => {
+            let (cfg, bundle) = load_for_eval(&a.checkpoint)?;
+            let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
+            let (vis, result) = graph_visitation(&cfg, &bundle, a.episodes, seed)?;
+            let spec = skild_envs::spec_of(&cfg.env.id)?;
+            println!(
+                "graph visitation with random skills: {} episodes, {} history rows, env {}",
+                vis.episodes,
+                bundle.history.len(),
+                cfg.env.id
+            );
+            print!("{}", vis.report(spec));
+            println!(
+                "skills that reached their desired row: {:.1}%",
+                100.0 * result.reached_graph
+            );
+        }
+        EvalCommand::Task(a) => {
+            let (cfg, bundle) = load_for_eval(&a.checkpoint)?;
+            let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
+            let t = task_index(&cfg);
+            let result = run_episodes(
+                &cfg,
+                &bundle,
+                a.episodes,
+                t,
+                skild_actor::CollectMode::Policy,
+                seed,
+                |_, _| {},
+            )?;
+            let spec = skild_envs::spec_of(&cfg.env.id)?;
+            println!(
+                "task {}: success rate {:.3} over {} episodes (mean return {:.3}, skills reaching their row {:.1}%)",
+                spec.tasks[t],
+                result.success,
+                result.episodes,
+                result.mean_return,
+                100.0 * result.reached_graph
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Flags of `skild plot`.
+#[derive(Args)]
+pub struct PlotArgs {
+    /// Run directory with metrics.csv.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Output PNG (default <run-dir>/curves.png).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// `skild plot`.
+pub fn plot(a: PlotArgs) -> Result<ExitCode> {
+    let out = a.out.unwrap_or_else(|| a.run_dir.join("curves.png"));
+    let panels = plot_run(&a.run_dir, &out)?;
+    println!(
+        "{} ({} panels: {})",
+        out.display(),
+        panels.len(),
+        panels.join(", ")
+    );
+    Ok(ExitCode::SUCCESS)
+}

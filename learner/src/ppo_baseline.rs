@@ -1,0 +1,191 @@
+//! The vanilla PPO baseline of issue 4's results: a flat PPO policy over primitive actions,
+//! trained on the task reward from scratch (no skills), on the same env budget as SkiLD's task
+//! phase. It reuses the masked-PPO learner of π_G with an all-valid mask over the A actions and
+//! one record per env step.
+
+use crate::evaluation::EVAL_SEED_OFFSET;
+use crate::run_dir::metrics;
+use crate::run_dir::{MetricsWriter, OpenMode, RunDir, ShutdownSignal};
+use crate::updates::{UpperBatch, UpperLearner};
+use anyhow::{Context, Result};
+use candle_core::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use skild_actor::acting::sample_masked;
+use skild_core::config::SkildConfig;
+use skild_envs::vec_env::AnyVecEnv;
+use skild_envs::EnvSpec;
+use std::path::Path;
+
+/// Env steps per PPO rollout (all envs together).
+pub const ROLLOUT_STEPS: usize = 2048;
+
+/// What a baseline run reports.
+#[derive(Debug, Clone)]
+pub struct BaselineSummary {
+    /// Env steps trained.
+    pub env_steps: u64,
+    /// PPO updates.
+    pub updates: u64,
+    /// Test success rate at the end.
+    pub test_success: f64,
+}
+
+/// Train flat PPO on `cfg.env.task` for `cfg.train.env_steps` env steps in `run_dir`.
+pub fn run_ppo_baseline(
+    cfg: &SkildConfig,
+    run_dir: &Path,
+    command_line: Vec<String>,
+    shutdown: &ShutdownSignal,
+) -> Result<BaselineSummary> {
+    cfg.validate()?;
+    let run = RunDir::open(run_dir, cfg, OpenMode::default(), command_line)?;
+    let mut metrics_out = run.metrics_writer()?;
+    let spec = skild_envs::spec_of(&cfg.env.id)?;
+    let task = crate::local_run::task_index(cfg);
+    let mut ppo_cfg = cfg.clone();
+    ppo_cfg.upper.action_space_n = spec.num_actions();
+    let mut ppo = UpperLearner::new(spec.flat_dim(), &ppo_cfg, true, cfg.train.seed)?;
+    let mask = vec![true; spec.num_actions()];
+    let e = cfg.env.num_envs;
+    let mut envs = AnyVecEnv::new(&cfg.env.id, e, cfg.train.seed)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.train.seed ^ 0xBA5E);
+    let (d, v, t) = (spec.flat_dim(), spec.num_vars(), spec.tasks.len());
+    let mut flat = vec![0f32; e * d];
+    let mut env_steps = 0u64;
+    let mut updates = 0u64;
+    let mut next_test = cfg.train.test_every_env_steps;
+    let mut test_success = 0.0;
+    let bar = indicatif::ProgressBar::new(cfg.train.env_steps);
+    while env_steps < cfg.train.env_steps && !shutdown.is_requested() {
+        let mut batch = UpperBatch::default();
+        // Per env stream, then concatenated: GAE runs along each stream.
+        let mut streams: Vec<UpperBatch> = (0..e).map(|_| UpperBatch::default()).collect();
+        let (mut ep_return, mut ep_success, mut episodes) = (0f64, 0usize, 0usize);
+        for _ in 0..ROLLOUT_STEPS.div_ceil(e) {
+            one_hot(spec, envs.obs(), &mut flat);
+            let actions = act(&ppo, &flat, e, &mask, &mut rng)?;
+            envs.step(&actions)?;
+            for k in 0..e {
+                let s = &mut streams[k];
+                s.obs.extend_from_slice(&flat[k * d..(k + 1) * d]);
+                let mut next = vec![0f32; d];
+                spec.one_hot_into(&envs.next_obs()[k * v..(k + 1) * v], &mut next);
+                s.obs_next.extend_from_slice(&next);
+                s.actions.push(actions[k]);
+                s.rewards.push(envs.rewards()[k * t + task] as f64);
+                s.terminated.push(envs.terminated()[k]);
+                s.truncated.push(envs.truncated()[k]);
+                s.stream_end.push(false);
+            }
+            for ep in envs.finished_episodes() {
+                episodes += 1;
+                ep_return += ep.returns[task] as f64;
+                ep_success += usize::from(ep.success);
+            }
+            env_steps += e as u64;
+        }
+        for mut s in streams {
+            if let Some(last) = s.stream_end.last_mut() {
+                *last = true;
+            }
+            append(&mut batch, s);
+        }
+        let stats = ppo.update(&batch, &mask, &mut rng)?;
+        updates += 1;
+        let mut scalars = vec![
+            (metrics::LOSS_PPO_POLICY, stats.clip_loss),
+            (metrics::LOSS_PPO_VALUE, stats.vf_loss),
+            (metrics::LOSS_PPO_ENTROPY, stats.entropy),
+        ];
+        if episodes > 0 {
+            scalars.push((metrics::EPISODIC_RETURN, ep_return / episodes as f64));
+            scalars.push(("train/success", ep_success as f64 / episodes as f64));
+        }
+        metrics_out.scalars(env_steps, &scalars)?;
+        if env_steps >= next_test || env_steps >= cfg.train.env_steps {
+            next_test += cfg.train.test_every_env_steps.max(1);
+            test_success = test(cfg, spec, &ppo, &mask, task, &mut metrics_out, env_steps)?;
+        }
+        bar.set_position(env_steps.min(cfg.train.env_steps));
+    }
+    bar.finish();
+    metrics_out.flush()?;
+    let path = run.root().join("ppo_baseline.safetensors");
+    ppo.save(&path)
+        .with_context(|| format!("saving {}", path.display()))?;
+    Ok(BaselineSummary {
+        env_steps,
+        updates,
+        test_success,
+    })
+}
+
+fn append(into: &mut UpperBatch, s: UpperBatch) {
+    into.obs.extend(s.obs);
+    into.obs_next.extend(s.obs_next);
+    into.actions.extend(s.actions);
+    into.rewards.extend(s.rewards);
+    into.terminated.extend(s.terminated);
+    into.truncated.extend(s.truncated);
+    into.stream_end.extend(s.stream_end);
+}
+
+fn one_hot(spec: &EnvSpec, obs: &[u8], out: &mut [f32]) {
+    let (v, d) = (spec.num_vars(), spec.flat_dim());
+    for k in 0..obs.len() / v {
+        spec.one_hot_into(&obs[k * v..(k + 1) * v], &mut out[k * d..(k + 1) * d]);
+    }
+}
+
+fn act(
+    ppo: &UpperLearner,
+    flat: &[f32],
+    e: usize,
+    mask: &[bool],
+    rng: &mut ChaCha8Rng,
+) -> Result<Vec<u32>> {
+    let x = Tensor::from_slice(flat, (e, flat.len() / e), &Device::Cpu)?;
+    let logits = ppo.net().logits(&x)?.to_vec2::<f32>()?;
+    Ok(logits
+        .iter()
+        .map(|row| sample_masked(row, mask, false, rng) as u32)
+        .collect())
+}
+
+/// Test episodes (sampling policy, seed + 10000): success at any step of the task.
+fn test(
+    cfg: &SkildConfig,
+    spec: &EnvSpec,
+    ppo: &UpperLearner,
+    mask: &[bool],
+    task: usize,
+    out: &mut MetricsWriter,
+    step: u64,
+) -> Result<f64> {
+    let e = cfg.env.test_episodes.max(1);
+    let mut envs = AnyVecEnv::new(&cfg.env.id, e, cfg.train.seed + EVAL_SEED_OFFSET)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.train.seed + EVAL_SEED_OFFSET);
+    let mut flat = vec![0f32; e * spec.flat_dim()];
+    let t = spec.tasks.len();
+    let mut success = vec![false; e];
+    let mut ret = 0f64;
+    for _ in 0..spec.horizon {
+        one_hot(spec, envs.obs(), &mut flat);
+        let actions = act(ppo, &flat, e, mask, &mut rng)?;
+        envs.step(&actions)?;
+        for (k, ok) in success.iter_mut().enumerate() {
+            *ok |= envs.success()[k * t + task];
+            ret += envs.rewards()[k * t + task] as f64;
+        }
+    }
+    let rate = success.iter().filter(|s| **s).count() as f64 / e as f64;
+    out.scalars(
+        step,
+        &[
+            (metrics::TEST_SUCCESS, rate),
+            (metrics::TEST_EPISODIC_RETURN, ret / e as f64),
+        ],
+    )?;
+    Ok(rate)
+}

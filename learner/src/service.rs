@@ -1,0 +1,289 @@
+//! `skild learner`: the learner as its own process. It ingests from both transports at once
+//! (gRPC for any host, iceoryx2 for actors on this host) into the same [`SkillLearner`] that
+//! `train --local` uses, runs the owed updates, publishes weights to the model server, serves
+//! Stats (+ health, reflection, `/metrics`) and checkpoints. Updates are paid per ingested env
+//! step, so when the learner is the bottleneck the transports' windows push back on the actors
+//! and the spec's ratios hold.
+
+use crate::run_checkpoint::save_run_checkpoint;
+use crate::run_dir::{OpenMode, RunDir, ShutdownSignal};
+use crate::skill_learner::SkillLearner;
+use anyhow::{Context, Result};
+use skild_core::config::SkildConfig;
+use skild_core::transition::TransitionBatch;
+use skild_core::transport::{BatchId, TransitionReceiver};
+use skild_model_server::client::WeightsPublisher;
+use skild_model_server::weights::Weights;
+use skild_proto::v1::{ActorStats, StatsSnapshot};
+use skild_transport::grpc::serve::{serve, ServeConfig, ServiceSet, Shutdown};
+use skild_transport::grpc::stats::StatsHub;
+use skild_transport::grpc::{GrpcIngest, IngestConfig};
+use skild_transport::iceoryx::{ShmConfig, ShmReceiver};
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Where the learner listens and publishes.
+#[derive(Debug, Clone)]
+pub struct LearnerServiceOptions {
+    /// Run directory (checkpoints, metrics).
+    pub run_dir: PathBuf,
+    /// Continue the run from its latest checkpoint.
+    pub resume: bool,
+    /// gRPC transition ingest.
+    pub ingest_addr: SocketAddr,
+    /// Stats + health + reflection.
+    pub stats_addr: SocketAddr,
+    /// Prometheus `/metrics`.
+    pub metrics_addr: Option<SocketAddr>,
+    /// iceoryx2 run name for same-host actors (`None` = gRPC only).
+    pub shm_run: Option<String>,
+    /// Model server address.
+    pub model_server: String,
+    /// Env streams expected (actors × envs per actor).
+    pub max_streams: usize,
+    /// Command line for run.json.
+    pub command_line: Vec<String>,
+}
+
+/// What a finished learner reports (also written to `learner_summary.json`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LearnerSummary {
+    /// Counted env steps.
+    pub env_steps: u64,
+    /// Transitions received per actor.
+    pub transitions_per_actor: BTreeMap<u32, u64>,
+    /// Gradient steps.
+    pub gradient_steps: u64,
+    /// Weight versions published.
+    pub weights_version: u64,
+    /// Stopped by a signal.
+    pub interrupted: bool,
+}
+
+/// Run the learner process until `cfg.train.env_steps` env steps are consumed or a stop.
+pub fn run_learner_service(
+    cfg: &SkildConfig,
+    opts: &LearnerServiceOptions,
+    stop: &ShutdownSignal,
+) -> Result<LearnerSummary> {
+    cfg.validate()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("learner-io")
+        .enable_all()
+        .build()?;
+    let run = RunDir::open(
+        &opts.run_dir,
+        cfg,
+        OpenMode {
+            resume: opts.resume,
+            allow_config_change: false,
+        },
+        opts.command_line.clone(),
+    )?;
+    let mut learner = SkillLearner::new(cfg, opts.max_streams)?;
+    let store = run.checkpoints();
+    if opts.resume {
+        if let Some(loaded) = store.load_latest(cfg, false, &candle_core::Device::Cpu)? {
+            learner.load(&loaded.folder)?;
+            tracing::info!(env_steps = learner.counters().env_steps, "resumed");
+        }
+    }
+    let mut grpc = GrpcIngest::bind(opts.ingest_addr, IngestConfig::default())?;
+    let mut shm = match &opts.shm_run {
+        Some(name) => Some(ShmReceiver::bind(&ShmConfig::new(name))?),
+        None => None,
+    };
+    let hub = StatsHub::new();
+    let server_stop = Shutdown::new();
+    let server = runtime.block_on(serve(
+        &ServeConfig::new(opts.stats_addr, opts.metrics_addr),
+        ServiceSet::new(),
+        hub.clone(),
+        server_stop.clone(),
+    ))?;
+    println!(
+        "learner: ingest {} (gRPC){}, stats {}{}",
+        grpc.local_addr(),
+        opts.shm_run
+            .as_ref()
+            .map(|r| format!(", iceoryx2 run `{r}`"))
+            .unwrap_or_default(),
+        server.grpc_addr(),
+        server
+            .metrics_addr()
+            .map(|a| format!(", metrics http://{a}/metrics"))
+            .unwrap_or_default()
+    );
+    let mut publisher = runtime.block_on(async { WeightsPublisher::new(&opts.model_server) })?;
+    let mut publish = |learner: &mut SkillLearner| -> Result<u64> {
+        let bundle = learner.publish()?;
+        let w = Weights::new(
+            bundle.version,
+            learner.gradient_steps(),
+            bundle.env_steps,
+            bundle.to_safetensors()?.into(),
+        );
+        runtime.block_on(publisher.publish(&w)).with_context(|| {
+            format!("publishing weights v{} to {}", w.version, opts.model_server)
+        })?;
+        Ok(bundle.version)
+    };
+    publish(&mut learner)?;
+    let mut per_actor: BTreeMap<u32, u64> = BTreeMap::new();
+    let mut last_publish = learner.counters().env_steps;
+    let mut last_mode = learner.phase().collect_mode();
+    let mut next_checkpoint = cfg.train.checkpoint_every_env_steps.max(1);
+    let started = Instant::now();
+    let mut last_stats = Instant::now() - Duration::from_secs(1);
+    let mut metrics = run.metrics_writer()?;
+    let interrupted = loop {
+        if stop.is_requested() {
+            break true;
+        }
+        if learner.counters().env_steps >= cfg.train.env_steps {
+            break false;
+        }
+        // Drain what both transports hold (bounded per round, so updates keep their pace).
+        let mut got = 0usize;
+        for _ in 0..64 {
+            let mut any = false;
+            if let Some(b) = grpc.try_recv()? {
+                ingest(&mut learner, &mut grpc, &b, &mut per_actor)?;
+                any = true;
+            }
+            if let Some(rx) = shm.as_mut() {
+                if let Some(b) = rx.try_recv()? {
+                    ingest(&mut learner, rx, &b, &mut per_actor)?;
+                    any = true;
+                }
+            }
+            if !any {
+                break;
+            }
+            got += 1;
+        }
+        let report = learner.train()?;
+        let steps = learner.counters().env_steps;
+        let mode = learner.phase().collect_mode();
+        if report.upper_updated
+            || report.history_grew
+            || mode != last_mode
+            || steps >= last_publish + cfg.train.publish_weights_every_env_steps
+        {
+            publish(&mut learner)?;
+            last_publish = steps;
+            last_mode = mode;
+        }
+        if steps >= next_checkpoint {
+            save_run_checkpoint(&run, &learner, &[], cfg)?;
+            next_checkpoint = (steps / cfg.train.checkpoint_every_env_steps.max(1) + 1)
+                * cfg.train.checkpoint_every_env_steps.max(1);
+        }
+        if last_stats.elapsed() >= Duration::from_millis(500) {
+            last_stats = Instant::now();
+            hub.publish(snapshot(&learner, &grpc, &per_actor, started));
+            let l = learner.losses();
+            let mut scalars: Vec<(&str, f64)> = vec![
+                ("charts/graph_coverage", learner.history().len() as f64),
+                ("charts/replay_size", learner.replay().len() as f64),
+            ];
+            for (k, v) in [
+                ("losses/dynamics", l.dynamics),
+                ("losses/rainbow", l.lower),
+                ("losses/diayn", l.discriminator),
+                ("losses/ppo_value", l.ppo_value),
+            ] {
+                if let Some(v) = v {
+                    scalars.push((k, v));
+                }
+            }
+            metrics.scalars(steps, &scalars)?;
+        }
+        if got == 0 && report.gradient_steps == 0 {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    };
+    hub.publish(snapshot(&learner, &grpc, &per_actor, started));
+    save_run_checkpoint(&run, &learner, &[], cfg)?;
+    metrics.flush()?;
+    let summary = LearnerSummary {
+        env_steps: learner.counters().env_steps,
+        transitions_per_actor: per_actor,
+        gradient_steps: learner.gradient_steps(),
+        weights_version: learner.counters().weights_version,
+        interrupted,
+    };
+    std::fs::write(
+        run.root().join("learner_summary.json"),
+        serde_json::to_vec_pretty(&summary)?,
+    )?;
+    server_stop.trigger();
+    runtime.block_on(server.stopped()).ok();
+    grpc.shutdown();
+    Ok(summary)
+}
+
+fn ingest(
+    learner: &mut SkillLearner,
+    rx: &mut dyn TransitionReceiver,
+    batch: &TransitionBatch,
+    per_actor: &mut BTreeMap<u32, u64>,
+) -> Result<()> {
+    learner.ingest(batch)?;
+    // Acknowledged only once stored: a crash loses nothing the actor dropped.
+    rx.ack(BatchId::of(batch.header()))?;
+    *per_actor.entry(batch.header().actor_id).or_default() += batch.len() as u64;
+    Ok(())
+}
+
+fn snapshot(
+    learner: &SkillLearner,
+    grpc: &GrpcIngest,
+    per_actor: &BTreeMap<u32, u64>,
+    started: Instant,
+) -> StatsSnapshot {
+    let c = learner.counters();
+    let connected = grpc.counters();
+    let actors: Vec<ActorStats> = per_actor
+        .iter()
+        .map(|(&id, &n)| ActorStats {
+            actor_id: id,
+            transitions_received: n,
+            connected: true,
+            batches_received: connected.get(&id).map(|s| s.batches).unwrap_or(0),
+            ..ActorStats::default()
+        })
+        .collect();
+    let l = learner.losses();
+    let losses: std::collections::HashMap<String, f64> = [
+        ("dynamics", l.dynamics),
+        ("rainbow", l.lower),
+        ("diayn", l.discriminator),
+        ("ppo_policy", l.ppo_policy),
+        ("ppo_value", l.ppo_value),
+    ]
+    .into_iter()
+    .filter_map(|(k, v)| v.map(|v| (k.to_string(), v)))
+    .collect();
+    StatsSnapshot {
+        protocol_version: skild_proto::PROTOCOL_VERSION,
+        env_steps: c.env_steps,
+        actors_connected: actors.len() as u32,
+        actors,
+        updates: [
+            ("dynamics".to_string(), c.dynamics_updates),
+            ("lower".to_string(), c.lower_updates),
+            ("discriminator".to_string(), c.discriminator_updates),
+            ("upper".to_string(), c.upper_updates),
+        ]
+        .into(),
+        replay_size: learner.replay().len() as u64,
+        graph_coverage: learner.history().len() as u64,
+        losses,
+        weight_version: c.weights_version,
+        uptime_s: started.elapsed().as_secs_f64(),
+    }
+}

@@ -1,0 +1,527 @@
+//! The learner of one SkiLD run: where transitions are stored and learned from. It ingests
+//! actor batches into the replay, follows the skill-level records, runs every learner's gradient
+//! steps at the configured ratios (spec §1.1), refreshes the graph history and the adaptive DIAYN
+//! gates, trains the upper policy on its on-policy records, and publishes the acting weights.
+//! The same struct serves `train --local` (in-process actors) and the learner process.
+
+use crate::schedule::{phase_at, Phase, UpdateDebt};
+use crate::updates::{DiscriminatorLearner, LowerLearner, UpdateError, UpperBatch, UpperLearner};
+use crate::upper_records::{UpperRecord, UpperRecorder};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use skild_core::algo::rewards::{step_novelty, AdaptiveDiaynGate};
+use skild_core::config::{GraphSource, Mode, SkildConfig};
+use skild_core::dynamics::warmup::{replay_update, WarmupError};
+use skild_core::dynamics::DynamicsTrainer;
+use skild_core::history::GraphHistory;
+use skild_core::replay::{LowerReplay, ReplayError, ReplaySettings};
+use skild_core::rng_state::{rng_from_words, rng_words};
+use skild_core::transition::TransitionBatch;
+use skild_core::weights::{Role, WeightsBundle};
+use skild_envs::{spec_of, EnvSpec, GraphRow};
+use std::path::Path;
+
+/// Errors of the learner.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Update(#[from] UpdateError),
+    #[error("dynamics: {0}")]
+    Dynamics(#[from] skild_core::dynamics::DynamicsError),
+    #[error("dynamics step: {0}")]
+    DynamicsStep(#[from] WarmupError),
+    #[error(transparent)]
+    Weights(#[from] skild_core::weights::WeightsError),
+    #[error("unknown env `{0}`")]
+    UnknownEnv(String),
+    #[error("task `{task}` is not a task of env {env} (tasks: {known:?})")]
+    UnknownTask {
+        task: String,
+        env: &'static str,
+        known: &'static [&'static str],
+    },
+    #[error("learner state {path}: {msg}")]
+    State { path: String, msg: String },
+}
+
+/// The latest value of every loss, for logs and stats.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LastLosses {
+    pub dynamics: Option<f64>,
+    pub lower: Option<f64>,
+    pub lower_q: Option<f64>,
+    pub discriminator: Option<f64>,
+    pub discriminator_accuracy: Option<f64>,
+    pub ppo_policy: Option<f64>,
+    pub ppo_value: Option<f64>,
+    pub ppo_entropy: Option<f64>,
+    pub upper_reward: Option<f64>,
+}
+
+/// Counters and schedule positions (all checkpointed).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LearnerCounters {
+    /// Counted env steps (pre-fill excluded).
+    pub env_steps: u64,
+    /// Pre-fill steps still to collect.
+    pub prefill_left: u64,
+    /// Env step of the next upper update.
+    pub next_upper_update: u64,
+    /// Env step of the next history / gate refresh.
+    pub next_schedule: u64,
+    /// Graph counts were reset at the end of the dynamics warm-up.
+    pub counts_reset: bool,
+    /// Published weight versions.
+    pub weights_version: u64,
+    pub dynamics_updates: u64,
+    pub lower_updates: u64,
+    pub discriminator_updates: u64,
+    pub upper_updates: u64,
+}
+
+/// What one call of [`SkillLearner::train`] did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrainReport {
+    /// Gradient steps run, all learners.
+    pub gradient_steps: u64,
+    /// The upper policy was updated (actors must get new weights before acting again).
+    pub upper_updated: bool,
+    /// The history table grew.
+    pub history_grew: bool,
+}
+
+/// Checkpoint form of the small state.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LearnerState {
+    counters: LearnerCounters,
+    debt: UpdateDebt,
+    rng: Vec<u64>,
+    history: GraphHistory,
+    gate: Vec<(GraphRow, Vec<bool>)>,
+    records: UpperRecorder,
+    losses: LastLosses,
+}
+
+/// Learner of one run.
+pub struct SkillLearner {
+    cfg: SkildConfig,
+    spec: &'static EnvSpec,
+    replay: LowerReplay,
+    dynamics: Option<DynamicsTrainer>,
+    lower: LowerLearner,
+    disc: DiscriminatorLearner,
+    upper: UpperLearner,
+    history: GraphHistory,
+    gate: AdaptiveDiaynGate,
+    records: UpperRecorder,
+    debt: UpdateDebt,
+    rng: ChaCha8Rng,
+    counters: LearnerCounters,
+    losses: LastLosses,
+    task_index: usize,
+}
+
+impl SkillLearner {
+    /// A fresh learner for `cfg`; `max_streams` = actors × envs per actor.
+    pub fn new(cfg: &SkildConfig, max_streams: usize) -> Result<Self, LearnerError> {
+        let spec =
+            spec_of(&cfg.env.id).map_err(|_| LearnerError::UnknownEnv(cfg.env.id.clone()))?;
+        let seed = cfg.train.seed;
+        let task_index = if cfg.env.task.is_empty() {
+            0
+        } else {
+            spec.task_index(&cfg.env.task)
+                .ok_or_else(|| LearnerError::UnknownTask {
+                    task: cfg.env.task.clone(),
+                    env: spec.id,
+                    known: spec.tasks,
+                })?
+        };
+        let replay = LowerReplay::new(spec, ReplaySettings::from_config(cfg, max_streams))?;
+        let dynamics = match (cfg.train.graphs, cfg.train.mode) {
+            (GraphSource::Learned, Mode::SkillLearning) => Some(DynamicsTrainer::from_spec(
+                spec,
+                cfg.dynamics.clone(),
+                seed.wrapping_add(11),
+            )?),
+            _ => None,
+        };
+        let task_phase = cfg.train.mode == Mode::TaskLearning;
+        Ok(SkillLearner {
+            spec,
+            replay,
+            dynamics,
+            lower: LowerLearner::new(spec, cfg, seed.wrapping_add(21))?,
+            disc: DiscriminatorLearner::new(spec, cfg, seed.wrapping_add(31))?,
+            upper: UpperLearner::new(spec.flat_dim(), cfg, task_phase, seed.wrapping_add(41))?,
+            history: GraphHistory::new(cfg.upper.action_space_n),
+            gate: AdaptiveDiaynGate::new(
+                cfg.lower.adaptive_diayn_coef,
+                cfg.lower.adaptive_history_size,
+            ),
+            records: UpperRecorder::default(),
+            debt: UpdateDebt::default(),
+            rng: ChaCha8Rng::seed_from_u64(seed.wrapping_add(51)),
+            counters: LearnerCounters {
+                prefill_left: cfg.train.init_random_steps,
+                next_upper_update: cfg.train.upper_update_every_env_steps,
+                next_schedule: cfg.train.schedule_every_env_steps,
+                ..LearnerCounters::default()
+            },
+            losses: LastLosses::default(),
+            task_index,
+            cfg: cfg.clone(),
+        })
+    }
+
+    /// The env spec.
+    pub fn spec(&self) -> &'static EnvSpec {
+        self.spec
+    }
+
+    /// The run config.
+    pub fn config(&self) -> &SkildConfig {
+        &self.cfg
+    }
+
+    /// Current phase.
+    pub fn phase(&self) -> Phase {
+        phase_at(
+            &self.cfg,
+            self.counters.env_steps,
+            self.counters.prefill_left,
+        )
+    }
+
+    /// Counters.
+    pub fn counters(&self) -> &LearnerCounters {
+        &self.counters
+    }
+
+    /// Latest losses.
+    pub fn losses(&self) -> &LastLosses {
+        &self.losses
+    }
+
+    /// The graph history table.
+    pub fn history(&self) -> &GraphHistory {
+        &self.history
+    }
+
+    /// The replay.
+    pub fn replay(&self) -> &LowerReplay {
+        &self.replay
+    }
+
+    /// The adaptive DIAYN gates.
+    pub fn gate(&self) -> &AdaptiveDiaynGate {
+        &self.gate
+    }
+
+    /// Total gradient steps of all learners.
+    pub fn gradient_steps(&self) -> u64 {
+        let c = &self.counters;
+        c.dynamics_updates + c.lower_updates + c.discriminator_updates + c.upper_updates
+    }
+
+    /// Store an actor batch (collected in the current phase) and count its env steps.
+    pub fn ingest(&mut self, batch: &TransitionBatch) -> Result<(), LearnerError> {
+        let phase = self.phase();
+        let slots = self.replay.ingest(batch)?;
+        for (row, reached) in self.records.observe(batch, &slots, phase.trains_upper()) {
+            self.gate.record(row, reached);
+        }
+        let n = batch.len() as u64;
+        if phase == Phase::PreFill {
+            self.counters.prefill_left = self.counters.prefill_left.saturating_sub(n);
+        } else {
+            self.counters.env_steps += n;
+            self.debt.accrue(&self.cfg, phase, n);
+        }
+        let now = self.phase();
+        if phase == Phase::DynamicsWarmup
+            && now != Phase::DynamicsWarmup
+            && !self.counters.counts_reset
+        {
+            // Forget the warm-up's graphs (spec §2.2): counts restart with the trained model.
+            self.replay.reset_graph_counts();
+            self.counters.counts_reset = true;
+        }
+        Ok(())
+    }
+
+    /// Run the gradient steps owed so far, then the periodic history/gate refresh and the upper
+    /// update when they are due.
+    pub fn train(&mut self) -> Result<TrainReport, LearnerError> {
+        let mut report = TrainReport::default();
+        let due = self.debt.take_due();
+        for _ in 0..due.dynamics {
+            self.dynamics_step()?;
+            report.gradient_steps += 1;
+        }
+        for _ in 0..due.lower {
+            self.lower_step()?;
+            report.gradient_steps += 1;
+        }
+        for _ in 0..due.discriminator {
+            if let Some(stats) = self.disc.update(&self.replay, &mut self.rng)? {
+                self.losses.discriminator = Some(stats.loss);
+                self.losses.discriminator_accuracy = Some(stats.accuracy);
+            }
+            self.counters.discriminator_updates += 1;
+            report.gradient_steps += 1;
+        }
+        let phase = self.phase();
+        let every = self.cfg.train.schedule_every_env_steps.max(1);
+        while self.counters.env_steps >= self.counters.next_schedule {
+            self.counters.next_schedule += every;
+            if phase == Phase::Skills {
+                report.history_grew |= self.update_history();
+            }
+            self.gate.update_schedules(self.history.entries());
+        }
+        let every = self.cfg.train.upper_update_every_env_steps.max(1);
+        if self.counters.env_steps >= self.counters.next_upper_update {
+            while self.counters.next_upper_update <= self.counters.env_steps {
+                self.counters.next_upper_update += every;
+            }
+            if phase.trains_upper() {
+                report.upper_updated = self.upper_step()?;
+                report.gradient_steps += u64::from(report.upper_updated);
+            } else {
+                self.records.clear_ready();
+            }
+        }
+        Ok(report)
+    }
+
+    fn dynamics_step(&mut self) -> Result<(), LearnerError> {
+        let Some(dynamics) = self.dynamics.as_mut() else {
+            return Ok(());
+        };
+        if self.replay.is_empty() {
+            return Ok(());
+        }
+        let stats = replay_update(
+            dynamics,
+            &mut self.replay,
+            self.cfg.dynamics.batch_size,
+            &mut self.rng,
+        )?;
+        self.losses.dynamics = Some(stats.loss as f64);
+        self.counters.dynamics_updates += 1;
+        Ok(())
+    }
+
+    fn lower_step(&mut self) -> Result<(), LearnerError> {
+        let stats = self
+            .lower
+            .update(&mut self.replay, &self.disc, &self.gate, &mut self.rng)?;
+        if stats.trained_factors > 0 {
+            self.losses.lower = Some(stats.loss);
+            self.losses.lower_q = Some(stats.mean_q);
+        }
+        self.counters.lower_updates += 1;
+        Ok(())
+    }
+
+    /// Append newly seen non-trivial rows to the history (spec §2.2); a full table keeps its rows.
+    fn update_history(&mut self) -> bool {
+        let before = self.history.len();
+        if let Err(e) = self.history.update_from(self.replay.counts()) {
+            tracing::warn!("graph history: {e}; further new rows are not added");
+        }
+        self.history.len() > before
+    }
+
+    /// PPO on the finished episodes' records since the last update (spec §4A.4).
+    fn upper_step(&mut self) -> Result<bool, LearnerError> {
+        let episodes = self.records.take_ready();
+        let batch = self.upper_batch(&episodes);
+        if batch.actions.is_empty() {
+            return Ok(false);
+        }
+        let mask = self.upper_mask();
+        self.losses.upper_reward =
+            Some(batch.rewards.iter().sum::<f64>() / batch.rewards.len() as f64);
+        let stats = self.upper.update(&batch, &mask, &mut self.rng)?;
+        self.losses.ppo_policy = Some(stats.clip_loss);
+        self.losses.ppo_value = Some(stats.vf_loss);
+        self.losses.ppo_entropy = Some(stats.entropy);
+        self.counters.upper_updates += 1;
+        Ok(true)
+    }
+
+    fn task_selects_z(&self) -> bool {
+        self.cfg.train.mode == Mode::TaskLearning && self.cfg.upper.task_policy_selects_z
+    }
+
+    fn upper_mask(&self) -> Vec<bool> {
+        let cap = self.cfg.upper.action_space_n;
+        let tiles = if self.task_selects_z() {
+            self.cfg.option.num_diversity_classes
+        } else {
+            1
+        };
+        let n = self.history.len();
+        (0..cap * tiles).map(|id| id % cap < n).collect()
+    }
+
+    /// Records → PPO batch. A record's action id is its row's history id; records whose row is
+    /// not in the table (random draws while it was empty) are not π's decisions and are left out.
+    fn upper_batch(&mut self, episodes: &[Vec<UpperRecord>]) -> UpperBatch {
+        let d = self.spec.flat_dim();
+        let cap = self.cfg.upper.action_space_n;
+        let power = self.cfg.upper.graph_count_power;
+        let task_phase = self.cfg.train.mode == Mode::TaskLearning;
+        let selects_z = self.task_selects_z();
+        let valid = self.replay.valid_table().to_vec();
+        let mut batch = UpperBatch::default();
+        let mut flat = vec![0f32; d];
+        for episode in episodes {
+            let kept: Vec<(usize, &UpperRecord)> = episode
+                .iter()
+                .filter_map(|r| self.history.id_of(&r.row).map(|id| (id, r)))
+                .collect();
+            for (j, (id, rec)) in kept.iter().enumerate() {
+                let action = if selects_z {
+                    id + rec.z as usize * cap
+                } else {
+                    *id
+                };
+                let reward: f64 = if task_phase {
+                    rec.slots
+                        .iter()
+                        .map(|&s| self.replay.env_reward(s, self.task_index) as f64)
+                        .sum()
+                } else {
+                    rec.slots
+                        .iter()
+                        .map(|&s| step_novelty(&valid, &self.replay.graph(s), power))
+                        .sum()
+                };
+                self.spec.one_hot_into(&rec.obs, &mut flat);
+                batch.obs.extend_from_slice(&flat);
+                self.spec.one_hot_into(&rec.obs_next, &mut flat);
+                batch.obs_next.extend_from_slice(&flat);
+                batch.actions.push(action as u32);
+                batch.rewards.push(reward);
+                batch.terminated.push(rec.terminated);
+                batch.truncated.push(rec.truncated);
+                batch.stream_end.push(j + 1 == kept.len());
+            }
+        }
+        batch
+    }
+
+    /// The acting weights and history as a new version (spec §4A.5).
+    pub fn publish(&mut self) -> Result<WeightsBundle, LearnerError> {
+        self.counters.weights_version += 1;
+        let mut b = WeightsBundle::new(
+            self.counters.weights_version,
+            self.counters.env_steps,
+            self.history.entries().to_vec(),
+        );
+        b.collect_mode = self.phase().collect_mode().name().to_string();
+        if let Some(d) = &self.dynamics {
+            b.add_varmap(Role::Dynamics, d.varmap())?;
+        }
+        b.add_varmap(Role::Lower, self.lower.online_varmap())?;
+        b.add_varmap(Role::Upper, self.upper.varmap())?;
+        Ok(b)
+    }
+
+    /// Take the frozen skills of a skill-phase checkpoint folder for the task phase (spec §1.2):
+    /// skill networks, discriminator and graph history; π_task stays fresh.
+    pub fn load_skills(&mut self, folder: &Path) -> Result<(), LearnerError> {
+        self.lower.load(&folder.join(LOWER_FILE))?;
+        self.disc.load(&folder.join(DISCRIMINATOR_FILE))?;
+        let state = read_state(&folder.join(LEARNER_STATE_FILE))?;
+        self.history = state.history;
+        Ok(())
+    }
+
+    /// Write the full learner state into `dir` (files named by the `*_FILE` constants).
+    pub fn save(&self, dir: &Path) -> Result<(), LearnerError> {
+        self.replay.save(&dir.join(REPLAY_FILE))?;
+        if let Some(d) = &self.dynamics {
+            d.save_state(&dir.join(DYNAMICS_FILE))?;
+        }
+        self.lower.save(&dir.join(LOWER_FILE))?;
+        self.disc.save(&dir.join(DISCRIMINATOR_FILE))?;
+        self.upper.save(&dir.join(UPPER_FILE))?;
+        let state = LearnerState {
+            counters: self.counters.clone(),
+            debt: self.debt,
+            rng: rng_words(&self.rng),
+            history: self.history.clone(),
+            gate: self.gate.to_state(),
+            records: self.records.clone(),
+            losses: self.losses.clone(),
+        };
+        let path = dir.join(LEARNER_STATE_FILE);
+        let text = serde_json::to_string(&state).expect("learner state serialises");
+        std::fs::write(&path, text).map_err(|e| LearnerError::State {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })
+    }
+
+    /// Restore the state written by [`SkillLearner::save`].
+    pub fn load(&mut self, dir: &Path) -> Result<(), LearnerError> {
+        let settings = self.replay.settings().clone();
+        self.replay = LowerReplay::load(&dir.join(REPLAY_FILE), self.spec, settings)?;
+        if let Some(d) = self.dynamics.as_mut() {
+            d.load_state(&dir.join(DYNAMICS_FILE))?;
+        }
+        self.lower.load(&dir.join(LOWER_FILE))?;
+        self.disc.load(&dir.join(DISCRIMINATOR_FILE))?;
+        self.upper.load(&dir.join(UPPER_FILE))?;
+        let path = dir.join(LEARNER_STATE_FILE);
+        let state = read_state(&path)?;
+        self.counters = state.counters;
+        self.debt = state.debt;
+        self.rng = rng_from_words(&state.rng).map_err(|e| LearnerError::State {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
+        self.history = state.history;
+        self.gate = AdaptiveDiaynGate::from_state(
+            self.cfg.lower.adaptive_diayn_coef,
+            self.cfg.lower.adaptive_history_size,
+            state.gate,
+        );
+        self.gate.update_schedules(self.history.entries());
+        self.records = state.records;
+        self.losses = state.losses;
+        Ok(())
+    }
+}
+
+fn read_state(path: &Path) -> Result<LearnerState, LearnerError> {
+    let err = |msg: String| LearnerError::State {
+        path: path.display().to_string(),
+        msg,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let mut de = serde_json::Deserializer::from_str(&text);
+    serde_path_to_error::deserialize(&mut de)
+        .map_err(|e| err(format!("`{}`: {}", e.path(), e.inner())))
+}
+
+/// Replay contents in a checkpoint.
+pub const REPLAY_FILE: &str = "replay.bin";
+/// Dynamics weights, optimiser and RNG.
+pub const DYNAMICS_FILE: &str = "dynamics.safetensors";
+/// Skill networks (online, target, optimiser).
+pub const LOWER_FILE: &str = "lower.safetensors";
+/// Discriminator.
+pub const DISCRIMINATOR_FILE: &str = "discriminator.safetensors";
+/// π_G / π_task.
+pub const UPPER_FILE: &str = "upper.safetensors";
+/// Counters, history, gates, records, RNG.
+pub const LEARNER_STATE_FILE: &str = "learner.json";

@@ -1,0 +1,518 @@
+//! The lower learner (spec §2.4, §4A.2): N factor Rainbow nets stacked in one online and one
+//! target [`SkillNetwork`], trained together in one batched forward/backward.
+//!
+//! One call, for every factor i with more than one seen sub-graph (others are skipped, as the
+//! reference skips their learn call):
+//! 1. NoisyNet noise is resampled for the online and the target net (tianshou samples both at
+//!    every learn call; at a target sync call the target takes the online noise);
+//! 2. `sample_policy(i, lower.batch_size)` — PER (α 0.4) + HER + n-step windows;
+//! 3. step rewards r = `lower_reward` (§3.2) with a_g of the (relabelled) desired row and the
+//!    DIAYN term of *all* steps of all factors in one discriminator forward (only where it is
+//!    switched on: give = 1 and a_g > 0 — elsewhere it is multiplied by 0);
+//! 4. C51 target: greedy action by the online net and distribution by the target net at the
+//!    bootstrap state (s_{t+1} reference form, or s_{t+n} textbook, `lower.c51_target`),
+//!    projected from the n-step shifted support;
+//! 5. loss Σ_i mean_b w_b·CE_b (each factor net only sees its own loss), Adam(`lower.lr`) on the
+//!    trained factors only (one step count each, as N separate optimisers), no grad clipping
+//!    (tianshou's Rainbow has none); per-sample CE → `update_policy_priorities(i, …)`;
+//! 6. factor i's target ← online every `lower.target_update_freq` of its learn calls.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::Rng;
+use skild_core::algo::c51::{
+    cross_entropy_per_sample, taken_action_dist, BootstrapState, C51Support,
+};
+use skild_core::algo::goal::SkillGoal;
+use skild_core::algo::rewards::{lower_reward, AdaptiveDiaynGate, LowerRewardConfig};
+use skild_core::config::{C51Target, SkildConfig};
+use skild_core::nets::adam::Adam;
+use skild_core::nets::skill_input::SkillInputLayout;
+use skild_core::nets::skill_network::{SkillNetwork, SkillNetworkConfig};
+use skild_core::nets::{sorted_vars, SeededInit};
+use skild_core::replay::{LowerReplay, PolicyBatch};
+use skild_envs::EnvSpec;
+
+use super::discriminator::DiscriminatorLearner;
+use super::tensor_file::{self, TensorFile};
+use super::UpdateError;
+
+/// What one lower call reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LowerStats {
+    /// Factor nets trained in this call.
+    pub trained_factors: usize,
+    /// Mean over trained factors of their IS-weighted C51 loss (0 when none trained).
+    pub loss: f64,
+    /// Unweighted mean per-sample CE over trained rows (the IS-weighted `loss` is not
+    /// comparable over time: the weights change with the priorities).
+    pub mean_ce: f64,
+    /// Mean expected Q of the taken actions over trained rows (online net, before the step).
+    pub mean_q: f64,
+    /// Loss per factor (None = skipped).
+    pub per_factor_loss: Vec<Option<f64>>,
+}
+
+/// Online + target wide skill network with Adam (see the module doc).
+pub struct LowerLearner {
+    layout: SkillInputLayout,
+    net_cfg: SkillNetworkConfig,
+    support: C51Support,
+    reward: LowerRewardConfig,
+    bootstrap: BootstrapState,
+    batch_size: usize,
+    target_update_freq: u64,
+    online_map: VarMap,
+    online: SkillNetwork,
+    online_vars: Vec<(String, Var)>,
+    target_map: VarMap,
+    target: SkillNetwork,
+    target_vars: Vec<(String, Var)>,
+    adam: Adam,
+    calls: u64,
+    factor_calls: Vec<u64>,
+}
+
+/// One factor's sampled batch with its rewards and windows resolved.
+struct FactorBatch {
+    batch: PolicyBatch,
+    windows: Vec<skild_core::algo::nstep::NstepWindow>,
+}
+
+impl LowerLearner {
+    /// Fresh, seeded online net (target = copy) for `spec` with the `lower` settings of `cfg`.
+    pub fn new(spec: &'static EnvSpec, cfg: &SkildConfig, seed: u64) -> Result<Self, UpdateError> {
+        let l = &cfg.lower;
+        let hidden = match l.hidden.as_slice() {
+            [a, b] if a == b && *a > 0 => *a,
+            _ => {
+                return Err(UpdateError::Config {
+                    key: "lower.hidden",
+                    value: format!("{:?}", l.hidden),
+                    why: "the skill network has two equal hidden layers, e.g. [512, 512]",
+                })
+            }
+        };
+        if l.batch_size == 0 || l.target_update_freq == 0 {
+            return Err(UpdateError::Config {
+                key: "lower.batch_size / lower.target_update_freq",
+                value: format!("{} / {}", l.batch_size, l.target_update_freq),
+                why: "must be at least 1",
+            });
+        }
+        let layout = SkillInputLayout::new(spec, cfg.option.num_diversity_classes);
+        let net_cfg = SkillNetworkConfig {
+            factors: spec.num_factors(),
+            input_dim: layout.width(),
+            num_actions: spec.num_actions(),
+            num_atoms: l.num_atoms,
+            hidden,
+            sigma0: l.noisy_sigma0,
+        };
+        let online_map = VarMap::new();
+        let online = SkillNetwork::new(SeededInit::var_builder(&online_map, seed), &net_cfg)?;
+        let target_map = VarMap::new();
+        let target = SkillNetwork::new(SeededInit::var_builder(&target_map, seed), &net_cfg)?;
+        let online_vars = sorted_vars(&online_map);
+        let target_vars = sorted_vars(&target_map);
+        for ((_, t), (_, o)) in target_vars.iter().zip(&online_vars) {
+            t.set(o.as_tensor())?;
+        }
+        let adam = Adam::stacked(online_vars.clone(), l.lr, net_cfg.factors)?;
+        Ok(LowerLearner {
+            layout,
+            net_cfg,
+            support: C51Support::new(l.v_min as f32, l.v_max as f32, l.num_atoms),
+            reward: LowerRewardConfig {
+                graph_reward_scale: l.graph_reward_scale,
+                negative_constant: l.reached_graph_negative_constant,
+                diayn_scale: l.diayn_scale,
+                reached_threshold: 1.0,
+                timeout: cfg.option.timeout as usize,
+                num_classes: cfg.option.num_diversity_classes,
+            },
+            bootstrap: match l.c51_target {
+                C51Target::Reference => BootstrapState::SampledNext,
+                C51Target::Textbook => BootstrapState::WindowEnd,
+            },
+            batch_size: l.batch_size,
+            target_update_freq: l.target_update_freq,
+            online_map,
+            online,
+            online_vars,
+            target_map,
+            target,
+            target_vars,
+            adam,
+            calls: 0,
+            factor_calls: vec![0; net_cfg.factors],
+        })
+    }
+
+    /// One learn call of every factor net with enough data (see the module doc).
+    pub fn update<R: Rng + ?Sized>(
+        &mut self,
+        replay: &mut LowerReplay,
+        disc: &DiscriminatorLearner,
+        gate: &AdaptiveDiaynGate,
+        rng: &mut R,
+    ) -> Result<LowerStats, UpdateError> {
+        let n = self.net_cfg.factors;
+        if replay.num_factors() != n {
+            return Err(UpdateError::Length {
+                what: "replay factors",
+                got: replay.num_factors(),
+                expected: n,
+            });
+        }
+        let trained: Vec<bool> = (0..n).map(|i| replay.counts().seen(i).len() > 1).collect();
+        self.calls += 1;
+        if !trained.iter().any(|t| *t) {
+            return Ok(LowerStats {
+                trained_factors: 0,
+                loss: 0.0,
+                mean_ce: 0.0,
+                mean_q: 0.0,
+                per_factor_loss: vec![None; n],
+            });
+        }
+
+        // 1. Noise (a sync call gives the target the online noise, as tianshou's state copy).
+        self.online.resample_noise(rng)?;
+        self.target.resample_noise(rng)?;
+        let sync_now: Vec<bool> = (0..n)
+            .map(|f| trained[f] && self.factor_calls[f].is_multiple_of(self.target_update_freq))
+            .collect();
+        self.copy_noise_to_target(&sync_now)?;
+
+        // 2. Batches.
+        let mut batches: Vec<Option<PolicyBatch>> = Vec::with_capacity(n);
+        for (i, &t) in trained.iter().enumerate() {
+            batches.push(if t {
+                Some(replay.sample_policy(i, self.batch_size, rng)?)
+            } else {
+                None
+            });
+        }
+
+        // 3. Rewards and n-step windows.
+        let factor_batches = self.resolve_rewards(batches, disc, gate)?;
+
+        // 4. Inputs at s and at the bootstrap state, (N, B, W); padding rows have weight 0.
+        let b = factor_batches
+            .iter()
+            .flatten()
+            .map(|fb| fb.batch.sample_steps.len())
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let w = self.layout.width();
+        let mut x_cur = vec![0f32; n * b * w];
+        let mut x_next = vec![0f32; n * b * w];
+        let mut act = vec![0u32; n * b];
+        let mut weight = vec![0f32; n * b];
+        let mut lens = vec![0usize; n];
+        for (f, fb) in factor_batches.iter().enumerate() {
+            let Some(fb) = fb else { continue };
+            let pb = &fb.batch;
+            lens[f] = pb.sample_steps.len();
+            for (k, (&s, win)) in pb.sample_steps.iter().zip(&fb.windows).enumerate() {
+                let row = f * b + k;
+                let step = &pb.steps[s];
+                self.layout.encode_into(
+                    &step.obs,
+                    step.desired,
+                    step.counter_before,
+                    &mut x_cur[row * w..(row + 1) * w],
+                );
+                let boot = &pb.steps[self.bootstrap.slot(win)];
+                self.layout.encode_into(
+                    &boot.next_obs,
+                    boot.desired,
+                    boot.counter_after,
+                    &mut x_next[row * w..(row + 1) * w],
+                );
+                act[row] = step.action as u32;
+                // tianshou: mean over the batch of w·CE.
+                weight[row] = pb.weights[k] / lens[f] as f32;
+            }
+        }
+        let dev = Device::Cpu;
+        let x_cur = Tensor::from_vec(x_cur, (n, b, w), &dev)?;
+        let x_next = Tensor::from_vec(x_next, (n, b, w), &dev)?;
+
+        // 5. Forwards: online at s and s' under one noise draw, target at s'.
+        let mut outs = self.online.forward_many(&[&x_cur, &x_next], true)?;
+        let p_next_online: Vec<f32> = outs.pop().expect("two outputs").flatten_all()?.to_vec1()?;
+        let p_cur = outs.pop().expect("two outputs");
+        let p_next_target: Vec<f32> = self
+            .target
+            .forward_per_factor(&x_next, true)?
+            .flatten_all()?
+            .to_vec1()?;
+
+        // C51 target per row.
+        let (na, atoms) = (self.net_cfg.num_actions, self.net_cfg.num_atoms);
+        let table = na * atoms;
+        let mut target = vec![0f32; n * b * atoms];
+        for (f, fb) in factor_batches.iter().enumerate() {
+            let Some(fb) = fb else { continue };
+            for (k, win) in fb.windows.iter().enumerate() {
+                let row = f * b + k;
+                let online_row = &p_next_online[row * table..(row + 1) * table];
+                let a_star = self.support.greedy_action(online_row);
+                let dist = &p_next_target
+                    [row * table + a_star * atoms..row * table + (a_star + 1) * atoms];
+                let m = self.support.project(&self.support.shifted(win), dist);
+                target[row * atoms..(row + 1) * atoms].copy_from_slice(&m);
+            }
+        }
+        let target = Tensor::from_vec(target, (n * b, atoms), &dev)?;
+        let act_t = Tensor::from_vec(act, n * b, &dev)?;
+        let weight_t = Tensor::from_vec(weight.clone(), n * b, &dev)?;
+        let cur = taken_action_dist(&p_cur.reshape((n * b, na, atoms))?, &act_t)?;
+        let ce = cross_entropy_per_sample(&target, &cur)?;
+        let loss = (&ce * &weight_t)?.sum_all()?;
+        let grads = loss.backward()?;
+        self.adam.step_groups(&grads, 1.0, &trained)?;
+
+        // Stats, priorities, target sync.
+        let ce_v: Vec<f32> = ce.to_vec1()?;
+        let support = Tensor::from_slice(&self.support.atoms, atoms, &dev)?;
+        let q_taken: Vec<f32> = cur.detach().broadcast_mul(&support)?.sum(1)?.to_vec1()?;
+        let mut per_factor_loss = vec![None; n];
+        let (mut q_sum, mut ce_sum, mut q_rows) = (0f64, 0f64, 0usize);
+        for (f, fb) in factor_batches.iter().enumerate() {
+            let Some(fb) = fb else { continue };
+            let rows = f * b..f * b + lens[f];
+            let l: f64 = rows
+                .clone()
+                .map(|r| ce_v[r] as f64 * weight[r] as f64)
+                .sum();
+            per_factor_loss[f] = Some(l);
+            q_sum += rows.clone().map(|r| q_taken[r] as f64).sum::<f64>();
+            ce_sum += rows.clone().map(|r| ce_v[r] as f64).sum::<f64>();
+            q_rows += lens[f];
+            replay.update_policy_priorities(f, &fb.batch.sampled, &ce_v[rows])?;
+        }
+        let mut sync = vec![false; n];
+        for f in 0..n {
+            if trained[f] {
+                self.factor_calls[f] += 1;
+                sync[f] = self.factor_calls[f].is_multiple_of(self.target_update_freq);
+            }
+        }
+        self.copy_weights_to_target(&sync)?;
+        let done: Vec<f64> = per_factor_loss.iter().flatten().copied().collect();
+        Ok(LowerStats {
+            trained_factors: done.len(),
+            loss: done.iter().sum::<f64>() / done.len() as f64,
+            mean_ce: ce_sum / q_rows.max(1) as f64,
+            mean_q: q_sum / q_rows.max(1) as f64,
+            per_factor_loss,
+        })
+    }
+
+    /// Step rewards (one discriminator forward over every factor's steps) and n-step windows.
+    fn resolve_rewards(
+        &self,
+        batches: Vec<Option<PolicyBatch>>,
+        disc: &DiscriminatorLearner,
+        gate: &AdaptiveDiaynGate,
+    ) -> Result<Vec<Option<FactorBatch>>, UpdateError> {
+        let cfg = &self.reward;
+        let gives = |counter: f32| counter as f64 * cfg.timeout as f64 >= cfg.reached_threshold;
+        // (factor, step) of every step whose DIAYN term is switched on.
+        let mut wanted: Vec<(usize, usize)> = Vec::new();
+        let mut goals: Vec<SkillGoal> = Vec::new();
+        let mut next_obs: Vec<&[u8]> = Vec::new();
+        for (f, b) in batches.iter().enumerate() {
+            let Some(b) = b else { continue };
+            for (s, step) in b.steps.iter().enumerate() {
+                if cfg.diayn_scale != 0.0
+                    && gives(step.counter_after)
+                    && gate.a_g(step.desired.row) != 0.0
+                {
+                    wanted.push((f, s));
+                    goals.push(step.desired);
+                    next_obs.push(&step.next_obs);
+                }
+            }
+        }
+        let log_q = disc.log_q_plus_log_k(&goals, &next_obs)?;
+        let mut diayn: Vec<Vec<f64>> = batches
+            .iter()
+            .map(|b| vec![0.0; b.as_ref().map_or(0, |b| b.steps.len())])
+            .collect();
+        for (&(f, s), q) in wanted.iter().zip(log_q) {
+            diayn[f][s] = q;
+        }
+        batches
+            .into_iter()
+            .zip(diayn)
+            .map(|(b, d)| {
+                let Some(batch) = b else { return Ok(None) };
+                let rewards: Vec<f32> = batch
+                    .steps
+                    .iter()
+                    .zip(&d)
+                    .map(|(step, &q)| {
+                        lower_reward(step.counter_after, gate.a_g(step.desired.row), q, cfg) as f32
+                    })
+                    .collect();
+                let windows = batch.nstep_returns(&rewards)?;
+                Ok(Some(FactorBatch { batch, windows }))
+            })
+            .collect()
+    }
+
+    /// Copy the online weights of the factors with `which[f]` into the target net.
+    fn copy_weights_to_target(&self, which: &[bool]) -> Result<(), UpdateError> {
+        if !which.iter().any(|w| *w) {
+            return Ok(());
+        }
+        for ((_, t), (_, o)) in self.target_vars.iter().zip(&self.online_vars) {
+            t.set(&mix_factors(o.as_tensor(), t.as_tensor(), which)?)?;
+        }
+        Ok(())
+    }
+
+    /// Copy the online NoisyNet noise of the factors with `which[f]` into the target net.
+    fn copy_noise_to_target(&self, which: &[bool]) -> Result<(), UpdateError> {
+        if !which.iter().any(|w| *w) {
+            return Ok(());
+        }
+        for ((_, o), (_, t)) in self
+            .online
+            .noisy_layers()
+            .iter()
+            .zip(self.target.noisy_layers().iter())
+        {
+            let (oi, oo) = o.noise()?;
+            let (ti, to) = t.noise()?;
+            t.set_noise(mix_factors(&oi, &ti, which)?, mix_factors(&oo, &to, which)?)?;
+        }
+        Ok(())
+    }
+
+    /// The online net (what acts).
+    pub fn online(&self) -> &SkillNetwork {
+        &self.online
+    }
+
+    /// The online weights (what actors load to act).
+    pub fn online_varmap(&self) -> &VarMap {
+        &self.online_map
+    }
+
+    /// The target net.
+    pub fn target(&self) -> &SkillNetwork {
+        &self.target
+    }
+
+    /// The target weights.
+    pub fn target_varmap(&self) -> &VarMap {
+        &self.target_map
+    }
+
+    /// The input layout of every factor net.
+    pub fn input_layout(&self) -> &SkillInputLayout {
+        &self.layout
+    }
+
+    /// The network sizes.
+    pub fn net_config(&self) -> &SkillNetworkConfig {
+        &self.net_cfg
+    }
+
+    /// Update calls so far (trained or not).
+    pub fn calls(&self) -> u64 {
+        self.calls
+    }
+
+    /// Learn calls per factor net (the target-sync clock).
+    pub fn factor_calls(&self) -> &[u64] {
+        &self.factor_calls
+    }
+
+    /// Current NoisyNet noise of both nets, named `<net>.<layer>.eps_in|eps_out`.
+    fn noise_tensors(&self) -> Result<Vec<(String, Tensor)>, UpdateError> {
+        let mut out = Vec::new();
+        for (tag, net) in [("online", &self.online), ("target", &self.target)] {
+            for (name, layer) in net.noisy_layers() {
+                let (i, o) = layer.noise()?;
+                out.push((format!("noise.{tag}.{name}.eps_in"), i));
+                out.push((format!("noise.{tag}.{name}.eps_out"), o));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Save online and target weights, noise, Adam state and counters to one file.
+    pub fn save(&self, path: &Path) -> Result<(), UpdateError> {
+        let mut t = tensor_file::var_tensors("online.", &self.online_vars);
+        t.extend(tensor_file::var_tensors("target.", &self.target_vars));
+        t.extend(self.noise_tensors()?);
+        for (name, s) in self.adam.state()? {
+            t.push((format!("adam.{name}"), s));
+        }
+        t.push(("meta.calls".into(), tensor_file::counter(self.calls)?));
+        t.push((
+            "meta.factor_calls".into(),
+            tensor_file::counters(&self.factor_calls)?,
+        ));
+        tensor_file::write(path, t)
+    }
+
+    /// Restore a file written by [`LowerLearner::save`]; on error nothing changes.
+    pub fn load(&mut self, path: &Path) -> Result<(), UpdateError> {
+        let f = TensorFile::read(path)?;
+        let online = f.vars("online.", &self.online_vars)?;
+        let target = f.vars("target.", &self.target_vars)?;
+        let noise = self
+            .noise_tensors()?
+            .into_iter()
+            .map(|(name, t)| f.get(&name, t.dims(), DType::F32))
+            .collect::<Result<Vec<_>, _>>()?;
+        let calls = f.counters("meta.calls", 1)?[0];
+        let factor_calls = f.counters("meta.factor_calls", self.net_cfg.factors)?;
+        self.adam
+            .load_state(&f.section("adam."))
+            .map_err(|e| f.adam_error(e))?;
+        tensor_file::set_vars(&self.online_vars, &online)?;
+        tensor_file::set_vars(&self.target_vars, &target)?;
+        let mut noise = noise.into_iter();
+        for net in [&self.online, &self.target] {
+            for (_, layer) in net.noisy_layers() {
+                let (i, o) = (noise.next(), noise.next());
+                if let (Some(i), Some(o)) = (i, o) {
+                    layer.set_noise(i, o)?;
+                }
+            }
+        }
+        self.calls = calls;
+        self.factor_calls = factor_calls;
+        Ok(())
+    }
+}
+
+/// Per leading-dim slice f: `from[f]` where `which[f]`, else `keep[f]`.
+fn mix_factors(from: &Tensor, keep: &Tensor, which: &[bool]) -> candle_core::Result<Tensor> {
+    if which.iter().all(|w| *w) {
+        return from.copy();
+    }
+    let parts = which
+        .iter()
+        .enumerate()
+        .map(|(f, &w)| {
+            if w {
+                from.narrow(0, f, 1)
+            } else {
+                keep.narrow(0, f, 1)
+            }
+        })
+        .collect::<candle_core::Result<Vec<_>>>()?;
+    Tensor::cat(&parts, 0)
+}

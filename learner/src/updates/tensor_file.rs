@@ -1,0 +1,149 @@
+//! One safetensors file per learner checkpoint: named tensors under prefixes (`online.`,
+//! `adam.`, `meta.` …). Reading checks every name, shape and dtype before anything is applied,
+//! and every error names the file and the tensor.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor, Var};
+
+use super::UpdateError;
+
+/// Write `tensors` to `path` atomically (temporary file in the same folder, then rename).
+pub fn write(path: &Path, tensors: Vec<(String, Tensor)>) -> Result<(), UpdateError> {
+    let map: HashMap<String, Tensor> = tensors.into_iter().collect();
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let io = |op, msg: String| UpdateError::Io {
+        path: path.to_path_buf(),
+        op,
+        msg,
+    };
+    candle_core::safetensors::save(&map, &tmp).map_err(|e| io("write", e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| io("rename into place", e.to_string()))
+}
+
+/// A u64 counter as a `(1,)` i64 tensor.
+pub fn counter(v: u64) -> Result<Tensor, UpdateError> {
+    Ok(Tensor::from_vec(vec![v as i64], 1, &Device::Cpu)?)
+}
+
+/// u64 counters as an `(n,)` i64 tensor.
+pub fn counters(v: &[u64]) -> Result<Tensor, UpdateError> {
+    let v: Vec<i64> = v.iter().map(|&x| x as i64).collect();
+    let n = v.len();
+    Ok(Tensor::from_vec(v, n, &Device::Cpu)?)
+}
+
+/// f64 values as an `(n,)` f64 tensor.
+pub fn f64s(v: &[f64]) -> Result<Tensor, UpdateError> {
+    Ok(Tensor::from_slice(v, v.len(), &Device::Cpu)?)
+}
+
+/// Named tensors of `vars` under `prefix` (shares storage).
+pub fn var_tensors(prefix: &str, vars: &[(String, Var)]) -> Vec<(String, Tensor)> {
+    vars.iter()
+        .map(|(n, v)| (format!("{prefix}{n}"), v.as_tensor().clone()))
+        .collect()
+}
+
+/// A checkpoint file read into memory.
+pub struct TensorFile {
+    path: PathBuf,
+    tensors: HashMap<String, Tensor>,
+}
+
+impl TensorFile {
+    /// Read `path`.
+    pub fn read(path: &Path) -> Result<Self, UpdateError> {
+        let tensors =
+            candle_core::safetensors::load(path, &Device::Cpu).map_err(|e| UpdateError::Io {
+                path: path.to_path_buf(),
+                op: "read",
+                msg: e.to_string(),
+            })?;
+        Ok(TensorFile {
+            path: path.to_path_buf(),
+            tensors,
+        })
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Tensor `name` with exactly `dims` and `dtype`.
+    pub fn get(&self, name: &str, dims: &[usize], dtype: DType) -> Result<Tensor, UpdateError> {
+        let t = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| UpdateError::TensorMissing {
+                path: self.path.clone(),
+                name: name.to_string(),
+                expected: dims.to_vec(),
+            })?;
+        if t.dims() != dims || t.dtype() != dtype {
+            return Err(UpdateError::TensorShape {
+                path: self.path.clone(),
+                name: name.to_string(),
+                found: t.dims().to_vec(),
+                found_dtype: format!("{:?}", t.dtype()),
+                expected: dims.to_vec(),
+                dtype: format!("{dtype:?}"),
+            });
+        }
+        Ok(t.clone())
+    }
+
+    /// Values of every variable of `vars` under `prefix`, checked (nothing is written).
+    pub fn vars(&self, prefix: &str, vars: &[(String, Var)]) -> Result<Vec<Tensor>, UpdateError> {
+        vars.iter()
+            .map(|(n, v)| self.get(&format!("{prefix}{n}"), v.dims(), v.dtype()))
+            .collect()
+    }
+
+    /// The tensors under `prefix`, prefix stripped (an optimiser state).
+    pub fn section(&self, prefix: &str) -> HashMap<String, Tensor> {
+        self.tensors
+            .iter()
+            .filter_map(|(k, t)| k.strip_prefix(prefix).map(|s| (s.to_string(), t.clone())))
+            .collect()
+    }
+
+    /// `n` u64 counters written by [`counters`] / [`counter`].
+    pub fn counters(&self, name: &str, n: usize) -> Result<Vec<u64>, UpdateError> {
+        let v: Vec<i64> = self.get(name, &[n], DType::I64)?.to_vec1()?;
+        v.into_iter()
+            .map(|x| {
+                u64::try_from(x).map_err(|_| UpdateError::BadTensor {
+                    path: self.path.clone(),
+                    name: name.to_string(),
+                    why: format!("negative counter {x}"),
+                })
+            })
+            .collect()
+    }
+
+    /// `n` f64 values written by [`f64s`].
+    pub fn f64s(&self, name: &str, n: usize) -> Result<Vec<f64>, UpdateError> {
+        Ok(self.get(name, &[n], DType::F64)?.to_vec1()?)
+    }
+
+    /// Map an optimiser-state error to one naming this file.
+    pub fn adam_error(&self, source: skild_core::nets::adam::AdamStateError) -> UpdateError {
+        UpdateError::Adam {
+            path: self.path.clone(),
+            source,
+        }
+    }
+}
+
+/// Write checked values into variables (same order as [`TensorFile::vars`]).
+pub fn set_vars(vars: &[(String, Var)], values: &[Tensor]) -> Result<(), UpdateError> {
+    for ((_, v), t) in vars.iter().zip(values) {
+        v.set(t)?;
+    }
+    Ok(())
+}

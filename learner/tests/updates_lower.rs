@@ -1,0 +1,193 @@
+//! Lower learner (spec §4A.2): determinism, checkpoint resumption, learning on fixed data,
+//! target sync, skipped factors.
+
+mod updates_support;
+
+use candle_core::Tensor;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use skild_core::algo::rewards::AdaptiveDiaynGate;
+use skild_core::nets::sorted_vars;
+use skild_learner::updates::{DiscriminatorLearner, LowerLearner};
+use updates_support::{cleaning_car, replay, tiny_config, DataShape};
+
+fn values(map: &candle_nn::VarMap) -> Vec<(String, Vec<f32>)> {
+    sorted_vars(map)
+        .into_iter()
+        .map(|(n, v)| (n, v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()))
+        .collect()
+}
+
+fn gate_on_everything() -> AdaptiveDiaynGate {
+    // a_g = 1 for the rows the synthetic data uses, so the DIAYN term enters the rewards.
+    let mut gate = AdaptiveDiaynGate::new(0.75, 200);
+    let mut rows = Vec::new();
+    for i in 0..6u8 {
+        for extra in [0u32, 1 << 6, 1] {
+            let row = skild_envs::GraphRow {
+                factor: i,
+                parents: (1 << i) | extra,
+            };
+            gate.record(row, true);
+            rows.push(row);
+        }
+    }
+    gate.update_schedules(&rows);
+    gate
+}
+
+#[test]
+fn same_seed_gives_bit_identical_weights_and_losses() {
+    let cfg = tiny_config();
+    let spec = cleaning_car();
+    let base = replay(&cfg, 300, DataShape::default(), 1);
+    let disc = DiscriminatorLearner::new(spec, &cfg, 5).unwrap();
+    let gate = gate_on_everything();
+    let run = |seed: u64| {
+        let mut r = base.clone();
+        let mut l = LowerLearner::new(spec, &cfg, seed).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let losses: Vec<u64> = (0..3)
+            .map(|_| {
+                l.update(&mut r, &disc, &gate, &mut rng)
+                    .unwrap()
+                    .loss
+                    .to_bits()
+            })
+            .collect();
+        (losses, values(l.online_varmap()))
+    };
+    let (la, wa) = run(3);
+    let (lb, wb) = run(3);
+    assert_eq!(la, lb);
+    assert_eq!(wa, wb);
+    let (_, wc) = run(4);
+    assert_ne!(wa, wc, "another seed gives other weights");
+}
+
+#[test]
+fn save_load_then_update_equals_uninterrupted_update() {
+    let mut cfg = tiny_config();
+    cfg.lower.target_update_freq = 2;
+    let spec = cleaning_car();
+    let mut r = replay(&cfg, 300, DataShape::default(), 2);
+    let disc = DiscriminatorLearner::new(spec, &cfg, 5).unwrap();
+    let gate = gate_on_everything();
+    let mut a = LowerLearner::new(spec, &cfg, 7).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..3 {
+        a.update(&mut r, &disc, &gate, &mut rng).unwrap();
+    }
+    let dir = std::env::temp_dir().join(format!("skild-lower-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("lower.safetensors");
+    a.save(&path).unwrap();
+    let (mut r2, mut rng2) = (r.clone(), rng.clone());
+    let next_a = a.update(&mut r, &disc, &gate, &mut rng).unwrap();
+
+    let mut b = LowerLearner::new(spec, &cfg, 99).unwrap();
+    b.load(&path).unwrap();
+    assert_eq!(b.calls(), 3);
+    let next_b = b.update(&mut r2, &disc, &gate, &mut rng2).unwrap();
+    assert_eq!(next_a.loss.to_bits(), next_b.loss.to_bits());
+    assert_eq!(values(a.online_varmap()), values(b.online_varmap()));
+    assert_eq!(values(a.target_varmap()), values(b.target_varmap()));
+
+    // A corrupted file names the tensor and changes nothing.
+    let mut t = candle_core::safetensors::load(&path, &candle_core::Device::Cpu).unwrap();
+    t.insert(
+        "online.trunk0.weight".into(),
+        Tensor::zeros((2, 2), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
+    );
+    t.remove("noise.target.adv1.eps_out");
+    candle_core::safetensors::save(&t, &path).unwrap();
+    let before = values(b.online_varmap());
+    let err = b.load(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("online.trunk0.weight") && err.contains("lower.safetensors"),
+        "{err}"
+    );
+    assert_eq!(before, values(b.online_varmap()));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn loss_falls_on_fixed_data_and_target_syncs_every_freq_calls() {
+    // Fixed target net, no NoisyNet noise and (almost) uniform sampling: the CE of the same data
+    // under the same targets must fall (the IS-weighted loss is not comparable over time).
+    let mut cfg = tiny_config();
+    cfg.lower.lr = 3e-3;
+    cfg.lower.target_update_freq = 10_000;
+    cfg.lower.noisy_sigma0 = 0.0;
+    cfg.replay.lower_alpha = 1e-6;
+    let spec = cleaning_car();
+    let mut r = replay(&cfg, 40, DataShape::default(), 3);
+    let disc = DiscriminatorLearner::new(spec, &cfg, 5).unwrap();
+    let gate = AdaptiveDiaynGate::new(0.75, 200);
+    let mut l = LowerLearner::new(spec, &cfg, 1).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let ce: Vec<f64> = (0..100)
+        .map(|_| l.update(&mut r, &disc, &gate, &mut rng).unwrap().mean_ce)
+        .collect();
+    let first: f64 = ce[..10].iter().sum::<f64>() / 10.0;
+    let last: f64 = ce[90..].iter().sum::<f64>() / 10.0;
+    assert!(last < first - 0.1, "C51 cross-entropy {first} → {last}");
+
+    let mut cfg = tiny_config();
+    cfg.lower.target_update_freq = 3;
+    let mut l = LowerLearner::new(spec, &cfg, 1).unwrap();
+    assert_eq!(values(l.online_varmap()), values(l.target_varmap()));
+    for call in 1..=3 {
+        l.update(&mut r, &disc, &gate, &mut rng).unwrap();
+        let equal = values(l.online_varmap()) == values(l.target_varmap());
+        assert_eq!(equal, call == 3, "after call {call}");
+    }
+    assert_eq!(l.factor_calls(), &[3; 6]);
+}
+
+#[test]
+fn factors_with_one_seen_row_are_skipped() {
+    let cfg = tiny_config();
+    let spec = cleaning_car();
+    let shape = DataShape {
+        constant_factors: 2,
+        ..DataShape::default()
+    };
+    let mut r = replay(&cfg, 200, shape, 4);
+    assert_eq!(r.counts().seen(0).len(), 1);
+    let disc = DiscriminatorLearner::new(spec, &cfg, 5).unwrap();
+    let gate = AdaptiveDiaynGate::new(0.75, 200);
+    let mut l = LowerLearner::new(spec, &cfg, 1).unwrap();
+    let before = values(l.online_varmap());
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let s = l.update(&mut r, &disc, &gate, &mut rng).unwrap();
+    assert_eq!(s.trained_factors, 4);
+    assert_eq!(s.per_factor_loss[0], None);
+    assert_eq!(s.per_factor_loss[1], None);
+    assert!(s.per_factor_loss[2..]
+        .iter()
+        .all(|x| x.is_some_and(f64::is_finite)));
+    assert_eq!(l.factor_calls(), &[0, 0, 1, 1, 1, 1]);
+    // Factor slices 0 and 1 of every stacked weight are untouched; the others moved.
+    for ((name, b), (_, a)) in before.iter().zip(values(l.online_varmap())) {
+        let per = b.len() / 6;
+        assert_eq!(
+            &b[..2 * per],
+            &a[..2 * per],
+            "{name}: skipped factors changed"
+        );
+        assert_ne!(
+            &b[2 * per..],
+            &a[2 * per..],
+            "{name}: trained factors unchanged"
+        );
+    }
+
+    let all_constant = DataShape {
+        constant_factors: 6,
+        ..DataShape::default()
+    };
+    let mut r = replay(&cfg, 50, all_constant, 4);
+    let s = l.update(&mut r, &disc, &gate, &mut rng).unwrap();
+    assert_eq!(s.trained_factors, 0);
+}

@@ -1,0 +1,374 @@
+//! How every skild server runs: its own gRPC services plus the standard ones every server
+//! carries — `grpc.health.v1.Health` (SERVING per service), server reflection v1 (so grpcurl can
+//! list and call it), the `skild.v1.Stats` service over a [`StatsHub`] — and a Prometheus text
+//! `/metrics` endpoint on a separate address with the same figures. Shutdown is graceful: on
+//! the [`Shutdown`] signal health turns NOT_SERVING, listeners close, streams end, and open
+//! connections get a grace period to drain.
+
+use super::metrics::serve_metrics;
+use super::stats::{stats_service, StatsHub};
+use std::convert::Infallible;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+use tonic::body::Body;
+use tonic::codegen::{http, Service};
+use tonic::server::NamedService;
+use tonic::service::Routes;
+use tonic::transport::server::TcpIncoming;
+use tonic_health::server::HealthReporter;
+use tonic_health::ServingStatus;
+
+/// HTTP/2 flow-control windows (bytes): a multi-MiB weight message or batch is not throttled by
+/// per-64-KiB window updates on a fast link.
+pub const STREAM_WINDOW: u32 = 8 << 20;
+/// Connection-level HTTP/2 window (bytes), shared by all streams of a connection.
+pub const CONNECTION_WINDOW: u32 = 16 << 20;
+
+/// Why a server could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// A listener could not be bound.
+    #[error("cannot bind the {what} address {addr}: {source}")]
+    Bind {
+        /// `gRPC` or `metrics`.
+        what: &'static str,
+        /// The address asked for.
+        addr: SocketAddr,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The reflection service rejected the descriptor sets (a build defect).
+    #[error("server reflection: {0}")]
+    Reflection(String),
+    /// The gRPC server failed while serving.
+    #[error("gRPC server on {addr}: {source}")]
+    Serve {
+        /// The bound address.
+        addr: SocketAddr,
+        /// What tonic reported.
+        source: tonic::transport::Error,
+    },
+    /// The server task panicked or was cancelled.
+    #[error("gRPC server task on {addr}: {why}")]
+    Task {
+        /// The bound address.
+        addr: SocketAddr,
+        /// The join error.
+        why: String,
+    },
+}
+
+/// A shutdown signal shared by a server, its streams and whoever stops it (cheap to clone).
+/// Streaming handlers select on [`Shutdown::wait`] so they end instead of holding the server open.
+#[derive(Debug, Clone)]
+pub struct Shutdown {
+    tx: Arc<watch::Sender<bool>>,
+}
+
+impl Default for Shutdown {
+    fn default() -> Self {
+        Shutdown::new()
+    }
+}
+
+impl Shutdown {
+    /// A signal not yet triggered.
+    pub fn new() -> Self {
+        Shutdown {
+            tx: Arc::new(watch::channel(false).0),
+        }
+    }
+
+    /// Ask everything holding this signal to stop (idempotent).
+    pub fn trigger(&self) {
+        self.tx.send_replace(true);
+    }
+
+    /// Whether [`Shutdown::trigger`] was called.
+    pub fn is_triggered(&self) -> bool {
+        *self.tx.borrow()
+    }
+
+    /// Completes once triggered (at once if it already was).
+    pub async fn wait(&self) {
+        let mut rx = self.tx.subscribe();
+        // The sender lives in `self`, so the channel cannot close while we wait.
+        let _ = rx.wait_for(|stop| *stop).await;
+    }
+}
+
+/// Completes on Ctrl-C (SIGINT) or SIGTERM: what a role process stops on.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot listen for SIGTERM; stopping on Ctrl-C only");
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+/// `HOST:PORT` or a full `http://…` URL → the URL tonic connects to.
+pub fn endpoint_url(addr: &str) -> String {
+    if addr.contains("://") {
+        addr.to_string()
+    } else {
+        format!("http://{addr}")
+    }
+}
+
+/// The role's own gRPC services, with their names for the health service.
+#[derive(Debug, Default)]
+pub struct ServiceSet {
+    routes: Routes,
+    names: Vec<&'static str>,
+}
+
+impl ServiceSet {
+    /// No services yet.
+    pub fn new() -> Self {
+        ServiceSet::default()
+    }
+
+    /// Add a generated tonic server (e.g. `ModelServerServer::new(..)`).
+    pub fn with<S>(mut self, svc: S) -> Self
+    where
+        S: Service<http::Request<Body>, Response = http::Response<Body>, Error = Infallible>
+            + NamedService
+            + Clone
+            + Send
+            + Sync
+            + 'static,
+        S::Future: Send + 'static,
+    {
+        self.names.push(S::NAME);
+        self.routes = self.routes.add_service(svc);
+        self
+    }
+
+    /// Fully qualified names of the services added so far.
+    pub fn names(&self) -> &[&'static str] {
+        &self.names
+    }
+}
+
+/// Where and how to serve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServeConfig {
+    /// gRPC address (port 0 = any free port).
+    pub grpc_addr: SocketAddr,
+    /// Prometheus `/metrics` address (port 0 = any free port); `None` = no metrics endpoint.
+    pub metrics_addr: Option<SocketAddr>,
+    /// How long open connections may take to drain after shutdown before they are cut.
+    pub grace: Duration,
+}
+
+impl ServeConfig {
+    /// Serve gRPC on `grpc_addr`, metrics on `metrics_addr`, with a 2 s grace period.
+    pub fn new(grpc_addr: SocketAddr, metrics_addr: Option<SocketAddr>) -> Self {
+        ServeConfig {
+            grpc_addr,
+            metrics_addr,
+            grace: Duration::from_secs(2),
+        }
+    }
+}
+
+/// A server running on the current tokio runtime.
+#[derive(Debug)]
+pub struct RunningServer {
+    grpc_addr: SocketAddr,
+    metrics_addr: Option<SocketAddr>,
+    health: HealthReporter,
+    shutdown: Shutdown,
+    grace: Duration,
+    grpc: JoinHandle<Result<(), tonic::transport::Error>>,
+    metrics: Option<JoinHandle<()>>,
+}
+
+impl RunningServer {
+    /// The bound gRPC address (with the port chosen for port 0).
+    pub fn grpc_addr(&self) -> SocketAddr {
+        self.grpc_addr
+    }
+
+    /// The bound `/metrics` address, if any.
+    pub fn metrics_addr(&self) -> Option<SocketAddr> {
+        self.metrics_addr
+    }
+
+    /// The health reporter, to mark a service NOT_SERVING while it cannot work.
+    pub fn health(&self) -> &HealthReporter {
+        &self.health
+    }
+
+    /// The server's shutdown signal.
+    pub fn shutdown_signal(&self) -> &Shutdown {
+        &self.shutdown
+    }
+
+    /// Wait until the shutdown signal fires (or the server fails), then drain with the grace
+    /// period and stop.
+    pub async fn stopped(mut self) -> Result<(), ServeError> {
+        let addr = self.grpc_addr;
+        let joined = tokio::select! {
+            joined = &mut self.grpc => Some(joined),
+            _ = self.shutdown.wait() => None,
+        };
+        let joined = match joined {
+            Some(j) => j,
+            None => match tokio::time::timeout(self.grace, &mut self.grpc).await {
+                Ok(j) => j,
+                Err(_) => {
+                    tracing::warn!(%addr, grace = ?self.grace, "connections still open after the grace period; cutting them");
+                    self.grpc.abort();
+                    Ok(Ok(()))
+                }
+            },
+        };
+        self.shutdown.trigger();
+        if let Some(metrics) = self.metrics.take() {
+            let _ = metrics.await;
+        }
+        match joined {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(source)) => Err(ServeError::Serve { addr, source }),
+            Err(e) => Err(ServeError::Task {
+                addr,
+                why: e.to_string(),
+            }),
+        }
+    }
+
+    /// Trigger shutdown and wait until stopped.
+    pub async fn shutdown(self) -> Result<(), ServeError> {
+        self.shutdown.trigger();
+        self.stopped().await
+    }
+}
+
+/// Bind and serve `services` plus health, reflection and Stats over `stats` (and `/metrics` when
+/// configured) on the current tokio runtime, until `shutdown` fires.
+pub async fn serve(
+    config: &ServeConfig,
+    services: ServiceSet,
+    stats: StatsHub,
+    shutdown: Shutdown,
+) -> Result<RunningServer, ServeError> {
+    let grpc_listener = TcpListener::bind(config.grpc_addr)
+        .await
+        .map_err(|source| ServeError::Bind {
+            what: "gRPC",
+            addr: config.grpc_addr,
+            source,
+        })?;
+    let grpc_addr = grpc_listener
+        .local_addr()
+        .map_err(|source| ServeError::Bind {
+            what: "gRPC",
+            addr: config.grpc_addr,
+            source,
+        })?;
+    let metrics_listener = match config.metrics_addr {
+        Some(addr) => Some(
+            TcpListener::bind(addr)
+                .await
+                .map_err(|source| ServeError::Bind {
+                    what: "metrics",
+                    addr,
+                    source,
+                })?,
+        ),
+        None => None,
+    };
+    let metrics_addr = match &metrics_listener {
+        Some(l) => Some(l.local_addr().map_err(|source| {
+            ServeError::Bind {
+                what: "metrics",
+                addr: config
+                    .metrics_addr
+                    .expect("metrics listener implies an address"),
+                source,
+            }
+        })?),
+        None => None,
+    };
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    let stats_server = stats_service(stats.clone(), shutdown.clone());
+    let mut served: Vec<&'static str> = services.names.clone();
+    served.push(stats_server_name());
+    for name in &served {
+        health
+            .set_service_status(*name, ServingStatus::Serving)
+            .await;
+    }
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(skild_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| ServeError::Reflection(e.to_string()))?;
+    let routes = services
+        .routes
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(stats_server);
+
+    let incoming = TcpIncoming::from(grpc_listener).with_nodelay(Some(true));
+    let drain = {
+        let shutdown = shutdown.clone();
+        let health = health.clone();
+        async move {
+            shutdown.wait().await;
+            health
+                .set_service_status("", ServingStatus::NotServing)
+                .await;
+            for name in served {
+                health
+                    .set_service_status(name, ServingStatus::NotServing)
+                    .await;
+            }
+        }
+    };
+    let grpc = tokio::spawn(async move {
+        tonic::transport::Server::builder()
+            .initial_stream_window_size(STREAM_WINDOW)
+            .initial_connection_window_size(CONNECTION_WINDOW)
+            .add_routes(routes)
+            .serve_with_incoming_shutdown(incoming, drain)
+            .await
+    });
+    let metrics = metrics_listener
+        .map(|listener| tokio::spawn(serve_metrics(listener, stats, shutdown.clone())));
+    tracing::info!(%grpc_addr, metrics = ?metrics_addr, "serving");
+    Ok(RunningServer {
+        grpc_addr,
+        metrics_addr,
+        health,
+        shutdown,
+        grace: config.grace,
+        grpc,
+        metrics,
+    })
+}
+
+fn stats_server_name() -> &'static str {
+    <skild_proto::v1::stats_server::StatsServer<super::stats::StatsService> as NamedService>::NAME
+}
