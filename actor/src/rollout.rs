@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skild_core::algo::goal::SkillGoal;
 use skild_core::algo::rewards::reached_graph;
-use skild_core::config::{GraphSource, Mode, SkildConfig};
+use skild_core::config::{GraphSource, SkildConfig};
 use skild_core::dynamics::DynamicsBatch;
 use skild_core::rng_state::{rng_from_words, rng_words};
 use skild_core::transition::{
@@ -391,7 +391,7 @@ impl SkillActor {
                 self.spec
                     .one_hot_into(&obs[k * v..(k + 1) * v], &mut self.flat[k * d..(k + 1) * d]);
             }
-            let mask = self.upper_mask(history.len());
+            let mask = self.cfg.upper_action_mask(history.len());
             Some(
                 self.policies
                     .upper_actions(&self.flat, &mask, false, &mut self.rng)?,
@@ -408,7 +408,7 @@ impl SkillActor {
                 Some(ids) => {
                     let id = ids[k];
                     let row = history[(id % cap).min(history.len() - 1)];
-                    let z = if self.task_selects_z() {
+                    let z = if self.cfg.upper_selects_z() {
                         id / cap
                     } else {
                         self.rng.random_range(0..k_classes)
@@ -430,21 +430,6 @@ impl SkillActor {
             s.needs_resample = false;
         }
         Ok(())
-    }
-
-    fn task_selects_z(&self) -> bool {
-        self.cfg.train.mode == Mode::TaskLearning && self.cfg.upper.task_policy_selects_z
-    }
-
-    /// π's action mask: the ids of the history entries (tiled K times when π also picks z).
-    fn upper_mask(&self, entries: usize) -> Vec<bool> {
-        let cap = self.cfg.upper.action_space_n;
-        let tiles = if self.task_selects_z() {
-            self.cfg.option.num_diversity_classes
-        } else {
-            1
-        };
-        (0..cap * tiles).map(|id| id % cap < entries).collect()
     }
 
     /// State for a checkpoint.

@@ -367,6 +367,23 @@ impl SkildConfig {
         toml::to_string_pretty(self).expect("config serialises to TOML")
     }
 
+    /// Does π_task also pick z (ids z·capacity + history id)? Only in the task phase (§1.2).
+    pub fn upper_selects_z(&self) -> bool {
+        self.train.mode == Mode::TaskLearning && self.upper.task_policy_selects_z
+    }
+
+    /// π's action mask for a history of `entries` rows: the ids of the entries, tiled K times
+    /// when π also picks z. Actors and the learner must agree on it.
+    pub fn upper_action_mask(&self, entries: usize) -> Vec<bool> {
+        let cap = self.upper.action_space_n;
+        let tiles = if self.upper_selects_z() {
+            self.option.num_diversity_classes
+        } else {
+            1
+        };
+        (0..cap * tiles).map(|id| id % cap < entries).collect()
+    }
+
     /// Check value ranges; the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let invalid = |key, value: String, why| Err(ConfigError::Invalid { key, value, why });

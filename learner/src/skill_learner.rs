@@ -345,7 +345,7 @@ impl SkillLearner {
         if batch.actions.is_empty() {
             return Ok(false);
         }
-        let mask = self.upper_mask();
+        let mask = self.cfg.upper_action_mask(self.history.len());
         self.losses.upper_reward =
             Some(batch.rewards.iter().sum::<f64>() / batch.rewards.len() as f64);
         let stats = self.upper.update(&batch, &mask, &mut self.rng)?;
@@ -356,21 +356,6 @@ impl SkillLearner {
         Ok(true)
     }
 
-    fn task_selects_z(&self) -> bool {
-        self.cfg.train.mode == Mode::TaskLearning && self.cfg.upper.task_policy_selects_z
-    }
-
-    fn upper_mask(&self) -> Vec<bool> {
-        let cap = self.cfg.upper.action_space_n;
-        let tiles = if self.task_selects_z() {
-            self.cfg.option.num_diversity_classes
-        } else {
-            1
-        };
-        let n = self.history.len();
-        (0..cap * tiles).map(|id| id % cap < n).collect()
-    }
-
     /// Records → PPO batch. A record's action id is its row's history id; records whose row is
     /// not in the table (random draws while it was empty) are not π's decisions and are left out.
     fn upper_batch(&mut self, episodes: &[Vec<UpperRecord>]) -> UpperBatch {
@@ -378,7 +363,7 @@ impl SkillLearner {
         let cap = self.cfg.upper.action_space_n;
         let power = self.cfg.upper.graph_count_power;
         let task_phase = self.cfg.train.mode == Mode::TaskLearning;
-        let selects_z = self.task_selects_z();
+        let selects_z = self.cfg.upper_selects_z();
         let valid = self.replay.valid_table().to_vec();
         let mut batch = UpperBatch::default();
         let mut flat = vec![0f32; d];
