@@ -3,11 +3,17 @@
 
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
+use skild_core::config::{GraphSource, SkildConfig};
 use skild_core::dynamics::bench::bench_dynamics;
 use skild_envs::spec_of;
+use skild_learner::bench::bench_learner;
+use skild_learner::local_run::{run_local, LocalRunOptions, PhaseSpeed};
+use skild_learner::run_dir::ShutdownSignal;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use crate::service_cmd;
+use crate::train_cmd::{GraphsFlag, RunConfigArgs};
 
 /// The four envs of the spec, in README order.
 const ENVS: [&str; 4] = [
@@ -26,6 +32,32 @@ pub enum BenchCmd {
     Transport(TransportBenchArgs),
     /// Weight-broadcast latency from PublishWeights to receipt by N subscribers over loopback.
     Weights(service_cmd::BenchWeightsArgs),
+    /// Updates/s of every learner at the configured sizes, matmul FLOPs per env step against
+    /// the matmul peak measured in the same run, and `train --local`'s env steps/s per phase.
+    Learner(LearnerBenchArgs),
+}
+
+/// Flags of `skild bench learner`.
+#[derive(Args)]
+pub struct LearnerBenchArgs {
+    /// Env id (default: the config's).
+    #[arg(long)]
+    env: Option<String>,
+    /// Graph source whose costs count (learned adds the dynamics model and graph inference).
+    #[arg(long, value_enum)]
+    graphs: Option<GraphsFlag>,
+    /// TOML config (sizes, batch sizes, update ratios).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seconds per timed item.
+    #[arg(long, default_value_t = 3.0)]
+    seconds: f64,
+    /// Env steps per phase of the end-to-end `train --local` run (0 skips it).
+    #[arg(long, default_value_t = 2000)]
+    e2e_steps: u64,
+    /// Worker threads of the tensor kernels (see `skild bench dynamics --threads`).
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 /// Flags of `skild bench dynamics`.
@@ -44,19 +76,6 @@ pub struct DynamicsBenchArgs {
     /// the physical cores). On a loaded machine 1 is often fastest: the kernels' barrier spins.
     #[arg(long)]
     threads: Option<usize>,
-}
-
-/// Set the tensor kernels' thread count; must run before the first tensor op (candle reads the
-/// variables once, when its pools start).
-pub fn set_kernel_threads(threads: Option<usize>) -> Result<()> {
-    if let Some(n) = threads {
-        if n == 0 {
-            bail!("--threads must be at least 1");
-        }
-        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
-        std::env::set_var("CANDLE_NUM_THREADS", n.to_string());
-    }
-    Ok(())
 }
 
 /// Flags of `skild bench transport`.
@@ -79,7 +98,120 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
         BenchCmd::Dynamics(args) => dynamics(args),
         BenchCmd::Transport(args) => transport(args),
         BenchCmd::Weights(args) => service_cmd::bench(service_cmd::BenchCommand::Weights(args)),
+        BenchCmd::Learner(args) => learner(args),
     }
+}
+
+fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
+    if !(args.seconds.is_finite() && args.seconds > 0.0) {
+        bail!("--seconds {}: must be a positive number", args.seconds);
+    }
+    crate::kernel_threads::set(args.threads)?;
+    let cfg = RunConfigArgs {
+        env: args.env,
+        steps: None,
+        seed: None,
+        graphs: args.graphs,
+        config: args.config,
+    }
+    .resolve(SkildConfig::default())?;
+    let learned = cfg.train.graphs == GraphSource::Learned;
+    let b = bench_learner(&cfg, args.seconds)?;
+    println!(
+        "skild bench learner: {} ({} graphs), {} kernel thread(s), {:.1} s per item",
+        b.env,
+        if learned { "learned" } else { "ground-truth" },
+        b.threads,
+        args.seconds
+    );
+    let rates: Vec<String> = b
+        .matmul
+        .iter()
+        .map(|m| {
+            let (n, r, k, c) = m.shape;
+            format!("{n}×({r}×{k})·({k}×{c}) {:.1} GFLOP/s", m.gflops)
+        })
+        .collect();
+    println!("matmul, this run: {}", rates.join("; "));
+    let peak = b.peak_gflops();
+    println!(
+        "{:<42} {:>6} {:>9} {:>9} {:>10} {:>8} {:>6} {:>10}",
+        "learner", "batch", "calls/s", "ms/call", "GFLOP/call", "GFLOP/s", "%peak", "calls/step"
+    );
+    for i in &b.items {
+        println!(
+            "{:<42} {:>6} {:>9.2} {:>9.2} {:>10.4} {:>8.2} {:>5.0}% {:>10.2e}",
+            i.name,
+            i.batch,
+            1.0 / i.seconds_per_call,
+            i.seconds_per_call * 1e3,
+            i.flops_per_call / 1e9,
+            i.gflops(),
+            100.0 * i.gflops() / peak,
+            i.calls_per_env_step
+        );
+    }
+    let limit = b.arithmetic_limit();
+    let measured = b.measured_limit();
+    println!(
+        "per env step: {:.3} GFLOP → {:.0} env steps/s at the matmul peak; the measured update \
+         speeds allow {:.0} env steps/s ({:.0}% of that limit, {:.2} GFLOP/s achieved)",
+        b.flops_per_env_step() / 1e9,
+        limit,
+        measured,
+        100.0 * measured / limit,
+        b.flops_per_env_step() / b.seconds_per_env_step() / 1e9
+    );
+    println!(
+        "replay: {} bytes per stored transition (factored discrete values) + {:.1} bytes of priorities per slot",
+        b.replay_bytes_per_transition, b.replay_priority_bytes_per_slot
+    );
+    if args.e2e_steps > 0 {
+        let speeds = end_to_end(&cfg, args.e2e_steps)?;
+        println!(
+            "end to end, `train --local` with {} env steps per phase (tests off):",
+            args.e2e_steps
+        );
+        for s in speeds {
+            println!(
+                "  {:<16} {:>7.1} env steps/s ({:>5.0}% of the measured limit), {:>6.1} gradient steps/s",
+                s.phase.name(),
+                s.env_steps_per_sec(),
+                100.0 * s.env_steps_per_sec() / measured,
+                s.gradient_steps as f64 / s.seconds.max(1e-9)
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A short `train --local` run of `cfg` with `steps` env steps in each phase, in a scratch run
+/// directory that is removed afterwards.
+fn end_to_end(cfg: &SkildConfig, steps: u64) -> Result<Vec<PhaseSpeed>> {
+    let mut c = cfg.clone();
+    c.train.init_random_steps = c.train.init_random_steps.min(steps);
+    c.train.dynamics_warmup_steps = steps;
+    c.train.lower_warmup_steps = steps;
+    c.train.env_steps = 2 * steps;
+    c.train.checkpoint_every_env_steps = u64::MAX / 4;
+    c.env.test_episodes = 0;
+    let dir = std::env::temp_dir().join(format!("skild-bench-learner-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let shutdown = ShutdownSignal::install()?;
+    let summary = run_local(
+        &c,
+        &LocalRunOptions {
+            run_dir: dir.clone(),
+            resume: false,
+            allow_config_change: false,
+            skills: None,
+            command_line: std::env::args().collect(),
+            progress_bar: Some(false),
+        },
+        &shutdown,
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(summary?.phase_speeds)
 }
 
 fn dynamics(args: DynamicsBenchArgs) -> Result<ExitCode> {
@@ -89,7 +221,7 @@ fn dynamics(args: DynamicsBenchArgs) -> Result<ExitCode> {
     if args.batch == 0 {
         bail!("--batch must be at least 1");
     }
-    set_kernel_threads(args.threads)?;
+    crate::kernel_threads::set(args.threads)?;
     let ids: Vec<&str> = if args.env == "all" {
         ENVS.to_vec()
     } else {

@@ -475,7 +475,7 @@ fn collect_step(st: &mut WarmupState, actions: &mut [u32]) -> Result<()> {
 }
 
 fn train(args: TrainArgs) -> Result<ExitCode> {
-    crate::bench_cmd::set_kernel_threads(args.threads)?;
+    crate::kernel_threads::set(args.threads)?;
     let spec = spec_of(&args.env)?;
     let (cfg, mut st) = if args.resume {
         resume_run(&args, spec)?

@@ -5,6 +5,7 @@ mod alloc_tune;
 mod bench_cmd;
 mod dynamics_cmd;
 mod env_cmd;
+mod kernel_threads;
 mod roles_cmd;
 mod service_cmd;
 mod train_cmd;
@@ -70,6 +71,7 @@ enum ConfigCommand {
 
 fn main() -> ExitCode {
     alloc_tune::keep_freed_memory();
+    kernel_threads::set_defaults();
     let cli = Cli::parse();
     let filter = tracing_subscriber::EnvFilter::try_new(&cli.log).unwrap_or_else(|e| {
         eprintln!("error: --log {:?}: {e}", cli.log);

@@ -27,6 +27,10 @@ pub struct LearnerArgs {
     /// Continue the run from its latest checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Continue the run in --run-dir if it holds one, else start it there (for containers that
+    /// are restarted with the same command).
+    #[arg(long, conflicts_with = "resume")]
+    resume_if_exists: bool,
     /// gRPC transition ingest address.
     #[arg(long, default_value = "0.0.0.0:50051")]
     ingest_addr: SocketAddr,
@@ -51,11 +55,16 @@ pub struct LearnerArgs {
 pub fn learner(a: LearnerArgs) -> Result<ExitCode> {
     let cfg = a.run.resolve(SkildConfig::default())?;
     let stop = ShutdownSignal::install()?;
+    let resume = a.resume
+        || (a.resume_if_exists
+            && a.run_dir
+                .join(skild_learner::run_dir::RUN_CONFIG_FILE)
+                .is_file());
     let s = run_learner_service(
         &cfg,
         &LearnerServiceOptions {
             run_dir: a.run_dir,
-            resume: a.resume,
+            resume,
             ingest_addr: a.ingest_addr,
             stats_addr: a.stats_addr,
             metrics_addr: a.metrics_addr,

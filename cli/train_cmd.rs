@@ -4,6 +4,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use skild_core::config::{GraphSource, Mode, SkildConfig};
+use skild_learner::episode_recorder::EpisodeRecorder;
 use skild_learner::evaluation::{graph_visitation, run_episodes, EVAL_SEED_OFFSET};
 use skild_learner::local_run::{run_local, task_index, LocalRunOptions};
 use skild_learner::ppo_baseline::run_ppo_baseline;
@@ -219,6 +220,16 @@ pub fn train(a: TrainArgs) -> Result<ExitCode> {
             t.success, t.mean_return, t.reached_graph, t.episodes
         );
     }
+    for s in &summary.phase_speeds {
+        println!(
+            "phase {:<16} {:>9} env steps in {:>8.1} s = {:>7.1} env steps/s, {:>6.1} gradient steps/s",
+            s.phase.name(),
+            s.env_steps,
+            s.seconds,
+            s.env_steps_per_sec(),
+            s.gradient_steps as f64 / s.seconds.max(1e-9)
+        );
+    }
     println!("checkpoint: {}", summary.checkpoint.display());
     println!(
         "continue with: skild train --local --run-dir {} --resume --steps <more>",
@@ -293,6 +304,51 @@ pub struct EvalArgs {
     /// Seed of the evaluation envs.
     #[arg(long)]
     seed: Option<u64>,
+    /// Also write the evaluated episodes to FILE in the trace format (JSON lines), for
+    /// `skild env replay --trace FILE` and `skild env render --trace FILE`.
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+    /// `eval graphs`: who acts for the random skills — the skill networks, or uniformly random
+    /// actions (the baseline the skills must beat).
+    #[arg(long, value_enum, default_value = "skills")]
+    actions: EvalActions,
+}
+
+/// `--actions` of `skild eval graphs`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EvalActions {
+    /// The trained skill networks.
+    Skills,
+    /// Uniformly random primitive actions.
+    Random,
+}
+
+impl EvalArgs {
+    /// The recorder of `--record`, if given (the file is created first, so a bad path fails
+    /// before the evaluation runs).
+    fn recorder(&self, env_id: &str, mode: &str) -> Result<Option<EpisodeRecorder>> {
+        let Some(path) = &self.record else {
+            return Ok(None);
+        };
+        std::fs::File::create(path).with_context(|| format!("--record {}", path.display()))?;
+        Ok(Some(EpisodeRecorder::new(
+            env_id,
+            serde_json::json!({
+                "kind": "skild",
+                "checkpoint": self.checkpoint.display().to_string(),
+                "skills": mode,
+            }),
+        )))
+    }
+}
+
+fn write_recording(recorder: Option<EpisodeRecorder>, path: &Option<PathBuf>) -> Result<()> {
+    if let (Some(r), Some(path)) = (recorder, path) {
+        r.write(path)
+            .with_context(|| format!("--record {}", path.display()))?;
+        println!("recorded {} episodes to {}", r.len(), path.display());
+    }
+    Ok(())
 }
 
 /// Load a checkpoint's config and learner, then publish its weights for an evaluation actor.
@@ -313,10 +369,25 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
         EvalCommand::Graphs(a) => {
             let (cfg, bundle) = load_for_eval(&a.checkpoint)?;
             let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
-            let (vis, result) = graph_visitation(&cfg, &bundle, a.episodes, seed)?;
+            let random = a.actions == EvalActions::Random;
+            let mut recorder = a.recorder(
+                &cfg.env.id,
+                if random {
+                    "random skills from the history, random actions"
+                } else {
+                    "random skills from the history"
+                },
+            )?;
+            let (vis, result) =
+                graph_visitation(&cfg, &bundle, a.episodes, seed, random, |actor, b| {
+                    if let Some(r) = recorder.as_mut() {
+                        r.observe(actor, b)
+                    }
+                })?;
             let spec = skild_envs::spec_of(&cfg.env.id)?;
             println!(
-                "graph visitation with random skills: {} episodes, {} history rows, env {}",
+                "graph visitation with random skills{}: {} episodes, {} history rows, env {}",
+                if random { " and random actions" } else { "" },
                 vis.episodes,
                 bundle.history.len(),
                 cfg.env.id
@@ -326,11 +397,16 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
                 "skills that reached their desired row: {:.1}%",
                 100.0 * result.reached_graph
             );
+            write_recording(recorder, &a.record)?;
         }
         EvalCommand::Task(a) => {
+            if a.actions != EvalActions::Skills {
+                bail!("--actions random is for `skild eval graphs`; `eval task` evaluates the policies");
+            }
             let (cfg, bundle) = load_for_eval(&a.checkpoint)?;
             let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
             let t = task_index(&cfg);
+            let mut recorder = a.recorder(&cfg.env.id, "chosen by the upper policy")?;
             let result = run_episodes(
                 &cfg,
                 &bundle,
@@ -338,7 +414,11 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
                 t,
                 skild_actor::CollectMode::Policy,
                 seed,
-                |_, _| {},
+                |actor, b| {
+                    if let Some(r) = recorder.as_mut() {
+                        r.observe(actor, b)
+                    }
+                },
             )?;
             let spec = skild_envs::spec_of(&cfg.env.id)?;
             println!(
@@ -349,6 +429,7 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
                 result.mean_return,
                 100.0 * result.reached_graph
             );
+            write_recording(recorder, &a.record)?;
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -96,13 +96,20 @@ fn ground_truth_run_trains_every_learner_checkpoints_and_evaluates() {
     assert!(m.contains_key("losses/ppo_value"), "π_G never updated");
     assert!(m.contains_key("test/success"));
     // Evaluation and plotting of the finished run.
+    let recording = dir.join("eval-graphs.jsonl");
     let vis = run_ok(
         skild()
             .args(["eval", "graphs", "--episodes", "4", "--checkpoint"])
-            .arg(&dir),
+            .arg(&dir)
+            .arg("--record")
+            .arg(&recording),
     );
     assert!(vis.contains("% of 4 episodes"), "{vis}");
     assert!(vis.contains("-> "), "{vis}");
+    // The recorded episodes are the evaluated ones, in the trace format: they replay exactly.
+    assert!(vis.contains("recorded 4 episodes"), "{vis}");
+    let replay = run_ok(skild().args(["env", "replay"]).arg(&recording));
+    assert!(replay.contains("4/4 episodes match"), "{replay}");
     let task = run_ok(
         skild()
             .args(["eval", "task", "--episodes", "4", "--checkpoint"])

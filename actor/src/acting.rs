@@ -43,18 +43,9 @@ pub fn skill_network_config(spec: &'static EnvSpec, cfg: &SkildConfig) -> SkillN
 /// Sizes of π_G / π_task for an env and config.
 pub fn upper_network_config(spec: &'static EnvSpec, cfg: &SkildConfig) -> ActorCriticConfig {
     let mut c = ActorCriticConfig::reference(spec.flat_dim());
-    c.num_actions = upper_action_count(cfg);
+    c.num_actions = cfg.upper_action_count();
     c.hidden = cfg.upper.hidden[0];
     c
-}
-
-/// π's action count: the history capacity, times K when the task policy also picks z.
-pub fn upper_action_count(cfg: &SkildConfig) -> usize {
-    if cfg.upper.task_policy_selects_z {
-        cfg.upper.action_space_n * cfg.option.num_diversity_classes
-    } else {
-        cfg.upper.action_space_n
-    }
 }
 
 /// The acting nets of one actor.

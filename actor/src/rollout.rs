@@ -202,6 +202,12 @@ impl SkillActor {
         self.settings.num_envs
     }
 
+    /// Reset seed of the episode env k is running (replaying it from this seed with the same
+    /// actions reproduces it: `skild_envs::record`).
+    pub fn current_episode_seed(&self, k: usize) -> u64 {
+        self.envs.current_episode_seed(k)
+    }
+
     /// Version of the acting weights (0 = none yet).
     pub fn weights_version(&self) -> u64 {
         self.policies.version()

@@ -372,16 +372,24 @@ impl SkildConfig {
         self.train.mode == Mode::TaskLearning && self.upper.task_policy_selects_z
     }
 
-    /// π's action mask for a history of `entries` rows: the ids of the entries, tiled K times
-    /// when π also picks z. Actors and the learner must agree on it.
-    pub fn upper_action_mask(&self, entries: usize) -> Vec<bool> {
-        let cap = self.upper.action_space_n;
+    /// Size of π's action head: the history capacity, times K when π also picks z.
+    /// Actor nets, learner nets and the mask all derive from it.
+    pub fn upper_action_count(&self) -> usize {
         let tiles = if self.upper_selects_z() {
             self.option.num_diversity_classes
         } else {
             1
         };
-        (0..cap * tiles).map(|id| id % cap < entries).collect()
+        self.upper.action_space_n * tiles
+    }
+
+    /// π's action mask for a history of `entries` rows: the ids of the entries (in every z tile
+    /// when π also picks z). Actors and the learner must agree on it.
+    pub fn upper_action_mask(&self, entries: usize) -> Vec<bool> {
+        let cap = self.upper.action_space_n;
+        (0..self.upper_action_count())
+            .map(|id| id % cap < entries)
+            .collect()
     }
 
     /// Check value ranges; the error names the key.
@@ -523,6 +531,24 @@ mod tests {
         assert_eq!(back, cfg);
         assert_eq!(cfg.lower.gamma, 0.9);
         assert_eq!(cfg.upper.action_space_n, 256);
+    }
+
+    #[test]
+    fn upper_action_head_tiles_z_only_when_the_task_policy_picks_it() {
+        let mut cfg = SkildConfig::default();
+        cfg.upper.action_space_n = 8;
+        cfg.option.num_diversity_classes = 4;
+        cfg.upper.task_policy_selects_z = true;
+        // The skill phase's π_G never picks z, whatever the task-phase option says.
+        assert_eq!(cfg.upper_action_count(), 8);
+        assert_eq!(cfg.upper_action_mask(3).iter().filter(|m| **m).count(), 3);
+        cfg.train.mode = Mode::TaskLearning;
+        assert_eq!(cfg.upper_action_count(), 32);
+        let mask = cfg.upper_action_mask(3);
+        assert_eq!(mask.len(), 32);
+        // Ids z·8 + h are valid for the 3 seen rows h in each of the 4 z tiles.
+        assert_eq!(mask.iter().filter(|m| **m).count(), 12);
+        assert!(mask[8 + 2] && !mask[8 + 3]);
     }
 
     #[test]

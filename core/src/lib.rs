@@ -19,6 +19,7 @@
 pub mod algo;
 pub mod config;
 pub mod dynamics;
+pub mod flops;
 pub mod graph_eval;
 pub mod history;
 pub mod nets;

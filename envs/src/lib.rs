@@ -18,6 +18,7 @@ pub mod env;
 pub mod graph;
 pub mod minecraft2d;
 pub mod mini_behavior;
+pub mod record;
 pub mod registry;
 pub mod render;
 pub mod replay;

@@ -329,7 +329,7 @@ fn replay_step(
 }
 
 /// Off-identity `[child, parent]` pairs of a variable graph, sorted (the trace's sparse form).
-fn variable_pairs(rows: &[u64]) -> Vec<[i64; 2]> {
+pub(crate) fn variable_pairs(rows: &[u64]) -> Vec<[i64; 2]> {
     let mut pairs = Vec::new();
     for (child, &bits) in rows.iter().enumerate() {
         for parent in 0..64 {

@@ -126,12 +126,16 @@ impl Visitation {
 }
 
 /// Roll out `episodes` episodes with random skills (uniform over the history, z uniform) and
-/// count the sub-graphs induced (spec §6.3).
+/// count the sub-graphs induced (spec §6.3). The skill networks act (`random_actions` false),
+/// or uniformly random actions do, for the same kind of skills (the baseline a skill must
+/// beat). `on_step` also sees every vector step.
 pub fn graph_visitation(
     cfg: &SkildConfig,
     bundle: &WeightsBundle,
     episodes: usize,
     seed: u64,
+    random_actions: bool,
+    mut on_step: impl FnMut(&SkillActor, &TransitionBatch),
 ) -> Result<(Visitation, TestResult), RolloutError> {
     let mut vis = Visitation::default();
     // Per env slot of the current round: rows seen this episode.
@@ -143,7 +147,11 @@ pub fn graph_visitation(
         bundle,
         episodes,
         0,
-        CollectMode::RandomUpper,
+        if random_actions {
+            CollectMode::RandomAll
+        } else {
+            CollectMode::RandomUpper
+        },
         seed,
         |actor, batch| {
             let e = actor.num_envs();
@@ -174,6 +182,7 @@ pub fn graph_visitation(
                     }
                 }
             }
+            on_step(actor, batch);
         },
     )?;
     vis.episodes = result.episodes;

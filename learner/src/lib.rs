@@ -21,6 +21,8 @@
 // not matter and boxing every variant would only obscure them.
 #![allow(clippy::result_large_err)]
 
+pub mod bench;
+pub mod episode_recorder;
 pub mod evaluation;
 pub mod local_run;
 pub mod ppo_baseline;
@@ -29,5 +31,6 @@ pub mod run_dir;
 pub mod schedule;
 pub mod service;
 pub mod skill_learner;
+pub mod synthetic;
 pub mod updates;
 pub mod upper_records;

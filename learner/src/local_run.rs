@@ -70,6 +70,46 @@ pub struct LocalRunSummary {
     pub interrupted: bool,
     /// Graph-history rows at the end.
     pub history_rows: usize,
+    /// Collect-and-learn speed of each phase this invocation ran through, in phase order.
+    pub phase_speeds: Vec<PhaseSpeed>,
+}
+
+/// Wall time spent in one phase on collecting, shipping, ingesting and learning (tests and
+/// checkpoints excluded), with the env steps (pre-fill included) and gradient steps it made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhaseSpeed {
+    /// The phase.
+    pub phase: Phase,
+    /// Env steps of every env (num_envs per vector step).
+    pub env_steps: u64,
+    /// Gradient steps of all learners.
+    pub gradient_steps: u64,
+    /// Wall seconds.
+    pub seconds: f64,
+}
+
+impl PhaseSpeed {
+    /// Env steps per second.
+    pub fn env_steps_per_sec(&self) -> f64 {
+        self.env_steps as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// Adds one timed vector step to its phase's entry.
+fn add_phase_time(speeds: &mut Vec<PhaseSpeed>, phase: Phase, env_steps: u64, grads: u64, dt: f64) {
+    match speeds.iter_mut().find(|s| s.phase == phase) {
+        Some(s) => {
+            s.env_steps += env_steps;
+            s.gradient_steps += grads;
+            s.seconds += dt;
+        }
+        None => speeds.push(PhaseSpeed {
+            phase,
+            env_steps,
+            gradient_steps: grads,
+            seconds: dt,
+        }),
+    }
 }
 
 fn progress_phase(p: Phase) -> ProgressPhase {
@@ -164,6 +204,7 @@ pub fn run_local(
     let task_index = task_index(cfg);
     let mut window = TrainWindow::default();
     let mut last_test = None;
+    let mut phase_speeds = Vec::new();
     let mut rate_clock = (
         Instant::now(),
         learner.counters().env_steps,
@@ -186,14 +227,14 @@ pub fn run_local(
         if shutdown.is_requested() {
             let path = checkpoint(&learner, &actor, &last_bundle, last_publish)?;
             progress.finish("interrupted; checkpoint written");
-            return Ok(summary(&learner, path, last_test, true));
+            return Ok(summary(&learner, path, last_test, true, phase_speeds));
         }
         if boundary && learner.phase() != Phase::PreFill {
             if env_steps >= total {
                 let path = checkpoint(&learner, &actor, &last_bundle, last_publish)?;
                 progress.finish("done");
                 metrics.flush()?;
-                return Ok(summary(&learner, path, last_test, false));
+                return Ok(summary(&learner, path, last_test, false, phase_speeds));
             }
             if env_steps >= next_checkpoint {
                 checkpoint(&learner, &actor, &last_bundle, last_publish)?;
@@ -201,6 +242,7 @@ pub fn run_local(
             }
         }
         let phase = learner.phase();
+        let (step_clock, grads_before) = (Instant::now(), learner.gradient_steps());
         // Collect one vector step and ship it through the transport.
         let mut batch = actor.new_batch();
         let report = actor.step(phase.collect_mode(), false, &mut batch)?;
@@ -222,6 +264,13 @@ pub fn run_local(
             actor.load_weights(&last_bundle)?;
             last_publish = env_steps;
         }
+        add_phase_time(
+            &mut phase_speeds,
+            phase,
+            num_envs as u64,
+            learner.gradient_steps() - grads_before,
+            step_clock.elapsed().as_secs_f64(),
+        );
         if !report.finished.is_empty() && actor.at_episode_boundary() {
             log_train(&mut metrics, &learner, &mut window, &mut rate_clock)?;
         }
@@ -274,6 +323,7 @@ fn summary(
     checkpoint: PathBuf,
     last_test: Option<TestResult>,
     interrupted: bool,
+    phase_speeds: Vec<PhaseSpeed>,
 ) -> LocalRunSummary {
     LocalRunSummary {
         env_steps: learner.counters().env_steps,
@@ -282,6 +332,7 @@ fn summary(
         last_test,
         interrupted,
         history_rows: learner.history().len(),
+        phase_speeds,
     }
 }
 

@@ -43,9 +43,13 @@ pub fn run_ppo_baseline(
     let mut metrics_out = run.metrics_writer()?;
     let spec = skild_envs::spec_of(&cfg.env.id)?;
     let task = crate::local_run::task_index(cfg);
-    let mut ppo_cfg = cfg.clone();
-    ppo_cfg.upper.action_space_n = spec.num_actions();
-    let mut ppo = UpperLearner::new(spec.flat_dim(), &ppo_cfg, true, cfg.train.seed)?;
+    let mut ppo = UpperLearner::new(
+        spec.flat_dim(),
+        spec.num_actions(),
+        cfg,
+        true,
+        cfg.train.seed,
+    )?;
     let mask = vec![true; spec.num_actions()];
     let e = cfg.env.num_envs;
     let mut envs = AnyVecEnv::new(&cfg.env.id, e, cfg.train.seed)?;

@@ -157,7 +157,13 @@ impl SkillLearner {
             dynamics,
             lower: LowerLearner::new(spec, cfg, seed.wrapping_add(21))?,
             disc: DiscriminatorLearner::new(spec, cfg, seed.wrapping_add(31))?,
-            upper: UpperLearner::new(spec.flat_dim(), cfg, task_phase, seed.wrapping_add(41))?,
+            upper: UpperLearner::new(
+                spec.flat_dim(),
+                cfg.upper_action_count(),
+                cfg,
+                task_phase,
+                seed.wrapping_add(41),
+            )?,
             history: GraphHistory::new(cfg.upper.action_space_n),
             gate: AdaptiveDiaynGate::new(
                 cfg.lower.adaptive_diayn_coef,

@@ -118,7 +118,7 @@ fn ppo_raises_the_rewarded_action_and_masks_invalid_ids() {
     cfg.upper.lr = 1e-3;
     cfg.upper.repeat_per_collect = 4;
     let obs_dim = 6;
-    let mut u = UpperLearner::new(obs_dim, &cfg, false, 4).unwrap();
+    let mut u = UpperLearner::new(obs_dim, cfg.upper.action_space_n, &cfg, false, 4).unwrap();
     let mask: Vec<bool> = (0..8).map(|a| a < 4).collect();
     let probe = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     let p0 = u.probs(&probe, &mask).unwrap();
@@ -146,7 +146,7 @@ fn ppo_is_seeded_resumable_and_names_bad_tensors() {
     let b1 = bandit_batch(&mut data_rng, 40, obs_dim);
     let b2 = bandit_batch(&mut data_rng, 40, obs_dim);
     let run = |seed| {
-        let mut u = UpperLearner::new(obs_dim, &cfg, true, seed).unwrap();
+        let mut u = UpperLearner::new(obs_dim, cfg.upper.action_space_n, &cfg, true, seed).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let s1 = u.update(&b1, &mask, &mut rng).unwrap();
         (u, rng, s1.loss.to_bits())
@@ -158,10 +158,10 @@ fn ppo_is_seeded_resumable_and_names_bad_tensors() {
     a.save(&path).unwrap();
     let mut rng_b = rng_a.clone();
     let next_a = a.update(&b2, &mask, &mut rng_a).unwrap();
-    let mut c = UpperLearner::new(obs_dim, &cfg, true, 55).unwrap();
+    let mut c = UpperLearner::new(obs_dim, cfg.upper.action_space_n, &cfg, true, 55).unwrap();
     c.load(&path).unwrap();
     assert_eq!(c.return_stats(), {
-        let mut a2 = UpperLearner::new(obs_dim, &cfg, true, 3).unwrap();
+        let mut a2 = UpperLearner::new(obs_dim, cfg.upper.action_space_n, &cfg, true, 3).unwrap();
         a2.load(&path).unwrap();
         a2.return_stats()
     });

@@ -63,6 +63,11 @@ impl AnyVecEnv {
         each!(self, v => v.step(actions))
     }
 
+    /// See [`VecEnv::current_episode_seed`].
+    pub fn current_episode_seed(&self, k: usize) -> u64 {
+        each!(self, v => v.current_episode_seed(k))
+    }
+
     /// See [`VecEnv::episodes_started`].
     pub fn episodes_started(&self) -> &[u64] {
         each!(self, v => v.episodes_started())

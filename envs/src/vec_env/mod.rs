@@ -125,6 +125,11 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
         self.finished.clear();
     }
 
+    /// Reset seed of the episode env k is running now (what `record::record_episode` needs).
+    pub fn current_episode_seed(&self, k: usize) -> u64 {
+        episode_seed(self.seed, k, self.episodes[k].saturating_sub(1))
+    }
+
     /// Episodes started so far per env (index of each env's next reset seed).
     pub fn episodes_started(&self) -> &[u64] {
         &self.episodes

@@ -31,7 +31,7 @@ pub use checkpoint_state::{
     rng_from_words, rng_words, ConfigChange, TrainingState, CHECKPOINT_FORMAT_VERSION,
 };
 pub use checkpoint_tensors::{check_tensor_set, shapes_of, tensors_of_vars};
-pub use directory::{OpenMode, RunDir};
+pub use directory::{OpenMode, RunDir, RUN_CONFIG_FILE};
 pub use error::{Result, RunDirError};
 pub use metrics::MetricsWriter;
 pub use metrics_csv::{read_metrics_csv, MetricPoint, MetricsTable};

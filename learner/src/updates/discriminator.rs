@@ -103,6 +103,7 @@ pub struct DiscriminatorLearner {
     batch_size: usize,
     varmap: VarMap,
     net: Discriminator,
+    net_cfg: DiscriminatorConfig,
     adam: Adam,
     updates: u64,
 }
@@ -147,6 +148,7 @@ impl DiscriminatorLearner {
             batch_size: cfg.diayn.batch_size,
             varmap,
             net,
+            net_cfg,
             adam,
             updates: 0,
         })
@@ -229,6 +231,11 @@ impl DiscriminatorLearner {
     /// The weights (keys `fc<k>.weight_orig`, `fc<k>.bias`, `fc<k>.weight_u`).
     pub fn varmap(&self) -> &VarMap {
         &self.varmap
+    }
+
+    /// Its sizes.
+    pub fn net_config(&self) -> DiscriminatorConfig {
+        self.net_cfg
     }
 
     /// The network.

@@ -93,6 +93,7 @@ pub struct UpperLearner {
     recompute_advantage: bool,
     varmap: VarMap,
     net: ActorCritic,
+    net_cfg: ActorCriticConfig,
     adam: Adam,
     ret_rms: RunningMeanStd,
     updates: u64,
@@ -100,9 +101,10 @@ pub struct UpperLearner {
 
 impl UpperLearner {
     /// Fresh, seeded π_G (or π_task with `task_phase`: entropy coef `upper.task_ent_coef`) over
-    /// flat observations of `obs_dim` and `upper.action_space_n` ids.
+    /// flat observations of `obs_dim` and `num_actions` ids (`SkildConfig::upper_action_count`).
     pub fn new(
         obs_dim: usize,
+        num_actions: usize,
         cfg: &SkildConfig,
         task_phase: bool,
         seed: u64,
@@ -128,11 +130,6 @@ impl UpperLearner {
                 why: "must be at least 1",
             });
         }
-        let num_actions = if task_phase && u.task_policy_selects_z {
-            u.action_space_n * cfg.option.num_diversity_classes
-        } else {
-            u.action_space_n
-        };
         let net_cfg = ActorCriticConfig {
             obs_dim,
             num_actions,
@@ -166,6 +163,7 @@ impl UpperLearner {
             recompute_advantage: true,
             varmap,
             net,
+            net_cfg,
             adam,
             ret_rms: RunningMeanStd::default(),
             updates: 0,
@@ -364,7 +362,12 @@ impl UpperLearner {
         Ok(p.flatten_all()?.to_vec1()?)
     }
 
-    /// The actor-critic.
+    /// Its sizes.
+    pub fn net_config(&self) -> ActorCriticConfig {
+        self.net_cfg
+    }
+
+    /// The network.
     pub fn net(&self) -> &ActorCritic {
         &self.net
     }

@@ -1,13 +1,12 @@
-//! Shared builders of the update tests: tiny configs and cleaning_car replays filled by
-//! ingesting transition batches with controlled skills, graphs and observations.
+//! Shared builders of the update tests: tiny configs and cleaning_car replays from
+//! `skild_learner::synthetic`.
 #![allow(dead_code)]
 
 use skild_core::config::SkildConfig;
-use skild_core::replay::{LowerReplay, ReplaySettings};
-use skild_core::transition::{
-    BatchDims, Skill, TransitionBatch, TransitionFlags, TransitionRecord,
-};
-use skild_envs::{spec_of, EnvSpec, Graph, MAX_TASKS};
+use skild_core::replay::LowerReplay;
+use skild_envs::{spec_of, EnvSpec};
+use skild_learner::synthetic;
+pub use skild_learner::synthetic::DataShape;
 
 /// The cleaning_car spec (N 6, V 18, A 7).
 pub fn cleaning_car() -> &'static EnvSpec {
@@ -29,124 +28,7 @@ pub fn tiny_config() -> SkildConfig {
     cfg
 }
 
-/// Deterministic pseudo-random stream (splitmix64).
-pub fn mix(x: u64) -> u64 {
-    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// How the synthetic data is shaped.
-#[derive(Debug, Clone, Copy)]
-pub struct DataShape {
-    /// Skill length T.
-    pub skill_len: u32,
-    /// Factors whose graph row is always the self-only row (one seen row → skipped).
-    pub constant_factors: u32,
-    /// The skill's parents never match the graph (nothing reached).
-    pub never_reached: bool,
-    /// Factor i's first variable of s' is set to z (the discriminator can read z off s'^i).
-    pub z_in_next_obs: bool,
-}
-
-impl Default for DataShape {
-    fn default() -> Self {
-        DataShape {
-            skill_len: 5,
-            constant_factors: 0,
-            never_reached: false,
-            z_in_next_obs: false,
-        }
-    }
-}
-
-/// A replay over 2 streams with `len` transitions each.
+/// A cleaning_car replay over 2 streams with `len` transitions each.
 pub fn replay(cfg: &SkildConfig, len: u32, shape: DataShape, salt: u64) -> LowerReplay {
-    let spec = cleaning_car();
-    let mut r = LowerReplay::new(spec, ReplaySettings::from_config(cfg, 2)).expect("settings");
-    for env in 0..2u16 {
-        r.ingest(&batch(env, len, shape, salt)).expect("ingest");
-    }
-    r
-}
-
-/// One env stream of `len` steps.
-pub fn batch(env: u16, len: u32, shape: DataShape, salt: u64) -> TransitionBatch {
-    let spec = cleaning_car();
-    let n = spec.num_factors();
-    let cards = spec.var_cardinalities();
-    let mut b = TransitionBatch::new(7, BatchDims::of(spec));
-    let mut skill = Skill::default();
-    let mut counter = 0u8;
-    let mut in_skill = 0;
-    let mut obs: Vec<u8> = cards.iter().map(|_| 0).collect();
-    for t in 0..len {
-        let r = mix(salt ^ ((t as u64) << 16) ^ env as u64);
-        if in_skill == 0 {
-            let factor = (r % n as u64) as usize;
-            let parents = (1u32 << factor) | [0u32, 1 << n, 1][(r >> 8) as usize % 3];
-            skill = Skill {
-                factor: factor as u8,
-                parents: if shape.never_reached {
-                    (1 << (n + 1)) - 1
-                } else {
-                    parents
-                },
-                z: ((r >> 16) % 4) as u8,
-            };
-            counter = 0;
-        }
-        let mut graph = Graph::empty(n);
-        for i in 0..n {
-            let extra = if (i as u32) < shape.constant_factors {
-                0
-            } else {
-                [0u32, 1 << n, 1][(r >> (20 + 2 * i)) as usize % 3]
-            };
-            graph.set_row(i, (1 << i) | extra);
-        }
-        let next: Vec<u8> = cards
-            .iter()
-            .enumerate()
-            .map(|(v, &c)| (mix(r ^ v as u64) % c as u64) as u8)
-            .collect();
-        let mut next = next;
-        if shape.z_in_next_obs {
-            let first = spec.var_range(skill.factor as usize).start;
-            next[first] = skill.z;
-        }
-        let reached = graph.row(skill.factor as usize) == skill.parents;
-        let before = counter;
-        counter = (counter + reached as u8).min(1);
-        in_skill += 1;
-        let skill_done = in_skill == shape.skill_len;
-        if skill_done {
-            in_skill = 0;
-        }
-        let rec = TransitionRecord {
-            env,
-            obs: &obs,
-            next_obs: &next,
-            action: (r % spec.num_actions() as u64) as u16,
-            skill,
-            counter_before: before,
-            counter_after: counter,
-            graph,
-            true_graph: Graph::identity(n),
-            rewards: [0.0; MAX_TASKS],
-            task_success: 0,
-            flags: TransitionFlags {
-                terminated: false,
-                truncated: false,
-                skill_done,
-                option_resample: in_skill == 1,
-            },
-            episode: env as u32,
-            step: t,
-        };
-        b.push(&rec).expect("lengths match the dims");
-        obs = next;
-    }
-    b
+    synthetic::replay(cleaning_car(), cfg, 2, len, shape, salt).expect("synthetic replay")
 }

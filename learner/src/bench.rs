@@ -1,0 +1,293 @@
+//! `skild bench learner`: how fast each learner updates at the configured sizes, what that costs
+//! in matmul FLOPs per env step at the configured update ratios, and how close the achieved
+//! GFLOP/s come to this machine's matmul peak, measured in the same run (so the ratios hold on a
+//! noisy machine). The replay is synthetic (`crate::synthetic`) but full size.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use candle_core::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use skild_core::config::{GraphSource, SkildConfig};
+use skild_core::dynamics::bench::random_transitions;
+use skild_core::dynamics::{DynamicsBatch, DynamicsTrainer, TokenLayout};
+use skild_core::flops;
+
+use crate::synthetic::{self, DataShape};
+use crate::updates::{DiscriminatorLearner, LowerLearner, UpperBatch, UpperLearner};
+
+/// One timed operation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchItem {
+    /// What was timed.
+    pub name: &'static str,
+    /// Samples per call.
+    pub batch: usize,
+    /// Calls timed.
+    pub calls: u64,
+    /// Mean wall time of one call.
+    pub seconds_per_call: f64,
+    /// Matmul FLOPs of one call (`skild_core::flops`).
+    pub flops_per_call: f64,
+    /// Calls per env step at the configured ratios (0 when the run's graph source skips it).
+    pub calls_per_env_step: f64,
+}
+
+impl BenchItem {
+    /// Achieved matmul GFLOP/s.
+    pub fn gflops(&self) -> f64 {
+        self.flops_per_call / self.seconds_per_call / 1e9
+    }
+}
+
+/// Matmul throughput of one shape.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MatmulRate {
+    /// `(batch, m, k, n)`: `batch` independent (m×k)·(k×n) products.
+    pub shape: (usize, usize, usize, usize),
+    /// GFLOP/s.
+    pub gflops: f64,
+}
+
+/// Everything `skild bench learner` measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnerBench {
+    /// Env id.
+    pub env: String,
+    /// Kernel threads candle used.
+    pub threads: usize,
+    /// The machine's matmul rates; the first is the peak reference (512³).
+    pub matmul: Vec<MatmulRate>,
+    /// The learners' (and the actor's graph inference) timings.
+    pub items: Vec<BenchItem>,
+    /// Bytes of one stored replay transition.
+    pub replay_bytes_per_transition: usize,
+    /// Bytes of the priority structures per replay slot.
+    pub replay_priority_bytes_per_slot: f64,
+}
+
+impl LearnerBench {
+    /// The reference peak (GFLOP/s of the best measured matmul shape).
+    pub fn peak_gflops(&self) -> f64 {
+        self.matmul.iter().map(|m| m.gflops).fold(0.0, f64::max)
+    }
+
+    /// Matmul FLOPs per env step at the configured ratios.
+    pub fn flops_per_env_step(&self) -> f64 {
+        self.items
+            .iter()
+            .map(|i| i.flops_per_call * i.calls_per_env_step)
+            .sum()
+    }
+
+    /// Wall seconds per env step these operations cost at the measured speeds.
+    pub fn seconds_per_env_step(&self) -> f64 {
+        self.items
+            .iter()
+            .map(|i| i.seconds_per_call * i.calls_per_env_step)
+            .sum()
+    }
+
+    /// Env steps/s if every FLOP ran at the measured peak.
+    pub fn arithmetic_limit(&self) -> f64 {
+        self.peak_gflops() * 1e9 / self.flops_per_env_step()
+    }
+
+    /// Env steps/s the measured update speeds allow (learning and inference only).
+    pub fn measured_limit(&self) -> f64 {
+        1.0 / self.seconds_per_env_step()
+    }
+}
+
+/// Time `f` for at least `seconds` (and at least 2 calls) after one untimed warm-up call.
+fn time_calls(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<(u64, f64)> {
+    f()?;
+    let (start, mut calls) = (Instant::now(), 0u64);
+    while calls < 2 || start.elapsed().as_secs_f64() < seconds {
+        f()?;
+        calls += 1;
+    }
+    Ok((calls, start.elapsed().as_secs_f64() / calls as f64))
+}
+
+/// GFLOP/s of `batch` (m×k)·(k×n) f32 products on the CPU.
+pub fn matmul_rate(batch: usize, m: usize, k: usize, n: usize, seconds: f64) -> Result<MatmulRate> {
+    let dev = Device::Cpu;
+    let a = Tensor::randn(0f32, 1.0, (batch, m, k), &dev)?;
+    let b = Tensor::randn(0f32, 1.0, (batch, k, n), &dev)?;
+    let (_, s) = time_calls(seconds, || {
+        a.matmul(&b)?;
+        Ok(())
+    })?;
+    Ok(MatmulRate {
+        shape: (batch, m, k, n),
+        gflops: 2.0 * (batch * m * k * n) as f64 / s / 1e9,
+    })
+}
+
+/// Measure every learner of `cfg` (its env, sizes and ratios), `seconds` per item.
+pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
+    cfg.validate()?;
+    let spec = skild_envs::spec_of(&cfg.env.id)?;
+    let n = spec.num_factors();
+    let learned = cfg.train.graphs == GraphSource::Learned;
+    let t = &cfg.train;
+
+    // The machine: a square peak and the shape the skill nets run (N factor nets stacked).
+    let hidden = cfg.lower.hidden[0];
+    let matmul = vec![
+        matmul_rate(1, 512, 512, 512, seconds)?,
+        matmul_rate(n, cfg.lower.batch_size, hidden, hidden, seconds)?,
+    ];
+
+    let mut cfg = cfg.clone();
+    cfg.replay.capacity = cfg.replay.capacity.min(100_000);
+    let streams = 20u16;
+    let per_stream = (cfg.replay.capacity / streams as usize).min(2_000) as u32;
+    let mut replay = synthetic::replay(spec, &cfg, streams, per_stream, DataShape::default(), 7)?;
+    let gate = synthetic::all_rows_gate(spec);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut items = Vec::new();
+
+    let mut disc = DiscriminatorLearner::new(spec, &cfg, 0)?;
+    let mut lower = LowerLearner::new(spec, &cfg, 0)?;
+    let lower_cfg = *lower.net_config();
+    let disc_cfg = disc.net_config();
+    let (calls, s) = time_calls(seconds, || {
+        lower.update(&mut replay, &disc, &gate, &mut rng)?;
+        Ok(())
+    })?;
+    let b = cfg.lower.batch_size;
+    items.push(BenchItem {
+        name: "skill networks (Rainbow, all factors)",
+        batch: b,
+        calls,
+        seconds_per_call: s,
+        // Plus the discriminator's reward forward over every factor's samples.
+        flops_per_call: flops::lower_update(&lower_cfg, n, b)
+            + flops::discriminator_forward(&disc_cfg) * (n * b) as f64,
+        calls_per_env_step: t.policy_updates_per_env_step,
+    });
+    let (calls, s) = time_calls(seconds, || {
+        disc.update(&replay, &mut rng)?;
+        Ok(())
+    })?;
+    items.push(BenchItem {
+        name: "discriminator",
+        batch: cfg.diayn.batch_size,
+        calls,
+        seconds_per_call: s,
+        flops_per_call: flops::TRAIN_PASSES
+            * flops::discriminator_forward(&disc_cfg)
+            * cfg.diayn.batch_size as f64,
+        calls_per_env_step: t.diayn_updates_per_env_step,
+    });
+
+    let dyn_cfg = cfg.dynamics.clone();
+    let layout = TokenLayout::from_spec(spec);
+    let mut dynamics = DynamicsTrainer::from_spec(spec, dyn_cfg.clone(), 0)?;
+    let (obs, actions, next_obs) = random_transitions(spec, dyn_cfg.batch_size, 1);
+    let data = DynamicsBatch {
+        obs: &obs,
+        actions: &actions,
+        next_obs: &next_obs,
+    };
+    let (calls, s) = time_calls(seconds, || {
+        dynamics.update(&data)?;
+        Ok(())
+    })?;
+    items.push(BenchItem {
+        name: "dynamics model",
+        batch: dyn_cfg.batch_size,
+        calls,
+        seconds_per_call: s,
+        flops_per_call: flops::dynamics_update(&dyn_cfg, &layout, dyn_cfg.batch_size),
+        calls_per_env_step: if learned {
+            t.dynamics_updates_per_env_step
+        } else {
+            0.0
+        },
+    });
+    // The actor infers the graphs of one vector step (num_envs transitions) per call.
+    let e = cfg.env.num_envs;
+    let (obs, actions, next_obs) = random_transitions(spec, e, 2);
+    let step = DynamicsBatch {
+        obs: &obs,
+        actions: &actions,
+        next_obs: &next_obs,
+    };
+    let (calls, s) = time_calls(seconds, || {
+        dynamics.infer(&step)?;
+        Ok(())
+    })?;
+    items.push(BenchItem {
+        name: "graph inference (actor, one vector step)",
+        batch: e,
+        calls,
+        seconds_per_call: s,
+        flops_per_call: flops::dynamics_inference(&dyn_cfg, &layout) * e as f64,
+        calls_per_env_step: if learned { 1.0 / e as f64 } else { 0.0 },
+    });
+
+    // π_G's PPO update: the skills of one update interval (each at most `option.timeout` long).
+    let mut upper = UpperLearner::new(spec.flat_dim(), cfg.upper_action_count(), &cfg, false, 0)?;
+    let records = (t.upper_update_every_env_steps / cfg.option.timeout.max(1) as u64)
+        .clamp(1, 20_000) as usize;
+    let ub = synthetic_upper_batch(spec.flat_dim(), upper.num_actions(), records);
+    let mask = cfg.upper_action_mask(cfg.upper.action_space_n);
+    let (calls, s) = time_calls(seconds, || {
+        upper.update(&ub, &mask, &mut rng)?;
+        Ok(())
+    })?;
+    let ac = upper.net_config();
+    let repeat = cfg.upper.repeat_per_collect as f64;
+    items.push(BenchItem {
+        name: "graph-selection policy (PPO)",
+        batch: records,
+        calls,
+        seconds_per_call: s,
+        // Every epoch trains on every record; the old log-probs and values are one more pass.
+        flops_per_call: (flops::TRAIN_PASSES * repeat + flops::TRAIN_PASSES)
+            * flops::actor_critic_forward(&ac)
+            * records as f64,
+        calls_per_env_step: 1.0 / t.upper_update_every_env_steps as f64,
+    });
+
+    Ok(LearnerBench {
+        env: cfg.env.id.clone(),
+        threads: candle_core::utils::get_num_threads(),
+        matmul,
+        items,
+        replay_bytes_per_transition: replay.bytes_per_transition(),
+        replay_priority_bytes_per_slot: replay.priority_bytes_per_slot(),
+    })
+}
+
+/// `records` skill-level records with pseudo-random one-hot-like observations and ids.
+fn synthetic_upper_batch(obs_dim: usize, num_actions: usize, records: usize) -> UpperBatch {
+    let bit = |r: usize, j: usize| {
+        f32::from(u8::from(
+            synthetic::mix((r * 131 + j) as u64).is_multiple_of(4),
+        ))
+    };
+    let obs: Vec<f32> = (0..records * obs_dim)
+        .map(|i| bit(i / obs_dim, i % obs_dim))
+        .collect();
+    let obs_next: Vec<f32> = (0..records * obs_dim)
+        .map(|i| bit(i / obs_dim + 1, i % obs_dim))
+        .collect();
+    UpperBatch {
+        obs,
+        obs_next,
+        actions: (0..records)
+            .map(|r| (synthetic::mix(r as u64) % num_actions as u64) as u32)
+            .collect(),
+        rewards: (0..records)
+            .map(|r| (synthetic::mix(r as u64 + 9) % 100) as f64 / 100.0)
+            .collect(),
+        terminated: (0..records).map(|r| r % 25 == 24).collect(),
+        truncated: vec![false; records],
+        stream_end: (0..records).map(|r| r + 1 == records).collect(),
+    }
+}
