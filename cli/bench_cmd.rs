@@ -9,6 +9,7 @@ use skild_envs::spec_of;
 use skild_learner::bench::bench_learner;
 use skild_learner::local_run::{run_local, LocalRunOptions, PhaseSpeed};
 use skild_learner::run_dir::ShutdownSignal;
+use skild_learner::schedule::Phase;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -151,16 +152,17 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
             i.calls_per_env_step
         );
     }
-    let limit = b.arithmetic_limit();
-    let measured = b.measured_limit();
+    let skills = Phase::Skills;
+    let limit = b.arithmetic_limit(skills);
+    let measured = b.measured_limit(skills);
     println!(
-        "per env step: {:.3} GFLOP → {:.0} env steps/s at the matmul peak; the measured update \
-         speeds allow {:.0} env steps/s ({:.0}% of that limit, {:.2} GFLOP/s achieved)",
-        b.flops_per_env_step() / 1e9,
+        "skills phase, per env step: {:.3} GFLOP → {:.0} env steps/s at the matmul peak; the \
+         measured update speeds allow {:.0} env steps/s ({:.0}% of that limit, {:.2} GFLOP/s achieved)",
+        b.flops_per_env_step(skills) / 1e9,
         limit,
         measured,
         100.0 * measured / limit,
-        b.flops_per_env_step() / b.seconds_per_env_step() / 1e9
+        b.flops_per_env_step(skills) / b.seconds_per_env_step(skills) / 1e9
     );
     println!(
         "replay: {} bytes per stored transition (factored discrete values) + {:.1} bytes of priorities per slot",
@@ -173,11 +175,26 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
             args.e2e_steps
         );
         for s in speeds {
-            println!(
-                "  {:<16} {:>7.1} env steps/s ({:>5.0}% of the measured limit), {:>6.1} gradient steps/s",
-                s.phase.name(),
+            let (sps, measured, limit) = (
                 s.env_steps_per_sec(),
-                100.0 * s.env_steps_per_sec() / measured,
+                b.measured_limit(s.phase),
+                b.arithmetic_limit(s.phase),
+            );
+            let vs = if measured.is_finite() {
+                format!(
+                    " = {:.0}% of the measured limit {:.0}, {:.0}% of the arithmetic limit {:.0}",
+                    100.0 * sps / measured,
+                    measured,
+                    100.0 * sps / limit,
+                    limit
+                )
+            } else {
+                " (nothing trains)".to_string()
+            };
+            println!(
+                "  {:<16} {:>9.1} env steps/s{vs}; {:.1} gradient steps/s",
+                s.phase.name(),
+                sps,
                 s.gradient_steps as f64 / s.seconds.max(1e-9)
             );
         }

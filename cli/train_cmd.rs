@@ -397,6 +397,15 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
                 "skills that reached their desired row: {:.1}%",
                 100.0 * result.reached_graph
             );
+            let names = spec.factor_names();
+            for (row, (hit, all)) in &result.reached_by_row {
+                println!(
+                    "  {:>5.1}% of {:>5} executions reached {}",
+                    100.0 * *hit as f64 / (*all).max(1) as f64,
+                    all,
+                    row.to_text(&names)
+                );
+            }
             write_recording(recorder, &a.record)?;
         }
         EvalCommand::Task(a) => {

@@ -23,7 +23,7 @@ run() { # name, command...
   "$@" > "$scratch/$name.log" 2>&1 || { echo "$name failed:"; tail -20 "$scratch/$name.log"; exit 1; }
   t1=$(date +%s.%N)
   local done
-  done=$(grep -oE '(finished at|"env_steps": )[0-9]+' "$scratch/$name.log" | grep -oE '[0-9]+$' | tail -1)
+  done=$(grep -oE '(finished at |"env_steps": )[0-9]+' "$scratch/$name.log" | grep -oE '[0-9]+$' | tail -1)
   awk -v n="$name" -v s="$done" -v a="$t0" -v b="$t1" \
     'BEGIN { printf "%-26s %8d env steps %8.1f s %9.1f env steps/s\n", n, s, b - a, s / (b - a) }'
 }

@@ -14,6 +14,7 @@ use skild_core::dynamics::bench::random_transitions;
 use skild_core::dynamics::{DynamicsBatch, DynamicsTrainer, TokenLayout};
 use skild_core::flops;
 
+use crate::schedule::Phase;
 use crate::synthetic::{self, DataShape};
 use crate::updates::{DiscriminatorLearner, LowerLearner, UpperBatch, UpperLearner};
 
@@ -32,6 +33,8 @@ pub struct BenchItem {
     pub flops_per_call: f64,
     /// Calls per env step at the configured ratios (0 when the run's graph source skips it).
     pub calls_per_env_step: f64,
+    /// Phases in which it runs.
+    pub phases: &'static [Phase],
 }
 
 impl BenchItem {
@@ -73,32 +76,38 @@ impl LearnerBench {
         self.matmul.iter().map(|m| m.gflops).fold(0.0, f64::max)
     }
 
-    /// Matmul FLOPs per env step at the configured ratios.
-    pub fn flops_per_env_step(&self) -> f64 {
-        self.items
-            .iter()
+    fn in_phase(&self, phase: Phase) -> impl Iterator<Item = &BenchItem> {
+        self.items.iter().filter(move |i| i.phases.contains(&phase))
+    }
+
+    /// Matmul FLOPs per env step in `phase` at the configured ratios.
+    pub fn flops_per_env_step(&self, phase: Phase) -> f64 {
+        self.in_phase(phase)
             .map(|i| i.flops_per_call * i.calls_per_env_step)
             .sum()
     }
 
-    /// Wall seconds per env step these operations cost at the measured speeds.
-    pub fn seconds_per_env_step(&self) -> f64 {
-        self.items
-            .iter()
+    /// Wall seconds per env step the operations of `phase` cost at the measured speeds.
+    pub fn seconds_per_env_step(&self, phase: Phase) -> f64 {
+        self.in_phase(phase)
             .map(|i| i.seconds_per_call * i.calls_per_env_step)
             .sum()
     }
 
-    /// Env steps/s if every FLOP ran at the measured peak.
-    pub fn arithmetic_limit(&self) -> f64 {
-        self.peak_gflops() * 1e9 / self.flops_per_env_step()
+    /// Env steps/s in `phase` if every FLOP ran at the measured peak.
+    pub fn arithmetic_limit(&self, phase: Phase) -> f64 {
+        self.peak_gflops() * 1e9 / self.flops_per_env_step(phase)
     }
 
-    /// Env steps/s the measured update speeds allow (learning and inference only).
-    pub fn measured_limit(&self) -> f64 {
-        1.0 / self.seconds_per_env_step()
+    /// Env steps/s in `phase` the measured update speeds allow (learning and inference only).
+    pub fn measured_limit(&self, phase: Phase) -> f64 {
+        1.0 / self.seconds_per_env_step(phase)
     }
 }
+
+const SKILL_PHASES: &[Phase] = &[Phase::LowerWarmup, Phase::Skills];
+const DYNAMICS_PHASES: &[Phase] = &[Phase::DynamicsWarmup, Phase::Skills];
+const UPPER_PHASES: &[Phase] = &[Phase::Skills];
 
 /// Time `f` for at least `seconds` (and at least 2 calls) after one untimed warm-up call.
 fn time_calls(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<(u64, f64)> {
@@ -161,6 +170,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     let b = cfg.lower.batch_size;
     items.push(BenchItem {
         name: "skill networks (Rainbow, all factors)",
+        phases: SKILL_PHASES,
         batch: b,
         calls,
         seconds_per_call: s,
@@ -175,6 +185,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     })?;
     items.push(BenchItem {
         name: "discriminator",
+        phases: SKILL_PHASES,
         batch: cfg.diayn.batch_size,
         calls,
         seconds_per_call: s,
@@ -199,6 +210,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     })?;
     items.push(BenchItem {
         name: "dynamics model",
+        phases: DYNAMICS_PHASES,
         batch: dyn_cfg.batch_size,
         calls,
         seconds_per_call: s,
@@ -223,6 +235,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     })?;
     items.push(BenchItem {
         name: "graph inference (actor, one vector step)",
+        phases: DYNAMICS_PHASES,
         batch: e,
         calls,
         seconds_per_call: s,
@@ -244,6 +257,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     let repeat = cfg.upper.repeat_per_collect as f64;
     items.push(BenchItem {
         name: "graph-selection policy (PPO)",
+        phases: UPPER_PHASES,
         batch: records,
         calls,
         seconds_per_call: s,

@@ -25,6 +25,8 @@ pub struct TestResult {
     pub mean_return: f64,
     /// Fraction of skill executions that reached their desired row.
     pub reached_graph: f64,
+    /// Per desired row: (executions that reached it, executions).
+    pub reached_by_row: BTreeMap<GraphRow, (usize, usize)>,
 }
 
 /// Run `episodes` full episodes (in rounds of up to `cfg.env.num_envs` envs) with the policies
@@ -68,6 +70,9 @@ pub fn run_episodes(
             for s in &report.skills_ended {
                 skills += 1;
                 reached += usize::from(s.reached_once);
+                let entry = result.reached_by_row.entry(s.row).or_default();
+                entry.0 += usize::from(s.reached_once);
+                entry.1 += 1;
             }
             on_step(&actor, &batch);
         }

@@ -18,22 +18,9 @@ fn values(map: &candle_nn::VarMap) -> Vec<(String, Vec<f32>)> {
         .collect()
 }
 
+/// a_g = 1 for the rows the synthetic data uses, so the DIAYN term enters the rewards.
 fn gate_on_everything() -> AdaptiveDiaynGate {
-    // a_g = 1 for the rows the synthetic data uses, so the DIAYN term enters the rewards.
-    let mut gate = AdaptiveDiaynGate::new(0.75, 200);
-    let mut rows = Vec::new();
-    for i in 0..6u8 {
-        for extra in [0u32, 1 << 6, 1] {
-            let row = skild_envs::GraphRow {
-                factor: i,
-                parents: (1 << i) | extra,
-            };
-            gate.record(row, true);
-            rows.push(row);
-        }
-    }
-    gate.update_schedules(&rows);
-    gate
+    skild_learner::synthetic::all_rows_gate(cleaning_car())
 }
 
 #[test]
