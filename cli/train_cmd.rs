@@ -330,23 +330,21 @@ impl EvalArgs {
         let Some(path) = &self.record else {
             return Ok(None);
         };
-        std::fs::File::create(path).with_context(|| format!("--record {}", path.display()))?;
-        Ok(Some(EpisodeRecorder::new(
-            env_id,
-            serde_json::json!({
-                "kind": "skild",
-                "checkpoint": self.checkpoint.display().to_string(),
-                "skills": mode,
-            }),
-        )))
+        let policy = serde_json::json!({
+            "kind": "skild",
+            "checkpoint": self.checkpoint.display().to_string(),
+            "skills": mode,
+        });
+        Ok(Some(
+            EpisodeRecorder::create(path, env_id, policy).context("--record")?,
+        ))
     }
 }
 
 fn write_recording(recorder: Option<EpisodeRecorder>, path: &Option<PathBuf>) -> Result<()> {
     if let (Some(r), Some(path)) = (recorder, path) {
-        r.write(path)
-            .with_context(|| format!("--record {}", path.display()))?;
-        println!("recorded {} episodes to {}", r.len(), path.display());
+        let n = r.finish().context("--record")?;
+        println!("recorded {n} episodes to {}", path.display());
     }
     Ok(())
 }

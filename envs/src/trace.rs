@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 
 /// The trace format version this module reads and writes.
@@ -158,23 +158,6 @@ pub fn read_episodes(
         Ok(text) if text.trim().is_empty() => None,
         Ok(text) => Some(parse_episode(&text, &path, i + 1)),
     }))
-}
-
-/// Append episodes to a trace file, one JSON line each.
-pub fn write_episodes<'a>(
-    path: &Path,
-    episodes: impl IntoIterator<Item = &'a TraceEpisode>,
-) -> Result<(), TraceError> {
-    let io = |source| TraceError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut out = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
-    for ep in episodes {
-        serde_json::to_writer(&mut out, ep).map_err(|e| io(e.into()))?;
-        out.write_all(b"\n").map_err(io)?;
-    }
-    out.flush().map_err(io)
 }
 
 #[cfg(test)]

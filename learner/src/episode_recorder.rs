@@ -1,36 +1,51 @@
 //! `--record FILE` of the evaluation commands: the evaluated episodes in the trace format
-//! (`shared/spec/trace-format.md`), so they replay (`skild env replay --trace FILE`) and render
-//! (`skild env render --trace FILE`). While the policies act, only each episode's reset seed and
-//! actions are kept; `skild_envs::record` plays the episode again to fill in every trace field.
+//! (`shared/spec/trace-format.md`), so they replay (`skild env replay FILE`) and render
+//! (`skild env render --trace FILE`). While the policies act, only each open episode's reset
+//! seed and actions are kept; `skild_envs::record` plays a finished episode again to fill in
+//! every trace field, and it goes to the file at once (memory stays bounded by the open ones).
 
-use std::path::Path;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
 
 use skild_actor::SkillActor;
 use skild_core::transition::TransitionBatch;
 use skild_envs::record::record_episode;
-use skild_envs::trace::{write_episodes, TraceEpisode, TraceError};
 use skild_envs::EnvError;
 
-/// Collects the episodes of an evaluation, one vector step at a time.
+/// Writes the episodes of an evaluation to a trace file, one vector step at a time.
 pub struct EpisodeRecorder {
     env_id: String,
     policy: serde_json::Value,
+    path: PathBuf,
+    out: BufWriter<File>,
     /// Per env slot of the current round: (reset seed, actions so far).
     open: Vec<Option<(u64, Vec<u32>)>>,
-    episodes: Vec<TraceEpisode>,
-    error: Option<EnvError>,
+    written: usize,
+    error: Option<RecordError>,
 }
 
 impl EpisodeRecorder {
-    /// Record episodes of `env_id`; `policy` is stored in each episode's `policy` field.
-    pub fn new(env_id: &str, policy: serde_json::Value) -> Self {
-        EpisodeRecorder {
+    /// Create (truncate) `path` for episodes of `env_id`; `policy` is stored in each episode's
+    /// `policy` field.
+    pub fn create(
+        path: &Path,
+        env_id: &str,
+        policy: serde_json::Value,
+    ) -> Result<Self, RecordError> {
+        let file = File::create(path).map_err(|source| RecordError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(EpisodeRecorder {
             env_id: env_id.to_string(),
             policy,
+            path: path.to_path_buf(),
+            out: BufWriter::new(file),
             open: Vec::new(),
-            episodes: Vec::new(),
+            written: 0,
             error: None,
-        }
+        })
     }
 
     /// See one vector step of `actor` (call after every step, as `run_episodes`' `on_step`).
@@ -47,34 +62,44 @@ impl EpisodeRecorder {
             if rec.flags.truncated || rec.flags.terminated {
                 let (seed, actions) = (*seed, std::mem::take(actions));
                 self.open[k] = None;
-                let index = self.episodes.len();
-                match record_episode(&self.env_id, seed, &actions, index, self.policy.clone()) {
-                    Ok(ep) => self.episodes.push(ep),
-                    Err(e) => {
-                        self.error.get_or_insert(e);
+                if self.error.is_none() {
+                    if let Err(e) = self.write_episode(seed, &actions) {
+                        self.error = Some(e);
                     }
                 }
             }
         }
     }
 
-    /// Episodes recorded so far.
-    pub fn len(&self) -> usize {
-        self.episodes.len()
-    }
-
-    /// Nothing recorded?
-    pub fn is_empty(&self) -> bool {
-        self.episodes.is_empty()
-    }
-
-    /// Write every finished episode to `path` (one JSON line each), or the first replay error.
-    pub fn write(&self, path: &Path) -> Result<(), RecordError> {
-        if let Some(e) = &self.error {
-            return Err(RecordError::Env(e.clone()));
-        }
-        write_episodes(path, &self.episodes)?;
+    fn write_episode(&mut self, seed: u64, actions: &[u32]) -> Result<(), RecordError> {
+        let ep = record_episode(
+            &self.env_id,
+            seed,
+            actions,
+            self.written,
+            self.policy.clone(),
+        )
+        .map_err(RecordError::Env)?;
+        let io = |source| RecordError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        serde_json::to_writer(&mut self.out, &ep).map_err(|e| io(e.into()))?;
+        self.out.write_all(b"\n").map_err(io)?;
+        self.written += 1;
         Ok(())
+    }
+
+    /// Flush the file; the number of episodes written, or the first error.
+    pub fn finish(mut self) -> Result<usize, RecordError> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        self.out.flush().map_err(|source| RecordError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
+        Ok(self.written)
     }
 }
 
@@ -84,7 +109,10 @@ pub enum RecordError {
     /// Playing an episode again failed (an env bug: the actions were valid when acted).
     #[error("re-playing an evaluated episode for the recording: {0}")]
     Env(EnvError),
-    /// Writing the file failed.
-    #[error(transparent)]
-    Trace(#[from] TraceError),
+    /// Creating or writing the file failed.
+    #[error("writing {path}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
