@@ -162,25 +162,8 @@ impl NoisyLinear {
 
     /// `(F, batch, in)` → `(F, batch, out)`; `noisy` = training mode (μ + σ·ε), else μ.
     pub fn forward(&self, x: &Tensor, noisy: bool) -> Result<Tensor> {
-        let (w, b) = if noisy {
-            let n = self
-                .noise
-                .lock()
-                .map_err(|_| candle_core::Error::Msg("noise lock poisoned".into()))?
-                .clone();
-            let outer = n
-                .eps_out
-                .unsqueeze(2)?
-                .broadcast_mul(&n.eps_in.unsqueeze(1)?)?;
-            (
-                (&self.mu_w + self.sigma_w.mul(&outer)?)?,
-                (&self.mu_b + self.sigma_b.mul(&n.eps_out)?)?,
-            )
-        } else {
-            (self.mu_w.clone(), self.mu_b.clone())
-        };
-        x.matmul(&w.transpose(1, 2)?)?
-            .broadcast_add(&b.unsqueeze(1)?)
+        let (w, b) = self.weights(noisy)?;
+        Self::forward_with(x, &w, &b)
     }
 }
 
