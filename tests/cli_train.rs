@@ -121,6 +121,78 @@ fn ground_truth_run_trains_every_learner_checkpoints_and_evaluates() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Reach rate per desired row from `eval graphs` output: row → (fraction, executions).
+fn reach_by_row(eval_out: &str) -> BTreeMap<String, (f64, usize)> {
+    eval_out
+        .lines()
+        .filter_map(|l| {
+            let (pct, rest) = l.trim().split_once("% of ")?;
+            let (n, row) = rest.trim().split_once(" executions reached ")?;
+            Some((
+                row.to_string(),
+                (pct.parse::<f64>().ok()? / 100.0, n.parse().ok()?),
+            ))
+        })
+        .collect()
+}
+
+/// The learning test: after 15k env steps of skill learning on installing_printer
+/// (ground-truth graphs, tests/configs/learn.toml) some interaction row beyond plain moving is
+/// reached by the trained skills at least twice as often as by random actions, and by 10
+/// points more, on the same random skills (≥ 100 executions per row, so sampling noise is a
+/// few points). Measured on seeds 3 and 4: +49 and +13 points on `agent, printer -> agent`.
+#[test]
+fn skills_learn_to_reach_an_interaction_more_often_than_random_actions() {
+    let dir = scratch("learn");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/learn.toml");
+    run_ok(
+        skild()
+            .args(["train", "--local", "--env", "installing_printer"])
+            .args([
+                "--graphs",
+                "ground-truth",
+                "--steps",
+                "15000",
+                "--seed",
+                "3",
+            ])
+            .arg("--no-bar")
+            .arg("--config")
+            .arg(&config)
+            .arg("--run-dir")
+            .arg(&dir),
+    );
+    let eval = |actions: &str| {
+        reach_by_row(&run_ok(
+            skild()
+                .args(["eval", "graphs", "--episodes", "100", "--seed", "7"])
+                .args(["--actions", actions, "--checkpoint"])
+                .arg(&dir),
+        ))
+    };
+    let (skills, random) = (eval("skills"), eval("random"));
+    assert!(skills.len() >= 3, "too few history rows: {skills:?}");
+    let mut best: Option<(String, f64, f64)> = None;
+    for (row, &(rate, n)) in &skills {
+        let Some(&(base, _)) = random.get(row) else {
+            continue;
+        };
+        // Rows every executed action induces (moving) say nothing about learning.
+        if base >= 0.9 || n < 100 {
+            continue;
+        }
+        if best.as_ref().is_none_or(|b| rate - base > b.1 - b.2) {
+            best = Some((row.clone(), rate, base));
+        }
+    }
+    let (row, rate, base) = best.expect("an interaction row was evaluated");
+    assert!(
+        rate >= 2.0 * base && rate - base >= 0.10,
+        "best row `{row}`: skills {rate:.3} vs random {base:.3}\nskills {skills:?}\nrandom {random:?}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn resume_continues_bit_for_bit() {
     let whole = scratch("resume-whole");

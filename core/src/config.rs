@@ -323,7 +323,7 @@ impl Default for ReplayConfig {
             pser_decay_rate: 0.4,
             pser_max_prev_decay: 0.7,
             her_future_k: 8.0,
-            her_recompute_all_counters: false,
+            her_recompute_all_counters: true,
         }
     }
 }

@@ -188,9 +188,14 @@ impl LowerReplay {
             &her_cfg,
             &mut draw,
         );
+        // Clean form: the whole relabelled window gets counters for its new goal, the Q input's
+        // counter (before the step) included.
+        let mut counter_before_of: HashMap<usize, f32> = HashMap::new();
         if self.settings.her_recompute_all_counters {
-            let extra = window_counters(&her_local, &lrings, &graphs, i);
-            her_local.counter_overrides.extend(extra);
+            for (s, before, after) in window_counters(&her_local, &lrings, &graphs, i) {
+                her_local.counter_overrides.push((s, after));
+                counter_before_of.insert(s, before);
+            }
         }
 
         // Temporary overrides for this batch (later writes win, as sequential rewriting).
@@ -231,7 +236,10 @@ impl LowerReplay {
                     skill_factor: self.cols.skill_factor[g],
                     achieved_parents: c_i,
                     count_index: count_idx_of.get(&l).copied().unwrap_or(c_i),
-                    counter_before: self.cols.counter_before[g] as f32,
+                    counter_before: counter_before_of
+                        .get(&l)
+                        .copied()
+                        .unwrap_or(self.cols.counter_before[g] as f32),
                     counter_after: counter_of
                         .get(&l)
                         .copied()
@@ -337,14 +345,16 @@ impl LowerReplay {
     }
 }
 
-/// Clean-form counters (§3.4): for every relabelled window, the sticky counter of each step is
-/// min(1, number of steps from the segment start up to it whose row i equals the goal row).
+/// Clean-form counters (§3.4): for every relabelled window, the sticky counter after each step
+/// is min(1, number of steps from the segment start up to it whose row i equals the goal row),
+/// and the counter before it (the Q input) is the one after the previous step.
+/// Returns (slot, counter before, counter after).
 fn window_counters(
     her: &HerRelabelling,
     rings: &crate::algo::ring::Rings,
     graphs: &[skild_envs::Graph],
     i: usize,
-) -> Vec<(usize, f32)> {
+) -> Vec<(usize, f32, f32)> {
     let mut out = Vec::new();
     for group in &her.groups {
         let goal = group.goal.row.parents;
@@ -361,8 +371,9 @@ fn window_counters(
             if k > 0 && group.window[k - 1] == s {
                 continue;
             }
+            let before = reached.min(1) as f32;
             reached += usize::from(graphs[s].row(i) == goal);
-            out.push((s, reached.min(1) as f32));
+            out.push((s, before, reached.min(1) as f32));
         }
     }
     out

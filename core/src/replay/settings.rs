@@ -76,6 +76,8 @@ impl ReplaySettings {
     pub fn reference(capacity: usize, max_streams: usize) -> Self {
         let mut cfg = SkildConfig::default();
         cfg.replay.capacity = capacity;
+        // The reference's HER counters: only the steps before the goal step are recomputed.
+        cfg.replay.her_recompute_all_counters = false;
         Self::from_config(&cfg, max_streams)
     }
 
