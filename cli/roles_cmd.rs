@@ -10,6 +10,7 @@ use skild_core::config::SkildConfig;
 use skild_learner::run_dir::ShutdownSignal;
 use skild_learner::service::{run_learner_service, LearnerServiceOptions};
 use std::net::{SocketAddr, TcpListener};
+use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::atomic::AtomicBool;
@@ -170,6 +171,10 @@ pub struct LaunchArgs {
     /// Run directory (default /tmp/skild-runs/<env>-launch-s<seed>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
+    /// Restarts allowed per actor that dies (the replay ends its cut skills; the learner and
+    /// model server are never restarted: a dead one ends the launch).
+    #[arg(long, default_value_t = 3)]
+    actor_restarts: u32,
 }
 
 fn free_addr() -> Result<SocketAddr> {
@@ -178,22 +183,45 @@ fn free_addr() -> Result<SocketAddr> {
 
 struct Role {
     name: String,
+    args: Vec<String>,
     child: Child,
+    restarts: u32,
 }
 
+/// Start `skild <args>` as role `name`, its output appended to `<logs>/<name>.log`.
 fn spawn(name: &str, args: &[String], logs: &std::path::Path) -> Result<Role> {
-    let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
-    let child = Command::new(std::env::current_exe()?)
-        .args(args)
-        .stdout(log.try_clone()?)
-        .stderr(log)
-        .stdin(Stdio::null())
-        .spawn()
-        .with_context(|| format!("starting {name}"))?;
     Ok(Role {
         name: name.to_string(),
-        child,
+        args: args.to_vec(),
+        child: start_child(name, args, logs)?,
+        restarts: 0,
     })
+}
+
+fn start_child(name: &str, args: &[String], logs: &std::path::Path) -> Result<Child> {
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(logs.join(format!("{name}.log")))?;
+    let mut cmd = Command::new(std::env::current_exe()?);
+    cmd.args(args)
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .stdin(Stdio::null());
+    // If launch itself dies (a second Ctrl-C, SIGKILL), each role gets SIGTERM and stops
+    // cleanly (the learner checkpoints) instead of running on as an orphan.
+    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) == -1 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
+    println!("{name} pid {}", child.id());
+    Ok(child)
 }
 
 fn terminate(role: &mut Role) {
@@ -308,7 +336,7 @@ pub fn launch(a: LaunchArgs) -> Result<ExitCode> {
             .expect("valid template"),
     );
     let mut client = None;
-    let learner_index = 1;
+    let (learner_index, first_actor) = (1, 2);
     let code = loop {
         if stop.is_requested() {
             break 130;
@@ -316,17 +344,23 @@ pub fn launch(a: LaunchArgs) -> Result<ExitCode> {
         if let Ok(Some(status)) = roles[learner_index].child.try_wait() {
             break status.code().unwrap_or(1);
         }
-        let failed = (0..roles.len()).find(|&i| {
-            i != learner_index && matches!(roles[i].child.try_wait(), Ok(Some(s)) if !s.success())
+        let failed = (0..roles.len()).find_map(|i| match roles[i].child.try_wait() {
+            Ok(Some(s)) if i != learner_index && !s.success() => Some((i, s)),
+            _ => None,
         });
-        if let Some(i) = failed {
+        if let Some((i, status)) = failed {
+            let role = &mut roles[i];
+            let log = format!("{}/{}.log", scratch.display(), role.name);
+            if i < first_actor || role.restarts >= a.actor_restarts {
+                eprintln!("{} failed ({status}); see {log}", role.name);
+                break 1;
+            }
+            role.restarts += 1;
             eprintln!(
-                "{} failed; see {}/{}.log",
-                roles[i].name,
-                scratch.display(),
-                roles[i].name
+                "{} died ({status}); restarting it ({}/{}), see {log}",
+                role.name, role.restarts, a.actor_restarts
             );
-            break 1;
+            role.child = start_child(&role.name, &role.args, &scratch)?;
         }
         if client.is_none() {
             client = runtime

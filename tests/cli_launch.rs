@@ -82,3 +82,183 @@ fn launch_runs_model_server_learner_and_two_actors_over_both_transports() {
     assert!(metrics.contains("losses/rainbow"), "{metrics}");
     std::fs::remove_dir_all(&run).ok();
 }
+
+fn free_port() -> String {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .to_string()
+}
+
+/// A role of the crash test, its output in `<dir>/<log>`; killed when the test ends.
+struct Role(std::process::Child);
+
+impl Role {
+    fn start(dir: &Path, log: &str, args: &[&str]) -> Role {
+        let out = std::fs::File::create(dir.join(log)).unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_skild"))
+            .args(args)
+            .stdout(out.try_clone().unwrap())
+            .stderr(out)
+            .spawn()
+            .expect("start skild");
+        Role(child)
+    }
+}
+
+impl Drop for Role {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn without_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c == 'm' {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+fn env_steps_of(stats_addr: &str) -> Option<u64> {
+    let out = Command::new(env!("CARGO_BIN_EXE_skild"))
+        .args(["stats", "--addr", stats_addr, "--json"])
+        .output()
+        .ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+    v["env_steps"].as_u64()
+}
+
+/// The standard "a crash loses no acknowledged transition", for the learner: killed with
+/// SIGKILL between two checkpoints and started again with --resume, it holds at least every
+/// env step its stats had counted (the checkpoint has those up to it, its ingest log the rest;
+/// the actor resends what was never acknowledged), and the run then finishes.
+#[test]
+fn a_killed_learner_resumes_with_every_acknowledged_transition() {
+    let dir = std::env::temp_dir().join(format!("skild-test-crash-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = dir.join("run");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
+    let (config, run_s) = (config.to_str().unwrap(), run.to_str().unwrap());
+    let (model, ingest, stats) = (free_port(), free_port(), free_port());
+    let common = [
+        "--config",
+        config,
+        "--env",
+        "installing_printer",
+        "--graphs",
+        "ground-truth",
+    ];
+    let learner_args = |resume: bool| {
+        let mut a = vec![
+            "learner",
+            "--run-dir",
+            run_s,
+            "--ingest-addr",
+            &ingest,
+            "--stats-addr",
+            &stats,
+            "--model-server",
+            &model,
+            "--streams",
+            "4",
+            "--steps",
+            "3000",
+        ];
+        a.extend(common);
+        if resume {
+            a.push("--resume");
+        }
+        a
+    };
+    let _model_server = Role::start(
+        &dir,
+        "model-server.log",
+        &["model-server", "--addr", &model],
+    );
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let mut learner = Role::start(&dir, "learner-1.log", &learner_args(false));
+    let mut actor_args = vec![
+        "actor",
+        "--id",
+        "0",
+        "--transport",
+        "grpc",
+        "--learner",
+        &ingest,
+        "--model-server",
+        &model,
+    ];
+    actor_args.extend(common);
+    let _actor = Role::start(&dir, "actor.log", &actor_args);
+    let log =
+        |name: &str| without_ansi(&std::fs::read_to_string(dir.join(name)).unwrap_or_default());
+
+    // Kill the learner between checkpoints (tiny.toml: every 600 env steps), past the first.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    let counted = loop {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the learner did not get going:\n{}\n{}",
+            log("learner-1.log"),
+            log("actor.log")
+        );
+        match env_steps_of(&stats) {
+            Some(s) if s > 600 && s % 600 >= 150 => break s,
+            _ => std::thread::sleep(std::time::Duration::from_millis(100)),
+        }
+    };
+    learner.0.kill().unwrap();
+    learner.0.wait().unwrap();
+    let checkpointed = counted / 600 * 600;
+
+    let mut learner = Role::start(&dir, "learner-2.log", &learner_args(true));
+    let status = loop {
+        if let Some(s) = learner.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            std::time::Instant::now() < deadline + std::time::Duration::from_secs(120),
+            "the resumed learner did not finish:\n{}",
+            log("learner-2.log")
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
+    let resumed = log("learner-2.log");
+    assert!(status.success(), "{resumed}\nactor:\n{}", log("actor.log"));
+    let again = resumed
+        .lines()
+        .find(|l| l.contains("stored again the batches acknowledged after the checkpoint"))
+        .unwrap_or_else(|| panic!("no ingest-log replay in:\n{resumed}"));
+    let field = |name: &str| -> u64 {
+        let at = again.find(&format!("{name}=")).unwrap() + name.len() + 1;
+        again[at..]
+            .split(|c: char| !c.is_ascii_digit())
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(
+        field("env_steps") >= counted && counted > checkpointed,
+        "resumed at {} env steps; {counted} were counted before the kill, {checkpointed} checkpointed\n{again}",
+        field("env_steps")
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("learner_summary.json")).unwrap())
+            .unwrap();
+    assert!(summary["env_steps"].as_u64().unwrap() >= 3000, "{summary}");
+    std::fs::remove_dir_all(&dir).ok();
+}

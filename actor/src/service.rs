@@ -142,8 +142,13 @@ fn connect_with_retry(
     }
 }
 
+/// How long an actor keeps trying to reach a learner that went away (crashed, restarting).
+const LEARNER_OUTAGE_BUDGET: Duration = Duration::from_secs(60);
+
 /// Ship `batch`, waiting while the window is full (backpressure) but giving up when `stop` is
-/// set; a window that sees no ack for a while reconnects and resends. Ok(false) = stopped.
+/// set; a window that sees no ack for a while reconnects and resends. A broken link is
+/// reconnected for up to [`LEARNER_OUTAGE_BUDGET`], then every unacknowledged batch is resent.
+/// Ok(false) = stopped.
 fn send_until_stopped(
     sender: &mut dyn TransitionSender,
     mut batch: TransitionBatch,
@@ -154,21 +159,65 @@ fn send_until_stopped(
         match sender.try_send(batch) {
             Ok(_) => return Ok(true),
             Err(TrySendError::Transport(e)) => return Err(e),
+            Err(TrySendError::Link { batch: back, error }) => {
+                batch = *back;
+                if !reconnect_until_back(sender, stop, error)? {
+                    return Ok(false);
+                }
+            }
             Err(TrySendError::Full { batch: back, .. }) => {
                 batch = *back;
                 if stop.load(Ordering::Relaxed) {
                     return Ok(false);
                 }
                 let before = sender.in_flight();
-                sender.poll_acks()?;
-                if sender.in_flight() < before {
+                if let Err(error) = sender.poll_acks() {
+                    if !reconnect_until_back(sender, stop, error)? {
+                        return Ok(false);
+                    }
+                } else if sender.in_flight() < before {
                     stalled = Instant::now();
                 } else if stalled.elapsed() > Duration::from_secs(5) {
-                    sender.reconnect()?;
+                    if let Err(error) = sender.reconnect() {
+                        if !reconnect_until_back(sender, stop, error)? {
+                            return Ok(false);
+                        }
+                    }
                     stalled = Instant::now();
                 }
                 std::thread::sleep(Duration::from_millis(1));
             }
         }
     }
+}
+
+/// Reconnect with backoff until the learner answers (Ok(true), the unacknowledged batches
+/// resent), `stop` is set (Ok(false)) or [`LEARNER_OUTAGE_BUDGET`] passes (the last error).
+fn reconnect_until_back(
+    sender: &mut dyn TransitionSender,
+    stop: &AtomicBool,
+    first_error: TransportError,
+) -> Result<bool, TransportError> {
+    tracing::warn!(error = %first_error, "link to the learner failed; reconnecting");
+    let started = Instant::now();
+    let mut delay = Duration::from_millis(100);
+    let mut last = first_error;
+    while started.elapsed() < LEARNER_OUTAGE_BUDGET {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
+        match sender.reconnect() {
+            Ok(resent) => {
+                tracing::info!(
+                    resent,
+                    "reconnected to the learner; resent what it had not acknowledged"
+                );
+                return Ok(true);
+            }
+            Err(e) => last = e,
+        }
+        std::thread::sleep(delay);
+        delay = (delay * 2).min(Duration::from_secs(2));
+    }
+    Err(last)
 }

@@ -85,7 +85,16 @@ pub enum TrySendError {
         /// Unacknowledged batches at the time.
         in_flight: usize,
     },
-    /// The transport failed.
+    /// The link to the receiver failed; the batch is handed back to send again after a
+    /// [`TransitionSender::reconnect`] (the receiver may be restarting).
+    #[error("link failed: {error}")]
+    Link {
+        /// The batch, returned unchanged.
+        batch: Box<TransitionBatch>,
+        /// What failed.
+        error: TransportError,
+    },
+    /// The transport failed for good (closed, or a batch it can never carry).
     #[error(transparent)]
     Transport(#[from] TransportError),
 }

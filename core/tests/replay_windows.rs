@@ -253,8 +253,51 @@ fn clean_her_counters_cover_the_whole_relabelled_window() {
                 "factor {i} slot {}",
                 step.slot
             );
+            let hits_before = seg[..upto]
+                .iter()
+                .filter(|&&s| st.graph(s).row(i) == step.desired.row.parents)
+                .count();
+            assert_eq!(
+                step.counter_before,
+                hits_before.min(1) as f32,
+                "Q-input counter of factor {i} slot {}",
+                step.slot
+            );
             checked += 1;
         }
     }
     assert!(checked > 50);
+}
+
+#[test]
+fn a_stream_restarted_mid_episode_ends_its_unfinished_skill_at_the_cut() {
+    let mut st = store(64, 2);
+    // Skills of 4 steps: [0..3] ended, [4, 5] unfinished when the actor dies.
+    st.ingest(&batch_of(1, &stream(0, 0, 6, 4, 100, 3)))
+        .unwrap();
+    // The restarted actor (same id) starts a new episode at step 0 on the same stream.
+    st.ingest(&batch_of(1, &stream(0, 0, 5, 4, 100, 9)))
+        .unwrap();
+    let ring = st.ring_slots(0);
+    assert!(
+        st.is_segment_end(ring[5]),
+        "the cut skill ends at its last step"
+    );
+    assert_eq!(st.segment(ring[4]), vec![ring[4], ring[5]]);
+    assert_eq!(st.segment(ring[6]), ring[6..10].to_vec());
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let b = st.sample_policy(0, 200, &mut rng).unwrap();
+    let old = [ring[4], ring[5]];
+    let mut crossing_checked = 0;
+    for w in &b.windows {
+        let slots: Vec<usize> = w.chain.iter().map(|&s| b.steps[s].slot).collect();
+        if old.contains(&slots[0]) {
+            assert!(
+                slots.iter().all(|s| old.contains(s)),
+                "window {slots:?} crosses the cut"
+            );
+            crossing_checked += 1;
+        }
+    }
+    assert!(crossing_checked > 0);
 }

@@ -9,6 +9,8 @@
 //! - [`evaluation`]: test episodes (§6.1) and the graph-visitation table (§6.3).
 //! - [`service`]: `skild learner` — the learner process (gRPC + iceoryx2 ingest, weights to the
 //!   model server, Stats).
+//! - [`ingest_log`]: the learner process's log of batches stored since its last checkpoint
+//!   (a batch is acknowledged once logged; a resumed learner stores them again).
 //! - [`run_checkpoint`]: writing a run's checkpoint (learner files + role files).
 //! - [`skill_learner`]: the learner of a run — ingest into replay, the update schedule at the
 //!   spec's ratios, history/gate refresh, upper updates, weight publication, checkpoints.
@@ -24,6 +26,7 @@
 pub mod bench;
 pub mod episode_recorder;
 pub mod evaluation;
+pub mod ingest_log;
 pub mod local_run;
 pub mod ppo_baseline;
 pub mod run_checkpoint;

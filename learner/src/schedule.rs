@@ -112,6 +112,11 @@ impl UpdateDebt {
         }
     }
 
+    /// Gradient steps owed over all learners (fractions included).
+    pub fn owed(&self) -> f64 {
+        self.dynamics + self.lower + self.discriminator
+    }
+
     /// Take the whole steps out of the debt (the fractions stay for later).
     pub fn take_due(&mut self) -> UpdatesDue {
         let whole = |x: &mut f64| {

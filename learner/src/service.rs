@@ -24,6 +24,8 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use crate::ingest_log::IngestLog;
+
 /// Where the learner listens and publishes.
 #[derive(Debug, Clone)]
 pub struct LearnerServiceOptions {
@@ -91,6 +93,22 @@ pub fn run_learner_service(
             tracing::info!(env_steps = learner.counters().env_steps, "resumed");
         }
     }
+    // Batches acknowledged after that checkpoint, before a crash: store them again.
+    let (mut ingest_log, logged) = IngestLog::open(run.root(), learner.counters().env_steps)?;
+    let mut per_actor: BTreeMap<u32, u64> = BTreeMap::new();
+    if !logged.is_empty() {
+        let transitions: usize = logged.iter().map(TransitionBatch::len).sum();
+        for b in &logged {
+            learner.ingest(b)?;
+            *per_actor.entry(b.header().actor_id).or_default() += b.len() as u64;
+        }
+        tracing::info!(
+            batches = logged.len(),
+            transitions,
+            env_steps = learner.counters().env_steps,
+            "stored again the batches acknowledged after the checkpoint"
+        );
+    }
     let mut grpc = GrpcIngest::bind(opts.ingest_addr, IngestConfig::default())?;
     let mut shm = match &opts.shm_run {
         Some(name) => Some(ShmReceiver::bind(&ShmConfig::new(name))?),
@@ -118,6 +136,8 @@ pub fn run_learner_service(
             .unwrap_or_default()
     );
     let mut publisher = runtime.block_on(async { WeightsPublisher::new(&opts.model_server) })?;
+    let newest = runtime.block_on(newest_served_version(&mut publisher, &opts.model_server))?;
+    learner.continue_weight_versions_after(newest);
     let mut publish = |learner: &mut SkillLearner| -> Result<u64> {
         let bundle = learner.publish()?;
         let w = Weights::new(
@@ -132,7 +152,7 @@ pub fn run_learner_service(
         Ok(bundle.version)
     };
     publish(&mut learner)?;
-    let mut per_actor: BTreeMap<u32, u64> = BTreeMap::new();
+    let mut last_batch: BTreeMap<u32, Instant> = BTreeMap::new();
     let mut last_publish = learner.counters().env_steps;
     let mut last_mode = learner.phase().collect_mode();
     let mut next_checkpoint = cfg.train.checkpoint_every_env_steps.max(1);
@@ -146,17 +166,36 @@ pub fn run_learner_service(
         if learner.counters().env_steps >= cfg.train.env_steps {
             break false;
         }
-        // Drain what both transports hold (bounded per round, so updates keep their pace).
+        // Drain what both transports hold, but only until a few gradient steps are owed: the
+        // updates then follow the data closely (short rounds, fresh stats, steady backpressure
+        // on the actors) instead of paying a long debt after a burst.
         let mut got = 0usize;
         for _ in 0..64 {
+            if learner.updates_owed() >= MAX_UPDATES_OWED_PER_ROUND {
+                break;
+            }
             let mut any = false;
             if let Some(b) = grpc.try_recv()? {
-                ingest(&mut learner, &mut grpc, &b, &mut per_actor)?;
+                ingest(
+                    &mut learner,
+                    &mut ingest_log,
+                    &mut grpc,
+                    &b,
+                    &mut per_actor,
+                    &mut last_batch,
+                )?;
                 any = true;
             }
             if let Some(rx) = shm.as_mut() {
                 if let Some(b) = rx.try_recv()? {
-                    ingest(&mut learner, rx, &b, &mut per_actor)?;
+                    ingest(
+                        &mut learner,
+                        &mut ingest_log,
+                        rx,
+                        &b,
+                        &mut per_actor,
+                        &mut last_batch,
+                    )?;
                     any = true;
                 }
             }
@@ -179,12 +218,13 @@ pub fn run_learner_service(
         }
         if steps >= next_checkpoint {
             save_run_checkpoint(&run, &learner, &[], cfg)?;
+            ingest_log.rotate(steps)?;
             next_checkpoint = (steps / cfg.train.checkpoint_every_env_steps.max(1) + 1)
                 * cfg.train.checkpoint_every_env_steps.max(1);
         }
         if last_stats.elapsed() >= Duration::from_millis(500) {
             last_stats = Instant::now();
-            hub.publish(snapshot(&learner, &grpc, &per_actor, started));
+            hub.publish(snapshot(&learner, &grpc, &per_actor, &last_batch, started));
             let l = learner.losses();
             let mut scalars: Vec<(&str, f64)> = vec![
                 ("charts/graph_coverage", learner.history().len() as f64),
@@ -206,8 +246,9 @@ pub fn run_learner_service(
             std::thread::sleep(Duration::from_millis(2));
         }
     };
-    hub.publish(snapshot(&learner, &grpc, &per_actor, started));
+    hub.publish(snapshot(&learner, &grpc, &per_actor, &last_batch, started));
     save_run_checkpoint(&run, &learner, &[], cfg)?;
+    ingest_log.rotate(learner.counters().env_steps)?;
     metrics.flush()?;
     let summary = LearnerSummary {
         env_steps: learner.counters().env_steps,
@@ -228,21 +269,59 @@ pub fn run_learner_service(
 
 fn ingest(
     learner: &mut SkillLearner,
+    log: &mut IngestLog,
     rx: &mut dyn TransitionReceiver,
     batch: &TransitionBatch,
     per_actor: &mut BTreeMap<u32, u64>,
+    last_batch: &mut BTreeMap<u32, Instant>,
 ) -> Result<()> {
     learner.ingest(batch)?;
-    // Acknowledged only once stored: a crash loses nothing the actor dropped.
+    // Acknowledged only once stored and logged: a crash of this process loses nothing the
+    // actor dropped (the next start stores the log again).
+    log.append(batch)?;
     rx.ack(BatchId::of(batch.header()))?;
     *per_actor.entry(batch.header().actor_id).or_default() += batch.len() as u64;
+    last_batch.insert(batch.header().actor_id, Instant::now());
     Ok(())
 }
+
+/// The newest weight version the model server holds (0 = none), waiting up to 30 s for it to
+/// come up.
+async fn newest_served_version(publisher: &mut WeightsPublisher, addr: &str) -> Result<u64> {
+    let started = Instant::now();
+    loop {
+        match publisher.get(0).await {
+            Ok(w) => return Ok(w.version),
+            Err(e)
+                if e.status()
+                    .is_some_and(|s| s.code() == tonic::Code::NotFound) =>
+            {
+                return Ok(0)
+            }
+            Err(e) if started.elapsed() < Duration::from_secs(30) => {
+                tracing::debug!(error = %e, "model server not answering yet");
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            Err(e) => {
+                return Err(e).with_context(|| format!("asking {addr} for its newest weights"))
+            }
+        }
+    }
+}
+
+/// Ingestion pauses for training once this many gradient steps are owed (≈1 s of updates at
+/// the spec's network sizes).
+const MAX_UPDATES_OWED_PER_ROUND: f64 = 8.0;
+
+/// An actor counts as connected while its last batch is this recent (iceoryx2 has no
+/// connection to watch; actors ship a batch every few env steps).
+const ACTOR_ACTIVE_WINDOW: Duration = Duration::from_secs(3);
 
 fn snapshot(
     learner: &SkillLearner,
     grpc: &GrpcIngest,
     per_actor: &BTreeMap<u32, u64>,
+    last_batch: &BTreeMap<u32, Instant>,
     started: Instant,
 ) -> StatsSnapshot {
     let c = learner.counters();
@@ -252,7 +331,9 @@ fn snapshot(
         .map(|(&id, &n)| ActorStats {
             actor_id: id,
             transitions_received: n,
-            connected: true,
+            connected: last_batch
+                .get(&id)
+                .is_some_and(|t| t.elapsed() < ACTOR_ACTIVE_WINDOW),
             batches_received: connected.get(&id).map(|s| s.batches).unwrap_or(0),
             ..ActorStats::default()
         })
@@ -271,7 +352,7 @@ fn snapshot(
     StatsSnapshot {
         protocol_version: skild_proto::PROTOCOL_VERSION,
         env_steps: c.env_steps,
-        actors_connected: actors.len() as u32,
+        actors_connected: actors.iter().filter(|a| a.connected).count() as u32,
         actors,
         updates: [
             ("dynamics".to_string(), c.dynamics_updates),

@@ -260,6 +260,11 @@ impl SkillLearner {
         Ok(())
     }
 
+    /// Gradient steps owed by the env steps ingested so far (what the next [`Self::train`] runs).
+    pub fn updates_owed(&self) -> f64 {
+        self.debt.owed()
+    }
+
     /// Run the gradient steps owed so far, then the periodic history/gate refresh and the upper
     /// update when they are due.
     pub fn train(&mut self) -> Result<TrainReport, LearnerError> {
@@ -407,6 +412,12 @@ impl SkillLearner {
             }
         }
         batch
+    }
+
+    /// Number the next published weights above `newest` (the model server's newest version:
+    /// a learner resumed from a checkpoint may have published past it before it stopped).
+    pub fn continue_weight_versions_after(&mut self, newest: u64) {
+        self.counters.weights_version = self.counters.weights_version.max(newest);
     }
 
     /// The acting weights and history as a new version (spec §4A.5).

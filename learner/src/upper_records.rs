@@ -63,6 +63,12 @@ impl UpperRecorder {
                 factor: rec.skill.factor,
                 parents: rec.skill.parents,
             };
+            if rec.step == 0 {
+                // A new episode while records are in progress: the stream was cut (its actor
+                // restarted); the unfinished episode never reaches the upper buffer.
+                self.open.remove(&key);
+                self.episode.remove(&key);
+            }
             if flags.option_resample || !self.open.contains_key(&key) {
                 // A record without its start (stream joined mid-skill) is still a decision of
                 // the same skill; it starts here.
@@ -114,5 +120,67 @@ impl UpperRecorder {
     /// Records waiting for an update.
     pub fn ready_len(&self) -> usize {
         self.ready.iter().map(Vec::len).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use skild_core::transition::{BatchDims, Skill, TransitionRecord};
+    use skild_envs::{spec_of, Graph, MAX_TASKS};
+
+    /// Steps `steps` of env 0 of `actor` as one batch: skills of 2 steps, the episode
+    /// truncated at step `episode_end` (if within the steps).
+    fn batch(actor: u32, steps: std::ops::Range<u32>, episode_end: u32) -> TransitionBatch {
+        let spec = spec_of("installing_printer").unwrap();
+        let obs = vec![0u8; spec.num_vars()];
+        let mut b = TransitionBatch::new(actor, BatchDims::of(spec));
+        for t in steps {
+            let rec = TransitionRecord {
+                env: 0,
+                obs: &obs,
+                next_obs: &obs,
+                action: 0,
+                skill: Skill {
+                    factor: 0,
+                    parents: 1,
+                    z: 0,
+                },
+                counter_before: 0,
+                counter_after: 0,
+                graph: Graph::identity(spec.num_factors()),
+                true_graph: Graph::identity(spec.num_factors()),
+                rewards: [0.0; MAX_TASKS],
+                task_success: 0,
+                flags: TransitionFlags {
+                    terminated: false,
+                    truncated: t == episode_end,
+                    skill_done: t % 2 == 1 || t == episode_end,
+                    option_resample: t % 2 == 0,
+                },
+                episode: 0,
+                step: t,
+            };
+            b.push(&rec).unwrap();
+        }
+        b
+    }
+
+    #[test]
+    fn finished_episodes_are_released_and_a_cut_episode_is_dropped() {
+        let mut rec = UpperRecorder::default();
+        rec.observe(&batch(1, 0..6, 5), &[0, 1, 2, 3, 4, 5], true);
+        let ready = rec.take_ready();
+        assert_eq!(ready.len(), 1);
+        assert_eq!(ready[0].len(), 3, "three 2-step skills");
+        assert_eq!(ready[0][2].slots, vec![4, 5]);
+        // The actor dies after 3 steps of its next episode (one skill ended, one open) and,
+        // restarted, begins a new episode at step 0 that runs to its end.
+        rec.observe(&batch(1, 0..3, 99), &[6, 7, 8], true);
+        rec.observe(&batch(1, 0..4, 3), &[9, 10, 11, 12], true);
+        let ready = rec.take_ready();
+        assert_eq!(ready.len(), 1, "only the new episode");
+        let slots: Vec<Vec<usize>> = ready[0].iter().map(|r| r.slots.clone()).collect();
+        assert_eq!(slots, vec![vec![9, 10], vec![11, 12]]);
     }
 }

@@ -47,9 +47,15 @@ impl Backoff {
 /// Codes a publication is retried on: the server may be restarting or the link flapping. A
 /// retry is safe because a repeated (version, CRC) is idempotent on the server.
 fn retryable(code: Code) -> bool {
+    // Cancelled: the connection closed under the call (the server restarted); the server
+    // itself never cancels a publish, and a repeated publish of a stored version is accepted.
     matches!(
         code,
-        Code::Unavailable | Code::Unknown | Code::DeadlineExceeded | Code::Aborted
+        Code::Unavailable
+            | Code::Unknown
+            | Code::DeadlineExceeded
+            | Code::Aborted
+            | Code::Cancelled
     )
 }
 

@@ -20,6 +20,7 @@ use skild_core::transport::{
     TransitionSender, TransportError, TrySendError,
 };
 use skild_proto::PROTOCOL_VERSION;
+use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
 type Ipc = ipc_threadsafe::Service;
@@ -332,7 +333,9 @@ impl TransitionSender for ShmSender {
         loop {
             match self.try_send(batch) {
                 Ok(seq) => return Ok(seq),
-                Err(TrySendError::Transport(e)) => return Err(e),
+                Err(TrySendError::Transport(e) | TrySendError::Link { error: e, .. }) => {
+                    return Err(e)
+                }
                 Err(TrySendError::Full { batch: b, .. }) => batch = *b,
             }
             let deadline = Instant::now() + Duration::from_millis(20);
@@ -434,6 +437,11 @@ pub struct ShmReceiver {
     data_rx: DataSubscriber,
     ack_tx: AckPublisher,
     ledger: ReceiveLedger,
+    /// Batches taken out of shared memory, per actor, handed out round-robin: iceoryx2 serves
+    /// its first publisher with data, which starves the others whenever the learner is slower
+    /// than the actors. Bounded: a sender has at most `max_window` batches unacknowledged.
+    ready: BTreeMap<u32, VecDeque<TransitionBatch>>,
+    last_served: Option<u32>,
 }
 
 impl ShmReceiver {
@@ -459,6 +467,8 @@ impl ShmReceiver {
             data_rx,
             ack_tx,
             ledger: ReceiveLedger::new(),
+            ready: BTreeMap::new(),
+            last_served: None,
         })
     }
 
@@ -544,11 +554,30 @@ impl ShmReceiver {
         poll_until(deadline, || {
             while let Some(got) = self.take_one()? {
                 if let Some(batch) = got {
-                    return Ok(Some(batch));
+                    let actor = batch.header().actor_id;
+                    self.ready.entry(actor).or_default().push_back(batch);
                 }
             }
-            Ok(None)
+            Ok(self.pop_next_actor())
         })
+    }
+
+    /// The oldest ready batch of the next actor after the last one served (round-robin).
+    fn pop_next_actor(&mut self) -> Option<TransitionBatch> {
+        let after = self.last_served.map_or(0, |a| a.wrapping_add(1));
+        let actor = self
+            .ready
+            .range(after..)
+            .chain(self.ready.range(..after))
+            .find(|(_, q)| !q.is_empty())
+            .map(|(&a, _)| a)?;
+        self.last_served = Some(actor);
+        let queue = self.ready.get_mut(&actor)?;
+        let batch = queue.pop_front();
+        if queue.is_empty() {
+            self.ready.remove(&actor);
+        }
+        batch
     }
 }
 

@@ -160,3 +160,27 @@ fn restarted_receiver_gets_the_unacknowledged_batches() {
     assert_eq!(reconnecting.join().unwrap(), 2);
     assert_eq!(seqs, [2, 3]);
 }
+
+#[test]
+fn a_busy_sender_does_not_starve_the_others() {
+    let cfg = shm("fair");
+    let mut rx = ShmReceiver::bind(&cfg).unwrap();
+    let mut senders: Vec<ShmSender> = (1..=3)
+        .map(|id| ShmSender::connect(&cfg, id, config(4)).unwrap())
+        .collect();
+    // Every sender fills its window before the receiver reads anything.
+    for tx in &mut senders {
+        for k in 0..4 {
+            tx.try_send(batch(k)).unwrap();
+        }
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let order: Vec<u32> = (0..12)
+        .map(|_| {
+            let b = recv(&mut rx);
+            rx.ack(BatchId::of(b.header())).unwrap();
+            b.header().actor_id
+        })
+        .collect();
+    assert_eq!(order, [1, 2, 3].repeat(4), "served round-robin");
+}

@@ -422,8 +422,11 @@ impl LowerReplay {
                 actor,
                 env: envs[k],
             }];
-            let slot = self.advance(ring);
             let t = view.record();
+            if t.step == 0 {
+                self.close_cut_segment(ring, actor, envs[k]);
+            }
+            let slot = self.advance(ring);
             let (v, n, nt) = (
                 self.num_vars(),
                 self.num_factors(),
@@ -493,6 +496,25 @@ impl LowerReplay {
     }
 
     /// Next write slot of ring `r` (global), advancing its fill.
+    /// A new episode arriving on a stream whose newest transition ends no segment means the
+    /// stream was cut (its actor restarted mid-episode): the unfinished skill ends there, as a
+    /// truncation, so no n-step or HER window runs from the old episode into the new one.
+    fn close_cut_segment(&mut self, r: usize, actor: u32, env: u16) {
+        let f = self.fills[r];
+        if f.len == 0 {
+            return;
+        }
+        let last = r * self.sub_size + (f.insertion_pointer + self.sub_size - 1) % self.sub_size;
+        if !self.cols.done[last] {
+            self.cols.done[last] = true;
+            tracing::info!(
+                actor,
+                env,
+                "stream restarted mid-episode: its last skill is cut there"
+            );
+        }
+    }
+
     fn advance(&mut self, r: usize) -> usize {
         let f = &mut self.fills[r];
         let slot = r * self.sub_size + f.insertion_pointer;

@@ -141,7 +141,9 @@ impl TransitionSender for InProcessSender {
         loop {
             match self.try_send(batch) {
                 Ok(seq) => return Ok(seq),
-                Err(TrySendError::Transport(e)) => return Err(e),
+                Err(TrySendError::Transport(e) | TrySendError::Link { error: e, .. }) => {
+                    return Err(e)
+                }
                 Err(TrySendError::Full { batch: b, .. }) => batch = *b,
             }
             let shared = self.shared.clone();

@@ -266,7 +266,10 @@ impl TransitionSender for GrpcSender {
     fn try_send(&mut self, batch: TransitionBatch) -> Result<u64, TrySendError> {
         let in_flight = self.window.len();
         self.offer(batch).map_err(|refused| match *refused {
-            (_, Some(e)) => TrySendError::Transport(e),
+            (batch, Some(error)) => TrySendError::Link {
+                batch: Box::new(batch),
+                error,
+            },
             (batch, None) => TrySendError::Full {
                 batch: Box::new(batch),
                 in_flight,
