@@ -1,21 +1,23 @@
 #!/usr/bin/env bash
 # The learner's update rate while actors disconnect and reconnect. `skild launch --local` runs
 # 2 actors. Once training is under way, actor-1 is killed with SIGKILL every PERIOD seconds,
-# KILLS times, and launch restarts it each time. The learner's stats are polled twice a second (an actor counts as
-# connected while its last batch is under 3 s old).
-# The script prints gradient steps/s and env steps/s in three windows:
-#   - before the first kill;
+# ROUNDS times, and launch restarts it each time. With KILL=0 nothing is killed: the control
+# run, for the drift of the update rate over the same minutes. The learner's stats are polled
+# twice a second (an actor counts as connected while its last batch is under 3 s old). The
+# script prints gradient steps/s and env steps/s in three windows:
+#   - before the first round;
 #   - polls where fewer than 2 actors were connected;
-#   - polls after the first kill where both were connected.
+#   - polls after the first round where both were connected.
 #
-#   deploy/bench-churn.sh [KILLS] [PERIOD_S] [CONFIG] [GRAPHS]
-#   deploy/bench-churn.sh 3 20 configs/bench-service.toml ground-truth
+#   deploy/bench-churn.sh [ROUNDS] [PERIOD_S] [KILL] [CONFIG] [GRAPHS]
+#   deploy/bench-churn.sh 3 20 1 configs/bench-service.toml ground-truth
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-kills="${1:-3}"
+rounds="${1:-3}"
 period="${2:-20}"
-config="${3:-$root/configs/bench-service.toml}"
-graphs="${4:-ground-truth}"
+kill_actor="${3:-1}"
+config="${4:-$root/configs/bench-service.toml}"
+graphs="${5:-ground-truth}"
 bin="${SKILD_BINARY:-$root/target/release/skild}"
 [[ -x "$bin" ]] || (cd "$root" && cargo build --release --locked --bin skild)
 scratch="$(mktemp -d "${TMPDIR:-/tmp}/skild-bench-churn.XXXXXX")"
@@ -29,7 +31,7 @@ cleanup() {
 trap cleanup EXIT
 
 "$bin" launch --local --actors 2 --env installing_printer --graphs "$graphs" --steps 100000000 \
-  --seed 0 --config "$config" --actor-restarts "$kills" --run-dir "$scratch/run" \
+  --seed 0 --config "$config" --actor-restarts "$rounds" --run-dir "$scratch/run" \
   > "$scratch/launch.out" 2> "$scratch/launch.err" &
 launch_pid=$!
 
@@ -60,24 +62,26 @@ done
 sample_for 10 # the skills phase settles in (not measured)
 measure_from=$(date +%s.%N)
 sample_for "$period"
-first_kill=$(date +%s.%N)
-for k in $(seq "$kills"); do
-  pid=$(grep -oE '^actor-1 pid [0-9]+' "$scratch/launch.out" | tail -1 | awk '{print $3}')
-  kill -KILL "$pid"
-  echo "kill $k: actor-1 (pid $pid)"
+first_round=$(date +%s.%N)
+for k in $(seq "$rounds"); do
+  if [[ "$kill_actor" == 1 ]]; then
+    pid=$(grep -oE '^actor-1 pid [0-9]+' "$scratch/launch.out" | tail -1 | awk '{print $3}')
+    kill -KILL "$pid"
+    echo "round $k: killed actor-1 (pid $pid)"
+  fi
   sample_for "$period"
 done
 restarts=$(grep -c 'actor-1 died' "$scratch/launch.err" || true)
 
-python3 - "$scratch/polls.txt" "$first_kill" "$restarts" "$measure_from" <<'EOF'
+python3 - "$scratch/polls.txt" "$first_round" "$restarts" "$measure_from" <<'EOF'
 import sys
 rows = [tuple(float(x) for x in l.split()) for l in open(sys.argv[1]) if l.strip()]
-first_kill, restarts, measure_from = float(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+first_round, restarts, measure_from = float(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
 rows = [r for r in rows if r[0] >= measure_from]
-win = {"before the first kill": [], "fewer than 2 actors": [], "after, both connected": []}
+win = {"before the first round": [], "fewer than 2 actors": [], "after, both connected": []}
 for a, b in zip(rows, rows[1:]):
     dt = b[0] - a[0]
-    key = ("before the first kill" if b[0] <= first_kill
+    key = ("before the first round" if b[0] <= first_round
            else "fewer than 2 actors" if min(a[3], b[3]) < 2 else "after, both connected")
     win[key].append((dt, b[1] - a[1], b[2] - a[2]))
 print(f"actor-1 restarted {restarts} times by launch")
