@@ -2,22 +2,9 @@
 //! written, held-out graph metrics are logged, a run directory is never clobbered, the
 //! checkpoint evaluates, and `--resume` continues the run from it.
 
-use std::process::{Command, Output};
+mod common;
 
-fn skild(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skild"))
-        .args(args)
-        .output()
-        .expect("run skild")
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
+use common::{skild, text};
 
 #[test]
 fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {

@@ -1,23 +1,10 @@
 //! `skild env …` through the real binary: replay verdicts and exit codes, clear errors on bad
 //! input, rendering to files.
 
+mod common;
+
+use common::{skild, text};
 use std::path::PathBuf;
-use std::process::{Command, Output};
-
-fn skild(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skild"))
-        .args(args)
-        .output()
-        .expect("run skild")
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
 
 fn shared() -> PathBuf {
     skild_envs::find_shared_dir(env!("CARGO_MANIFEST_DIR").as_ref()).expect(

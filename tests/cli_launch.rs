@@ -1,15 +1,17 @@
 //! `skild launch --local` end to end: a model server, a learner and two actors as separate
 //! processes on loopback — one actor over iceoryx2, one over gRPC.
 
+mod common;
+
+use common::{free_port, skild_cmd, without_ansi, KillOnDrop};
 use std::path::Path;
-use std::process::Command;
 
 #[test]
 fn launch_runs_model_server_learner_and_two_actors_over_both_transports() {
     let run = std::env::temp_dir().join(format!("skild-test-launch-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&run);
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
-    let out = Command::new(env!("CARGO_BIN_EXE_skild"))
+    let out = skild_cmd()
         .args(["launch", "--local", "--actors", "2", "--grpc-actors", "1"])
         .args([
             "--env",
@@ -83,56 +85,20 @@ fn launch_runs_model_server_learner_and_two_actors_over_both_transports() {
     std::fs::remove_dir_all(&run).ok();
 }
 
-fn free_port() -> String {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .to_string()
-}
-
-/// A role of the crash test, its output in `<dir>/<log>`; killed when the test ends.
-struct Role(std::process::Child);
-
-impl Role {
-    fn start(dir: &Path, log: &str, args: &[&str]) -> Role {
-        let out = std::fs::File::create(dir.join(log)).unwrap();
-        let child = Command::new(env!("CARGO_BIN_EXE_skild"))
-            .args(args)
-            .stdout(out.try_clone().unwrap())
-            .stderr(out)
-            .spawn()
-            .expect("start skild");
-        Role(child)
-    }
-}
-
-impl Drop for Role {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn without_ansi(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    let mut chars = text.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for c in chars.by_ref() {
-                if c == 'm' {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
+/// Start `skild <args>`, its output in `<dir>/<log>`; killed when the test ends.
+fn start_role(dir: &Path, log: &str, args: &[&str]) -> KillOnDrop {
+    let out = std::fs::File::create(dir.join(log)).unwrap();
+    let child = skild_cmd()
+        .args(args)
+        .stdout(out.try_clone().unwrap())
+        .stderr(out)
+        .spawn()
+        .expect("start skild");
+    KillOnDrop(child)
 }
 
 fn env_steps_of(stats_addr: &str) -> Option<u64> {
-    let out = Command::new(env!("CARGO_BIN_EXE_skild"))
+    let out = skild_cmd()
         .args(["stats", "--addr", stats_addr, "--json"])
         .output()
         .ok()?;
@@ -183,13 +149,13 @@ fn a_killed_learner_resumes_with_every_acknowledged_transition() {
         }
         a
     };
-    let _model_server = Role::start(
+    let _model_server = start_role(
         &dir,
         "model-server.log",
         &["model-server", "--addr", &model],
     );
     std::thread::sleep(std::time::Duration::from_millis(500));
-    let mut learner = Role::start(&dir, "learner-1.log", &learner_args(false));
+    let mut learner = start_role(&dir, "learner-1.log", &learner_args(false));
     let mut actor_args = vec![
         "actor",
         "--id",
@@ -202,7 +168,7 @@ fn a_killed_learner_resumes_with_every_acknowledged_transition() {
         &model,
     ];
     actor_args.extend(common);
-    let _actor = Role::start(&dir, "actor.log", &actor_args);
+    let _actor = start_role(&dir, "actor.log", &actor_args);
     let log =
         |name: &str| without_ansi(&std::fs::read_to_string(dir.join(name)).unwrap_or_default());
 
@@ -224,7 +190,7 @@ fn a_killed_learner_resumes_with_every_acknowledged_transition() {
     learner.0.wait().unwrap();
     let checkpointed = counted / 600 * 600;
 
-    let mut learner = Role::start(&dir, "learner-2.log", &learner_args(true));
+    let mut learner = start_role(&dir, "learner-2.log", &learner_args(true));
     let status = loop {
         if let Some(s) = learner.0.try_wait().unwrap() {
             break s;

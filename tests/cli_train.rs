@@ -1,34 +1,14 @@
 //! `skild train --local`, `skild eval`, `skild plot` end to end through the binary, on the tiny
 //! test config (small nets, short phases).
 
+mod common;
+
+use common::{run_ok, scratch, skild_cmd as skild};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn skild() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_skild"))
-}
 
 fn tiny_config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("skild-test-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
-
-fn run_ok(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("run skild");
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "skild failed ({}):\nstdout:\n{stdout}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
 }
 
 fn train(run_dir: &Path, graphs: &str, steps: u64, extra: &[&str]) -> String {
