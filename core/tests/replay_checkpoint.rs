@@ -37,12 +37,8 @@ fn tmp(name: &str) -> std::path::PathBuf {
     dir.join(name)
 }
 
-#[test]
-fn save_load_round_trip_restores_the_whole_store() {
-    let st = filled_store();
-    let path = tmp("round_trip.rpl");
-    st.save(&path).unwrap();
-    let back = LowerReplay::load(&path, cleaning_car(), st.settings().clone()).unwrap();
+/// Every column, count, priority and PSER statistic of `back` equals `st`'s.
+fn assert_same_contents(st: &LowerReplay, back: &LowerReplay) {
     assert_eq!(back.len(), st.len());
     assert_eq!(back.streams(), st.streams());
     assert_eq!(back.counts(), st.counts());
@@ -82,6 +78,15 @@ fn save_load_round_trip_restores_the_whole_store() {
         assert_eq!(back.pser(i).td_error, st.pser(i).td_error);
         assert!((back.pser(i).mean() - st.pser(i).mean()).abs() < 1e-12);
     }
+}
+
+#[test]
+fn save_load_round_trip_restores_the_whole_store() {
+    let st = filled_store();
+    let path = tmp("round_trip.rpl");
+    st.save(&path).unwrap();
+    let back = LowerReplay::load(&path, cleaning_car(), st.settings().clone()).unwrap();
+    assert_same_contents(&st, &back);
     // Both continue identically: same slots for the next batch and the next samples.
     let (mut a, mut b) = (st.clone(), back);
     let more = batch_of(4, &stream(1, 500, 9, 6, 33, 77));
@@ -132,4 +137,35 @@ fn loading_a_file_that_does_not_fit_names_the_field() {
     assert!(matches!(missing, ReplayError::Io { .. }));
     std::fs::remove_file(&path).unwrap();
     std::fs::remove_file(&cut).unwrap();
+}
+
+#[test]
+fn a_partly_filled_store_saves_only_its_filled_slots_and_loads_back_the_same() {
+    // 3 streams of 40 transitions in 4 rings; the fourth ring is never used.
+    let partly_filled = |capacity: usize| {
+        let mut st = store(capacity, 4);
+        let steps: Vec<Step> = (0..3u16)
+            .flat_map(|e| stream(e, 0, 40, 6, 33, 9 + e as u64))
+            .collect();
+        st.ingest(&batch_of(4, &steps)).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for i in 0..6 {
+            let b = st.sample_policy(i, 16, &mut rng).unwrap();
+            st.update_policy_priorities(i, &b.sampled, &[0.25 + i as f32; 16])
+                .unwrap();
+        }
+        st
+    };
+    let mut sizes = Vec::new();
+    for capacity in [1000, 4000] {
+        let st = partly_filled(capacity);
+        let path = tmp(&format!("partial-{capacity}.rpl"));
+        st.save(&path).unwrap();
+        sizes.push(std::fs::metadata(&path).unwrap().len() as i64);
+        let back = LowerReplay::load(&path, cleaning_car(), st.settings().clone()).unwrap();
+        assert_same_contents(&st, &back);
+        std::fs::remove_file(&path).unwrap();
+    }
+    // The file grows with the data, not with the capacity (the header differs by a few digits).
+    assert!((sizes[1] - sizes[0]).abs() < 64, "{sizes:?}");
 }

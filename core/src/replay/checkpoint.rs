@@ -61,6 +61,15 @@ struct Header {
     dynamics_tree: TreeExtremes,
     policy_trees: Vec<TreeExtremes>,
     blobs: Vec<BlobInfo>,
+    /// Per-slot blobs hold only the filled slots of each ring (ring order, oldest slot index
+    /// first), not the whole capacity. Files written before this field hold every slot.
+    #[serde(default)]
+    compact_slots: bool,
+}
+
+/// Is blob `k` one value per slot (and so stored compactly)?
+fn is_per_slot(k: usize) -> bool {
+    k < FIXED_BLOBS.len() - 1 || (k >= FIXED_BLOBS.len() && (k - FIXED_BLOBS.len()) % 3 != 2)
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> ReplayError {
@@ -222,7 +231,7 @@ impl LowerReplay {
             max_prio_bits: t.max_prio().to_bits(),
             min_prio_bits: t.min_prio().to_bits(),
         };
-        let header = Header {
+        let mut header = Header {
             format_version: FORMAT_VERSION,
             env: self.spec.id.to_string(),
             num_factors: self.dims.num_factors,
@@ -248,7 +257,16 @@ impl LowerReplay {
                     bytes: *b as u64,
                 })
                 .collect(),
+            compact_slots: true,
         };
+        let ranges = self.filled_ranges(&header.fills)?;
+        let filled: usize = ranges.iter().map(|r| r.len()).sum();
+        let s = self.num_slots();
+        for (k, blob) in header.blobs.iter_mut().enumerate() {
+            if is_per_slot(k) {
+                blob.bytes = blob.bytes / s as u64 * filled as u64;
+            }
+        }
         let json = serde_json::to_vec(&header).map_err(|e| io_err(path, e))?;
         let tmp = path.with_extension("tmp");
         let file = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
@@ -260,7 +278,15 @@ impl LowerReplay {
         write(&mut w, &(json.len() as u64).to_le_bytes())?;
         write(&mut w, &json)?;
         for k in 0..layout.len() {
-            write(&mut w, &self.blob_data(k))?;
+            let data = self.blob_data(k);
+            if is_per_slot(k) {
+                let width = data.len() / s;
+                for r in &ranges {
+                    write(&mut w, &data[r.start * width..r.end * width])?;
+                }
+            } else {
+                write(&mut w, &data)?;
+            }
         }
         w.into_inner()
             .map_err(|e| io_err(&tmp, e))?
@@ -302,7 +328,18 @@ impl LowerReplay {
             serde_json::from_slice(&json).map_err(|e| bad("header", e.to_string()))?;
         store.check_header(&header)?;
         let layout = store.expected_layout(&header)?;
-        for (k, (info, (name, bytes))) in header.blobs.iter().zip(&layout).enumerate() {
+        let s = store.num_slots();
+        let ranges = if header.compact_slots {
+            Some(store.filled_ranges(&header.fills)?)
+        } else {
+            None
+        };
+        let filled: usize = ranges.iter().flatten().map(|r| r.len()).sum();
+        for (k, (info, (name, full))) in header.blobs.iter().zip(&layout).enumerate() {
+            let bytes = &match &ranges {
+                Some(_) if is_per_slot(k) => full / s * filled,
+                _ => *full,
+            };
             if &info.name != name || info.bytes != *bytes as u64 {
                 return Err(bad(
                     name.clone(),
@@ -315,10 +352,54 @@ impl LowerReplay {
             let mut b = vec![0u8; *bytes];
             r.read_exact(&mut b)
                 .map_err(|e| bad(name.clone(), format!("truncated file: {e}")))?;
+            if let Some(ranges) = ranges.as_ref().filter(|_| is_per_slot(k)) {
+                // Back to one value per slot; unfilled slots hold zeros, as in a fresh store.
+                let width = full / s;
+                let mut all = vec![0u8; *full];
+                let mut at = 0;
+                for r in ranges {
+                    let n = r.len() * width;
+                    all[r.start * width..r.end * width].copy_from_slice(&b[at..at + n]);
+                    at += n;
+                }
+                b = all;
+            }
             store.apply_blob(k, b, &header)?;
         }
         store.finish_restore(header)?;
         Ok(store)
+    }
+
+    /// Slot ranges that hold data, ring by ring: a ring fills from its first slot and wraps
+    /// once full, so its filled slots are the first `len` of the ring.
+    fn filled_ranges(
+        &self,
+        fills: &[(usize, usize)],
+    ) -> Result<Vec<std::ops::Range<usize>>, ReplayError> {
+        if fills.len() != self.settings.max_streams {
+            return Err(bad(
+                "fills",
+                format!(
+                    "{} rings; this replay has {}",
+                    fills.len(),
+                    self.settings.max_streams
+                ),
+            ));
+        }
+        fills
+            .iter()
+            .enumerate()
+            .filter(|(_, (len, _))| *len > 0)
+            .map(|(r, &(len, _))| {
+                if len > self.sub_size {
+                    return Err(bad(
+                        "fills",
+                        format!("ring {r} holds {len} slots of {}", self.sub_size),
+                    ));
+                }
+                Ok(r * self.sub_size..r * self.sub_size + len)
+            })
+            .collect()
     }
 
     /// The layout a file with this header must have (log lengths from the header's list).
