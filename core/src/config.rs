@@ -303,8 +303,9 @@ pub struct ReplayConfig {
     pub pser_max_prev_decay: f64,
     /// HER future_k: relabel probability 1 − 1/future_k.
     pub her_future_k: f64,
-    /// Recompute the reached counters of every step of the relabelled window (clean form);
-    /// false = the reference quirk (only steps before the goal step).
+    /// Recompute both reached counters of every step of the relabelled window (the spec's
+    /// recommended clean form, default); false = the reference quirk (only the steps before
+    /// the goal step, so a relabelled goal step keeps reward −1; RESULTS.md measures the cost).
     pub her_recompute_all_counters: bool,
 }
 
