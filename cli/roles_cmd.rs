@@ -360,7 +360,11 @@ pub fn launch(a: LaunchArgs) -> Result<ExitCode> {
                 "{} died ({status}); restarting it ({}/{}), see {log}",
                 role.name, role.restarts, a.actor_restarts
             );
-            role.child = start_child(&role.name, &role.args, &scratch)?;
+            // A new seed, so the restarted actor does not replay the episodes it began with.
+            let mut args = role.args.clone();
+            let seed = cfg.train.seed.wrapping_add(7919 * u64::from(role.restarts));
+            args.extend(["--seed".to_string(), seed.to_string()]);
+            role.child = start_child(&role.name, &args, &scratch)?;
         }
         if client.is_none() {
             client = runtime
