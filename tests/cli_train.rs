@@ -116,11 +116,12 @@ fn reach_by_row(eval_out: &str) -> BTreeMap<String, (f64, usize)> {
         .collect()
 }
 
-/// The learning test: after 15k env steps of skill learning on installing_printer
+/// The learning test: after 25k env steps of skill learning on installing_printer
 /// (ground-truth graphs, tests/configs/learn.toml) some interaction row beyond plain moving is
 /// reached by the trained skills at least twice as often as by random actions, and by 10
 /// points more, on the same random skills (≥ 100 executions per row, so sampling noise is a
-/// few points). Measured on seeds 3 and 4: +49 and +13 points on `agent, printer -> agent`.
+/// few points). Measured with seeds 3, 4 and 6: +72, +32 and +35 points on their best rows.
+/// At 15k steps seed 6 had not learned yet (RESULTS.md), hence the 25k.
 #[test]
 fn skills_learn_to_reach_an_interaction_more_often_than_random_actions() {
     let dir = scratch("learn");
@@ -132,7 +133,7 @@ fn skills_learn_to_reach_an_interaction_more_often_than_random_actions() {
                 "--graphs",
                 "ground-truth",
                 "--steps",
-                "15000",
+                "25000",
                 "--seed",
                 "3",
             ])
