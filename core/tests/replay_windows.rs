@@ -243,24 +243,17 @@ fn clean_her_counters_cover_the_whole_relabelled_window() {
         for step in b.steps.iter().filter(|s| s.relabelled) {
             let seg = st.segment(step.slot);
             let upto = seg.iter().position(|&s| s == step.slot).unwrap();
-            let hits = seg[..=upto]
-                .iter()
-                .filter(|&&s| st.graph(s).row(i) == step.desired.row.parents)
-                .count();
+            // Sticky counter over the segment's first `k` steps for the new goal.
+            let reached_in = |k: usize| {
+                let hit = seg[..k]
+                    .iter()
+                    .any(|&s| st.graph(s).row(i) == step.desired.row.parents);
+                f32::from(u8::from(hit))
+            };
             assert_eq!(
-                step.counter_after,
-                hits.min(1) as f32,
-                "factor {i} slot {}",
-                step.slot
-            );
-            let hits_before = seg[..upto]
-                .iter()
-                .filter(|&&s| st.graph(s).row(i) == step.desired.row.parents)
-                .count();
-            assert_eq!(
-                step.counter_before,
-                hits_before.min(1) as f32,
-                "Q-input counter of factor {i} slot {}",
+                (step.counter_before, step.counter_after),
+                (reached_in(upto), reached_in(upto + 1)),
+                "factor {i} slot {} (counters before, after the step)",
                 step.slot
             );
             checked += 1;
