@@ -114,6 +114,18 @@ pub fn run_learner_service(
         Some(name) => Some(ShmReceiver::bind(&ShmConfig::new(name))?),
         None => None,
     };
+    // What the log holds counts as delivered: resends of it are dropped as duplicates, and a
+    // reconnecting actor learns they were acknowledged (exactly once across a restart).
+    let mut newest_logged: BTreeMap<u32, BatchId> = BTreeMap::new();
+    for b in &logged {
+        newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
+    }
+    for &id in newest_logged.values() {
+        grpc.restore_delivered(id);
+        if let Some(rx) = shm.as_mut() {
+            rx.restore_delivered(id);
+        }
+    }
     let hub = StatsHub::new();
     let server_stop = Shutdown::new();
     let server = runtime.block_on(serve(

@@ -472,6 +472,11 @@ impl ShmReceiver {
         })
     }
 
+    /// See [`ReceiveLedger::restore`]: `id`'s stream was stored through `id.seq` before.
+    pub fn restore_delivered(&mut self, id: BatchId) {
+        self.ledger.restore(id);
+    }
+
     /// The dedup/ack ledger (duplicate and gap counts for stats).
     pub fn ledger(&self) -> &ReceiveLedger {
         &self.ledger

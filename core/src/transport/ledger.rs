@@ -86,6 +86,20 @@ impl ReceiveLedger {
         Some(s.acked_through)
     }
 
+    /// A restarted receiver's memory of what it stored before (the learner's ingest log):
+    /// batches of `id`'s stream through `id.seq` count as delivered and acknowledged, so a
+    /// resend of them is a duplicate and a reconnecting sender drops them from its window.
+    pub fn restore(&mut self, id: BatchId) {
+        self.streams.insert(
+            id.actor_id,
+            Stream {
+                epoch: id.sender_epoch,
+                delivered_through: id.seq,
+                acked_through: id.seq,
+            },
+        );
+    }
+
     /// Acked-through seq of a stream (0 for an unknown stream or a new epoch).
     pub fn acked_through(&self, actor_id: u32, epoch: u64) -> u64 {
         self.streams
@@ -129,6 +143,28 @@ mod tests {
                 num_tasks: 1,
             },
         }
+    }
+
+    #[test]
+    fn a_restored_stream_treats_resends_of_stored_batches_as_duplicates() {
+        let mut l = ReceiveLedger::new();
+        // A restarted learner's log held actor 4's batches through seq 12 (epoch 9).
+        l.restore(BatchId {
+            actor_id: 4,
+            sender_epoch: 9,
+            seq: 12,
+        });
+        assert_eq!(
+            l.acked_through(4, 9),
+            12,
+            "a reconnecting sender drops 1..=12"
+        );
+        // The sender resends from its oldest batch whose ack it never saw.
+        assert_eq!(l.admit(&header(4, 9, 11)), Admission::Duplicate);
+        assert_eq!(l.admit(&header(4, 9, 12)), Admission::Duplicate);
+        assert_eq!(l.admit(&header(4, 9, 13)), Admission::Deliver);
+        // A restarted actor (new epoch) starts fresh.
+        assert_eq!(l.admit(&header(4, 10, 1)), Admission::Deliver);
     }
 
     #[test]

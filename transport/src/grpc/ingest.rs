@@ -277,6 +277,11 @@ pub struct IngestReceiver {
 }
 
 impl IngestReceiver {
+    /// See [`ReceiveLedger::restore`]: `id`'s stream was stored through `id.seq` before.
+    pub fn restore_delivered(&self, id: BatchId) {
+        lock(&self.hub).ledger.restore(id);
+    }
+
     /// Counters per actor id.
     pub fn counters(&self) -> HashMap<u32, StreamCounters> {
         lock(&self.hub).counters.clone()

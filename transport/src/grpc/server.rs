@@ -75,6 +75,13 @@ impl GrpcIngest {
         self.addr
     }
 
+    /// See [`skild_core::transport::ledger::ReceiveLedger::restore`].
+    pub fn restore_delivered(&self, id: skild_core::transport::BatchId) {
+        if let Some(r) = &self.receiver {
+            r.restore_delivered(id);
+        }
+    }
+
     /// Counters per actor id.
     pub fn counters(&self) -> HashMap<u32, StreamCounters> {
         self.receiver
