@@ -44,6 +44,9 @@ pub fn skill_network_config(spec: &'static EnvSpec, cfg: &SkildConfig) -> SkillN
 pub fn upper_network_config(spec: &'static EnvSpec, cfg: &SkildConfig) -> ActorCriticConfig {
     let mut c = ActorCriticConfig::reference(spec.flat_dim());
     c.num_actions = cfg.upper_action_count();
+    // As the learner's net: the reference passes the action count as the critic's last hidden
+    // width (§7.1), which differs from 256 when π also picks z.
+    c.critic_bottleneck = c.num_actions;
     c.hidden = cfg.upper.hidden[0];
     c
 }
