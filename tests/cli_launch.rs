@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{free_port, skild_cmd, without_ansi, KillOnDrop};
+use common::{free_port, scratch, skild_cmd, without_ansi, KillOnDrop};
 use std::path::Path;
 
 #[test]
@@ -112,8 +112,7 @@ fn env_steps_of(stats_addr: &str) -> Option<u64> {
 /// the actor resends what was never acknowledged), and the run then finishes.
 #[test]
 fn a_killed_learner_resumes_with_every_acknowledged_transition() {
-    let dir = std::env::temp_dir().join(format!("skild-test-crash-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = scratch("crash");
     std::fs::create_dir_all(&dir).unwrap();
     let run = dir.join("run");
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");

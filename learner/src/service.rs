@@ -96,11 +96,14 @@ pub fn run_learner_service(
     // Batches acknowledged after that checkpoint, before a crash: store them again.
     let (mut ingest_log, logged) = IngestLog::open(run.root(), learner.counters().env_steps)?;
     let mut per_actor: BTreeMap<u32, u64> = BTreeMap::new();
+    // Newest logged batch of each actor: what the receive ledgers start from (below).
+    let mut newest_logged: BTreeMap<u32, BatchId> = BTreeMap::new();
     if !logged.is_empty() {
         let transitions: usize = logged.iter().map(TransitionBatch::len).sum();
         for b in &logged {
             learner.ingest(b)?;
             *per_actor.entry(b.header().actor_id).or_default() += b.len() as u64;
+            newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
         }
         tracing::info!(
             batches = logged.len(),
@@ -116,10 +119,6 @@ pub fn run_learner_service(
     };
     // What the log holds counts as delivered: resends of it are dropped as duplicates, and a
     // reconnecting actor learns they were acknowledged (exactly once across a restart).
-    let mut newest_logged: BTreeMap<u32, BatchId> = BTreeMap::new();
-    for b in &logged {
-        newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
-    }
     for &id in newest_logged.values() {
         grpc.restore_delivered(id);
         if let Some(rx) = shm.as_mut() {

@@ -495,16 +495,14 @@ impl LowerReplay {
         Ok(())
     }
 
-    /// Next write slot of ring `r` (global), advancing its fill.
     /// A new episode arriving on a stream whose newest transition ends no segment means the
     /// stream was cut (its actor restarted mid-episode): the unfinished skill ends there, as a
     /// truncation, so no n-step or HER window runs from the old episode into the new one.
     fn close_cut_segment(&mut self, r: usize, actor: u32, env: u16) {
-        let f = self.fills[r];
-        if f.len == 0 {
+        let Some(local) = self.fills[r].last(self.sub_size) else {
             return;
-        }
-        let last = r * self.sub_size + (f.insertion_pointer + self.sub_size - 1) % self.sub_size;
+        };
+        let last = r * self.sub_size + local;
         if !self.cols.done[last] {
             self.cols.done[last] = true;
             tracing::info!(
@@ -515,6 +513,7 @@ impl LowerReplay {
         }
     }
 
+    /// Next write slot of ring `r` (global), advancing its fill.
     fn advance(&mut self, r: usize) -> usize {
         let f = &mut self.fills[r];
         let slot = r * self.sub_size + f.insertion_pointer;
