@@ -85,8 +85,8 @@ pub struct TransportBenchArgs {
     /// Target batch sizes in KiB, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "16,64,256,1024")]
     batch_kib: Vec<usize>,
-    /// MiB shipped per case. Short runs measure the first touch of fresh shared-memory and heap
-    /// pages (64 MiB: iceoryx2 2.8× memcpy at 256 KiB; 1 GiB: 1.9×).
+    /// MiB shipped per case. Short runs mostly measure start-up and the first touch of fresh
+    /// shared-memory and heap pages.
     #[arg(long, default_value_t = 1024)]
     total_mib: usize,
     /// Sender window (unacknowledged batches).

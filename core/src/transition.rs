@@ -8,7 +8,8 @@
 //! wire mappings are plain copies written once:
 //! - gRPC (`skild-transport` `wire.rs`): one protobuf `bytes` field per [`Column`];
 //! - iceoryx2: a `#[repr(C)]` header plus the columns concatenated in [`Column::ALL`] order
-//!   ([`TransitionBatch::write_concatenated`] / [`TransitionBatch::from_concatenated`]).
+//!   ([`TransitionBatch::write_concatenated`] / [`BatchView::from_concatenated`], which reads a
+//!   shared-memory sample in place).
 //!
 //! Per-transition size (bytes): `2V + 8N + 4T + 22` (see [`BatchDims::bytes_per_transition`]).
 
@@ -386,45 +387,30 @@ impl TransitionBatch {
     ) -> Result<Self, BatchError> {
         header.dims.validate()?;
         for (c, col) in Column::ALL.iter().zip(&cols) {
-            let width = c.width(&header.dims);
-            if col.len() != len * width {
-                return Err(BatchError::ColumnLength {
-                    column: c.name(),
-                    got: col.len(),
-                    expected: len * width,
-                    len,
-                    width,
-                });
-            }
+            check_column_length(*c, &header.dims, len, col.len())?;
         }
         let batch = TransitionBatch { header, len, cols };
-        batch.validate_values()?;
+        batch.as_view().validate_values()?;
         Ok(batch)
     }
 
-    /// Build from the concatenated layout (columns back to back in [`Column::ALL`] order).
+    /// Build from the concatenated layout (columns back to back in [`Column::ALL`] order),
+    /// copying the columns out; [`BatchView::from_concatenated`] reads them in place.
     pub fn from_concatenated(
         header: BatchHeader,
         len: usize,
         bytes: &[u8],
     ) -> Result<Self, BatchError> {
-        header.dims.validate()?;
-        let expected = len * header.dims.bytes_per_transition();
-        if bytes.len() != expected {
-            return Err(BatchError::PayloadLength {
-                got: bytes.len(),
-                expected,
-                len,
-            });
+        Ok(BatchView::from_concatenated(header, len, bytes)?.to_owned())
+    }
+
+    /// The batch as a [`BatchView`] (what the replay and the ingest log read).
+    pub fn as_view(&self) -> BatchView<'_> {
+        BatchView {
+            header: self.header,
+            len: self.len,
+            cols: std::array::from_fn(|c| self.cols[c].as_slice()),
         }
-        let mut offset = 0;
-        let cols = Column::ALL.map(|c| {
-            let n = len * c.width(&header.dims);
-            let col = bytes[offset..offset + n].to_vec();
-            offset += n;
-            col
-        });
-        Self::from_columns(header, len, cols)
     }
 
     /// Write the concatenated layout into `out` (exactly [`TransitionBatch::byte_size`] bytes),
@@ -451,6 +437,222 @@ impl TransitionBatch {
             offset += col.len();
         }
         Ok(())
+    }
+
+    /// Check the values against the env the receiver runs: dims, observation cardinalities, actions.
+    pub fn check_spec(&self, spec: &EnvSpec) -> Result<(), BatchError> {
+        self.as_view().check_spec(spec)
+    }
+
+    /// Append one transition. Fails (and leaves the batch unchanged) on slices of the wrong length.
+    pub fn push(&mut self, t: &TransitionRecord<'_>) -> Result<(), BatchError> {
+        let dims = self.header.dims;
+        let v = dims.num_vars as usize;
+        for (field, got) in [("obs", t.obs.len()), ("next_obs", t.next_obs.len())] {
+            if got != v {
+                return Err(BatchError::PushLength {
+                    field,
+                    got,
+                    expected: v,
+                });
+            }
+        }
+        for (field, g) in [("graph", &t.graph), ("true_graph", &t.true_graph)] {
+            if g.num_factors() != dims.num_factors as usize {
+                return Err(BatchError::PushLength {
+                    field,
+                    got: g.num_factors(),
+                    expected: dims.num_factors as usize,
+                });
+            }
+        }
+        let [env, obs, next_obs, action, factor, parents, z, cb, ca, graph, true_graph, rewards, flags, success, episode, step] =
+            &mut self.cols;
+        env.extend_from_slice(&t.env.to_le_bytes());
+        obs.extend_from_slice(t.obs);
+        next_obs.extend_from_slice(t.next_obs);
+        action.extend_from_slice(&t.action.to_le_bytes());
+        factor.push(t.skill.factor);
+        parents.extend_from_slice(&t.skill.parents.to_le_bytes());
+        z.push(t.skill.z);
+        cb.push(t.counter_before);
+        ca.push(t.counter_after);
+        for (col, g) in [(graph, &t.graph), (true_graph, &t.true_graph)] {
+            for row in g.rows() {
+                col.extend_from_slice(&row.to_le_bytes());
+            }
+        }
+        for r in &t.rewards[..dims.num_tasks as usize] {
+            rewards.extend_from_slice(&r.to_le_bytes());
+        }
+        flags.push(t.flags.bits());
+        success.push(t.task_success);
+        episode.extend_from_slice(&t.episode.to_le_bytes());
+        step.extend_from_slice(&t.step.to_le_bytes());
+        self.len += 1;
+        Ok(())
+    }
+
+    /// Number of transitions.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// No transitions?
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Bytes of all columns (the payload size on either wire, without the header).
+    pub fn byte_size(&self) -> usize {
+        self.cols.iter().map(Vec::len).sum()
+    }
+
+    /// The header.
+    pub fn header(&self) -> &BatchHeader {
+        &self.header
+    }
+
+    /// Mutable header (transports stamp `seq` and `sender_epoch` on send).
+    pub fn header_mut(&mut self) -> &mut BatchHeader {
+        &mut self.header
+    }
+
+    /// The bytes of one column (`len × width`, little-endian).
+    pub fn col(&self, c: Column) -> &[u8] {
+        &self.cols[c as usize]
+    }
+
+    /// Take the columns apart (moving the buffers out, for zero-copy wire encoding).
+    pub fn into_parts(self) -> (BatchHeader, usize, [Vec<u8>; NUM_COLUMNS]) {
+        (self.header, self.len, self.cols)
+    }
+
+    /// Transition `k` as a borrowed view.
+    pub fn get(&self, k: usize) -> Option<TransitionView<'_>> {
+        self.as_view().get(k)
+    }
+
+    /// All transitions in push order.
+    pub fn iter(&self) -> impl ExactSizeIterator<Item = TransitionView<'_>> + '_ {
+        self.as_view().iter()
+    }
+}
+
+impl<'a> From<&'a TransitionBatch> for BatchView<'a> {
+    fn from(batch: &'a TransitionBatch) -> Self {
+        batch.as_view()
+    }
+}
+
+fn check_column_length(
+    c: Column,
+    dims: &BatchDims,
+    len: usize,
+    got: usize,
+) -> Result<(), BatchError> {
+    let width = c.width(dims);
+    if got != len * width {
+        return Err(BatchError::ColumnLength {
+            column: c.name(),
+            got,
+            expected: len * width,
+            len,
+            width,
+        });
+    }
+    Ok(())
+}
+
+/// A batch whose columns are borrowed: from a [`TransitionBatch`] ([`TransitionBatch::as_view`])
+/// or straight from a transport's buffer, e.g. an iceoryx2 shared-memory sample, which the
+/// learner then stores without copying it out first. Same accessors as the owned batch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatchView<'a> {
+    header: BatchHeader,
+    len: usize,
+    cols: [&'a [u8]; NUM_COLUMNS],
+}
+
+impl<'a> BatchView<'a> {
+    /// Read the concatenated layout in place, validating lengths and value ranges.
+    pub fn from_concatenated(
+        header: BatchHeader,
+        len: usize,
+        bytes: &'a [u8],
+    ) -> Result<Self, BatchError> {
+        let view = Self::split_concatenated(header, len, bytes)?;
+        view.validate_values()?;
+        Ok(view)
+    }
+
+    /// The columns of a concatenated payload, checking only the lengths (for a payload that
+    /// [`BatchView::from_concatenated`] accepted before).
+    pub fn split_concatenated(
+        header: BatchHeader,
+        len: usize,
+        bytes: &'a [u8],
+    ) -> Result<Self, BatchError> {
+        header.dims.validate()?;
+        let expected = len * header.dims.bytes_per_transition();
+        if bytes.len() != expected {
+            return Err(BatchError::PayloadLength {
+                got: bytes.len(),
+                expected,
+                len,
+            });
+        }
+        let mut rest = bytes;
+        let cols = Column::ALL.map(|c| {
+            let (col, tail) = rest.split_at(len * c.width(&header.dims));
+            rest = tail;
+            col
+        });
+        Ok(BatchView { header, len, cols })
+    }
+
+    /// Copy the columns into an owned batch.
+    pub fn to_owned(&self) -> TransitionBatch {
+        TransitionBatch {
+            header: self.header,
+            len: self.len,
+            cols: self.cols.map(<[u8]>::to_vec),
+        }
+    }
+
+    /// Number of transitions.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// No transitions?
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Bytes of all columns.
+    pub fn byte_size(&self) -> usize {
+        self.cols.iter().map(|c| c.len()).sum()
+    }
+
+    /// The header.
+    pub fn header(&self) -> &BatchHeader {
+        &self.header
+    }
+
+    /// The bytes of one column (`len × width`, little-endian).
+    pub fn col(&self, c: Column) -> &'a [u8] {
+        self.cols[c as usize]
+    }
+
+    /// Transition `k`.
+    pub fn get(self, k: usize) -> Option<TransitionView<'a>> {
+        (k < self.len).then_some(TransitionView { batch: self, k })
+    }
+
+    /// All transitions in push order.
+    pub fn iter(self) -> impl ExactSizeIterator<Item = TransitionView<'a>> + 'a {
+        (0..self.len).map(move |k| TransitionView { batch: self, k })
     }
 
     fn validate_values(&self) -> Result<(), BatchError> {
@@ -546,100 +748,6 @@ impl TransitionBatch {
         }
         Ok(())
     }
-
-    /// Append one transition. Fails (and leaves the batch unchanged) on slices of the wrong length.
-    pub fn push(&mut self, t: &TransitionRecord<'_>) -> Result<(), BatchError> {
-        let dims = self.header.dims;
-        let v = dims.num_vars as usize;
-        for (field, got) in [("obs", t.obs.len()), ("next_obs", t.next_obs.len())] {
-            if got != v {
-                return Err(BatchError::PushLength {
-                    field,
-                    got,
-                    expected: v,
-                });
-            }
-        }
-        for (field, g) in [("graph", &t.graph), ("true_graph", &t.true_graph)] {
-            if g.num_factors() != dims.num_factors as usize {
-                return Err(BatchError::PushLength {
-                    field,
-                    got: g.num_factors(),
-                    expected: dims.num_factors as usize,
-                });
-            }
-        }
-        let [env, obs, next_obs, action, factor, parents, z, cb, ca, graph, true_graph, rewards, flags, success, episode, step] =
-            &mut self.cols;
-        env.extend_from_slice(&t.env.to_le_bytes());
-        obs.extend_from_slice(t.obs);
-        next_obs.extend_from_slice(t.next_obs);
-        action.extend_from_slice(&t.action.to_le_bytes());
-        factor.push(t.skill.factor);
-        parents.extend_from_slice(&t.skill.parents.to_le_bytes());
-        z.push(t.skill.z);
-        cb.push(t.counter_before);
-        ca.push(t.counter_after);
-        for (col, g) in [(graph, &t.graph), (true_graph, &t.true_graph)] {
-            for row in g.rows() {
-                col.extend_from_slice(&row.to_le_bytes());
-            }
-        }
-        for r in &t.rewards[..dims.num_tasks as usize] {
-            rewards.extend_from_slice(&r.to_le_bytes());
-        }
-        flags.push(t.flags.bits());
-        success.push(t.task_success);
-        episode.extend_from_slice(&t.episode.to_le_bytes());
-        step.extend_from_slice(&t.step.to_le_bytes());
-        self.len += 1;
-        Ok(())
-    }
-
-    /// Number of transitions.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// No transitions?
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
-    /// Bytes of all columns (the payload size on either wire, without the header).
-    pub fn byte_size(&self) -> usize {
-        self.cols.iter().map(Vec::len).sum()
-    }
-
-    /// The header.
-    pub fn header(&self) -> &BatchHeader {
-        &self.header
-    }
-
-    /// Mutable header (transports stamp `seq` and `sender_epoch` on send).
-    pub fn header_mut(&mut self) -> &mut BatchHeader {
-        &mut self.header
-    }
-
-    /// The bytes of one column (`len × width`, little-endian).
-    pub fn col(&self, c: Column) -> &[u8] {
-        &self.cols[c as usize]
-    }
-
-    /// Take the columns apart (moving the buffers out, for zero-copy wire encoding).
-    pub fn into_parts(self) -> (BatchHeader, usize, [Vec<u8>; NUM_COLUMNS]) {
-        (self.header, self.len, self.cols)
-    }
-
-    /// Transition `k` as a borrowed view.
-    pub fn get(&self, k: usize) -> Option<TransitionView<'_>> {
-        (k < self.len).then_some(TransitionView { batch: self, k })
-    }
-
-    /// All transitions in push order.
-    pub fn iter(&self) -> impl ExactSizeIterator<Item = TransitionView<'_>> + '_ {
-        (0..self.len).map(move |k| TransitionView { batch: self, k })
-    }
 }
 
 fn u32s(b: &[u8]) -> impl Iterator<Item = u32> + '_ {
@@ -654,7 +762,7 @@ fn u16s(b: &[u8]) -> impl Iterator<Item = u16> + '_ {
 /// A read-only view of transition `k` of a batch; decodes fields on access.
 #[derive(Debug, Clone, Copy)]
 pub struct TransitionView<'a> {
-    batch: &'a TransitionBatch,
+    batch: BatchView<'a>,
     k: usize,
 }
 

@@ -100,6 +100,44 @@ fn concatenated_layout_round_trips() {
 }
 
 #[test]
+fn a_view_reads_the_concatenated_layout_in_place_and_checks_it() {
+    let batch = synthetic_batch(2, BatchDims::of(&CAR), 33, 9);
+    let mut buf = vec![MaybeUninit::new(0u8); batch.byte_size()];
+    batch.write_concatenated(&mut buf).unwrap();
+    let mut bytes: Vec<u8> = buf.iter().map(|b| unsafe { b.assume_init() }).collect();
+    let view = BatchView::from_concatenated(*batch.header(), 33, &bytes).unwrap();
+    assert_eq!(view, batch.as_view());
+    assert_eq!(view.to_owned(), batch);
+    assert_eq!(view.col(Column::Env).as_ptr(), bytes.as_ptr(), "no copy");
+    let records: Vec<_> = view.iter().map(|t| t.record()).collect();
+    let want: Vec<_> = batch.iter().map(|t| t.record()).collect();
+    assert_eq!(records, want);
+    // The skill-factor column starts after env, obs, next_obs and action.
+    let dims = BatchDims::of(&CAR);
+    let at = [Column::Env, Column::Obs, Column::NextObs, Column::Action]
+        .iter()
+        .map(|c| 33 * c.width(&dims))
+        .sum::<usize>();
+    bytes[at + 5] = 6;
+    let err = BatchView::from_concatenated(*batch.header(), 33, &bytes).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            BatchError::FactorOutOfRange {
+                index: 5,
+                value: 6,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(
+        BatchView::split_concatenated(*batch.header(), 33, &bytes).is_ok(),
+        "splitting checks lengths only"
+    );
+}
+
+#[test]
 fn decoding_rejects_bad_columns_naming_the_field() {
     let batch = synthetic_batch(2, BatchDims::of(&CAR), 4, 1);
     let (header, len, cols) = batch.clone().into_parts();

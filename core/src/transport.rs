@@ -26,7 +26,7 @@ pub use in_process::{in_process, InProcessConnector, InProcessReceiver, InProces
 pub use ledger::{Admission, ReceiveLedger};
 pub use window::SendWindow;
 
-use crate::transition::{BatchError, BatchHeader, TransitionBatch};
+use crate::transition::{BatchError, BatchHeader, BatchView, TransitionBatch};
 use std::time::Duration;
 
 /// Identifies one batch: its stream and its place in it.
@@ -159,6 +159,29 @@ pub trait TransitionReceiver: Send {
     ) -> Result<Option<TransitionBatch>, TransportError>;
     /// The next new batch if one is waiting.
     fn try_recv(&mut self) -> Result<Option<TransitionBatch>, TransportError>;
+    /// As [`Self::try_recv`], but hands the batch to `store` where it lies: a transport that can
+    /// (iceoryx2) lends its own buffer, so the learner stores straight from shared memory. The
+    /// caller still acks it. The default copies it out with `try_recv`.
+    fn try_recv_with<R>(
+        &mut self,
+        store: impl FnOnce(BatchView<'_>) -> R,
+    ) -> Result<Option<R>, TransportError>
+    where
+        Self: Sized,
+    {
+        Ok(self.try_recv()?.map(|b| store(b.as_view())))
+    }
+    /// As [`Self::recv_timeout`], handing the batch to `store` like [`Self::try_recv_with`].
+    fn recv_timeout_with<R>(
+        &mut self,
+        timeout: Duration,
+        store: impl FnOnce(BatchView<'_>) -> R,
+    ) -> Result<Option<R>, TransportError>
+    where
+        Self: Sized,
+    {
+        Ok(self.recv_timeout(timeout)?.map(|b| store(b.as_view())))
+    }
     /// Acknowledge `id` and every earlier batch of its stream (call after storing them).
     fn ack(&mut self, id: BatchId) -> Result<(), TransportError>;
 }

@@ -15,7 +15,7 @@
 
 use anyhow::{bail, Context, Result};
 use prost::Message;
-use skild_core::transition::TransitionBatch;
+use skild_core::transition::{BatchView, TransitionBatch};
 use skild_transport::wire::{batch_from_proto, batch_to_proto};
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};
@@ -59,8 +59,8 @@ impl IngestLog {
     }
 
     /// Append `batch` (call after storing it, before acknowledging it).
-    pub fn append(&mut self, batch: &TransitionBatch) -> Result<()> {
-        let payload = batch_to_proto(batch.clone()).encode_to_vec();
+    pub fn append<'b>(&mut self, batch: impl Into<BatchView<'b>>) -> Result<()> {
+        let payload = batch_to_proto(batch.into().to_owned()).encode_to_vec();
         let mut record = Vec::with_capacity(payload.len() + 8);
         record.extend_from_slice(&(payload.len() as u32).to_le_bytes());
         record.extend_from_slice(&crc32c::crc32c(&payload).to_le_bytes());

@@ -10,7 +10,7 @@ use crate::run_dir::{OpenMode, RunDir, ShutdownSignal};
 use crate::skill_learner::SkillLearner;
 use anyhow::{Context, Result};
 use skild_core::config::SkildConfig;
-use skild_core::transition::TransitionBatch;
+use skild_core::transition::{BatchView, TransitionBatch};
 use skild_core::transport::{BatchId, TransitionReceiver};
 use skild_model_server::client::WeightsPublisher;
 use skild_model_server::weights::Weights;
@@ -186,27 +186,16 @@ pub fn run_learner_service(
                 break;
             }
             let mut any = false;
-            if let Some(b) = grpc.try_recv()? {
-                ingest(
-                    &mut learner,
-                    &mut ingest_log,
-                    &mut grpc,
-                    &b,
-                    &mut per_actor,
-                    &mut last_batch,
-                )?;
+            let stored = grpc.try_recv_with(|b| ingest(&mut learner, &mut ingest_log, b))?;
+            if let Some(stored) = stored {
+                acknowledge(&mut grpc, stored?, &mut per_actor, &mut last_batch)?;
                 any = true;
             }
             if let Some(rx) = shm.as_mut() {
-                if let Some(b) = rx.try_recv()? {
-                    ingest(
-                        &mut learner,
-                        &mut ingest_log,
-                        rx,
-                        &b,
-                        &mut per_actor,
-                        &mut last_batch,
-                    )?;
+                // Stored straight from the shared-memory sample, then acked.
+                let stored = rx.try_recv_with(|b| ingest(&mut learner, &mut ingest_log, b))?;
+                if let Some(stored) = stored {
+                    acknowledge(rx, stored?, &mut per_actor, &mut last_batch)?;
                     any = true;
                 }
             }
@@ -278,21 +267,32 @@ pub fn run_learner_service(
     Ok(summary)
 }
 
-fn ingest(
-    learner: &mut SkillLearner,
-    log: &mut IngestLog,
+/// What [`acknowledge`] needs of a stored batch.
+struct Stored {
+    id: BatchId,
+    transitions: u64,
+}
+
+fn ingest(learner: &mut SkillLearner, log: &mut IngestLog, batch: BatchView<'_>) -> Result<Stored> {
+    learner.ingest(batch)?;
+    log.append(batch)?;
+    Ok(Stored {
+        id: BatchId::of(batch.header()),
+        transitions: batch.len() as u64,
+    })
+}
+
+/// Acknowledged only once stored and logged: a crash of this process loses nothing the actor
+/// dropped (the next start stores the log again).
+fn acknowledge(
     rx: &mut dyn TransitionReceiver,
-    batch: &TransitionBatch,
+    stored: Stored,
     per_actor: &mut BTreeMap<u32, u64>,
     last_batch: &mut BTreeMap<u32, Instant>,
 ) -> Result<()> {
-    learner.ingest(batch)?;
-    // Acknowledged only once stored and logged: a crash of this process loses nothing the
-    // actor dropped (the next start stores the log again).
-    log.append(batch)?;
-    rx.ack(BatchId::of(batch.header()))?;
-    *per_actor.entry(batch.header().actor_id).or_default() += batch.len() as u64;
-    last_batch.insert(batch.header().actor_id, Instant::now());
+    rx.ack(stored.id)?;
+    *per_actor.entry(stored.id.actor_id).or_default() += stored.transitions;
+    last_batch.insert(stored.id.actor_id, Instant::now());
     Ok(())
 }
 

@@ -17,7 +17,7 @@ use skild_core::dynamics::DynamicsTrainer;
 use skild_core::history::GraphHistory;
 use skild_core::replay::{LowerReplay, ReplayError, ReplaySettings};
 use skild_core::rng_state::{rng_from_words, rng_words};
-use skild_core::transition::TransitionBatch;
+use skild_core::transition::BatchView;
 use skild_core::weights::{Role, WeightsBundle};
 use skild_envs::{spec_of, EnvSpec, GraphRow};
 use std::path::Path;
@@ -235,7 +235,8 @@ impl SkillLearner {
     }
 
     /// Store an actor batch (collected in the current phase) and count its env steps.
-    pub fn ingest(&mut self, batch: &TransitionBatch) -> Result<(), LearnerError> {
+    pub fn ingest<'b>(&mut self, batch: impl Into<BatchView<'b>>) -> Result<(), LearnerError> {
+        let batch = batch.into();
         let phase = self.phase();
         let slots = self.replay.ingest(batch)?;
         for (row, reached) in self.records.observe(batch, &slots, phase.trains_upper()) {

@@ -5,7 +5,7 @@
 //! reference pushes upper data at episode boundaries) and only while the upper policy trains.
 
 use serde::{Deserialize, Serialize};
-use skild_core::transition::{Column, TransitionBatch, TransitionFlags};
+use skild_core::transition::{BatchView, Column, TransitionFlags};
 use skild_envs::GraphRow;
 use std::collections::HashMap;
 
@@ -45,12 +45,13 @@ impl UpperRecorder {
     /// Follow a batch that the replay stored at `slots`; `on_policy` says whether the upper
     /// policy was training while it was collected. Returns the skills that ended (for the
     /// adaptive DIAYN statistics).
-    pub fn observe(
+    pub fn observe<'b>(
         &mut self,
-        batch: &TransitionBatch,
+        batch: impl Into<BatchView<'b>>,
         slots: &[usize],
         on_policy: bool,
     ) -> Vec<(GraphRow, bool)> {
+        let batch = batch.into();
         let actor = batch.header().actor_id;
         let envs = batch.col(Column::Env);
         let mut ended = Vec::new();
@@ -126,7 +127,7 @@ impl UpperRecorder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use skild_core::transition::{BatchDims, Skill, TransitionRecord};
+    use skild_core::transition::{BatchDims, Skill, TransitionBatch, TransitionRecord};
     use skild_envs::{spec_of, Graph, MAX_TASKS};
 
     /// Steps `steps` of env 0 of `actor` as one batch: skills of 2 steps, the episode

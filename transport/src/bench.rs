@@ -4,7 +4,9 @@
 //! Each case ships `total_bytes` worth of Cleaning-Car-shaped batches (N = 6, V = 18, T = 3,
 //! 118 bytes per transition) of about the requested size. Batches are built before the clock
 //! starts; the clock covers `send` of the first batch to `recv` + `ack` of the last. The receiver
-//! acks every batch, so the sender's window and the acks are part of the measurement.
+//! takes each batch as the learner does (`recv_timeout_with`: iceoryx2 lends the shared-memory
+//! sample, validated in place; the others hand over a decoded batch) and acks it, so the
+//! sender's window and the acks are part of the measurement.
 
 use crate::grpc::{GrpcIngest, GrpcSender, IngestConfig};
 use crate::iceoryx::{ShmConfig, ShmReceiver, ShmSender};
@@ -112,13 +114,14 @@ where
         Ok(tx)
     });
     for _ in 0..n {
-        let b = rx
-            .recv_timeout(Duration::from_secs(60))?
+        // Read in place, as the learner's ingest does (iceoryx2 lends its shared memory).
+        let id = rx
+            .recv_timeout_with(Duration::from_secs(60), |b| BatchId::of(b.header()))?
             .ok_or(TransportError::Timeout(
                 Duration::from_secs(60),
                 "a bench batch",
             ))?;
-        rx.ack(BatchId::of(b.header()))?;
+        rx.ack(id)?;
     }
     let secs = start.elapsed().as_secs_f64();
     let _tx = producer

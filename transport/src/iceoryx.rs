@@ -14,7 +14,7 @@
 //! Waiting is by polling: a short spin, then yields (a few ms), then sleeps of 100 µs.
 
 use iceoryx2::prelude::*;
-use skild_core::transition::{BatchDims, BatchHeader, TransitionBatch};
+use skild_core::transition::{BatchDims, BatchHeader, BatchView, TransitionBatch};
 use skild_core::transport::{
     Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
     TransitionSender, TransportError, TrySendError,
@@ -29,6 +29,7 @@ type Ipc = ipc_threadsafe::Service;
 const HELLO_SLOTS: usize = 2;
 type DataPublisher = iceoryx2::port::publisher::Publisher<Ipc, [u8], ShmBatchHeader>;
 type DataSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, [u8], ShmBatchHeader>;
+type DataSample = iceoryx2::sample::Sample<Ipc, [u8], ShmBatchHeader>;
 type AckPublisher = iceoryx2::port::publisher::Publisher<Ipc, ShmAck, ()>;
 type AckSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, ShmAck, ()>;
 
@@ -151,7 +152,9 @@ impl Ports {
             .user_header::<ShmBatchHeader>()
             .enable_safe_overflow(false)
             .subscriber_max_buffer_size(config.max_window + HELLO_SLOTS)
-            .subscriber_max_borrowed_samples(2)
+            // The receiver holds up to a window of samples in place (see `Held`), plus the one
+            // it is looking at.
+            .subscriber_max_borrowed_samples(config.max_window + 1)
             .history_size(0)
             .max_publishers(config.max_senders)
             .max_subscribers(2)
@@ -437,11 +440,47 @@ pub struct ShmReceiver {
     data_rx: DataSubscriber,
     ack_tx: AckPublisher,
     ledger: ReceiveLedger,
-    /// Batches taken out of shared memory, per actor, handed out round-robin: iceoryx2 serves
+    /// Batches taken from the subscriber, per actor, handed out round-robin: iceoryx2 serves
     /// its first publisher with data, which starves the others whenever the learner is slower
     /// than the actors. Bounded: a sender has at most `max_window` batches unacknowledged.
-    ready: BTreeMap<u32, VecDeque<TransitionBatch>>,
+    ready: BTreeMap<u32, VecDeque<Held>>,
+    /// `Held::InPlace` entries in `ready` (at most `max_window`, the borrowed-sample budget).
+    in_place: usize,
     last_served: Option<u32>,
+}
+
+/// A received batch waiting its turn: still in its shared-memory sample (the usual case, read
+/// in place by [`TransitionReceiver::try_recv_with`]), or copied out once the borrowed-sample
+/// budget is used up (many actors ahead of a slow learner).
+#[derive(Debug)]
+enum Held {
+    InPlace {
+        header: BatchHeader,
+        len: usize,
+        sample: DataSample,
+    },
+    Copied(Box<TransitionBatch>),
+}
+
+impl Held {
+    fn actor_id(&self) -> u32 {
+        match self {
+            Held::InPlace { header, .. } => header.actor_id,
+            Held::Copied(batch) => batch.header().actor_id,
+        }
+    }
+
+    fn view(&self) -> Result<BatchView<'_>, TransportError> {
+        Ok(match self {
+            // Validated when it was taken; only the column boundaries are found again.
+            Held::InPlace {
+                header,
+                len,
+                sample,
+            } => BatchView::split_concatenated(*header, *len, sample.payload())?,
+            Held::Copied(batch) => batch.as_view(),
+        })
+    }
 }
 
 impl ShmReceiver {
@@ -468,6 +507,7 @@ impl ShmReceiver {
             ack_tx,
             ledger: ReceiveLedger::new(),
             ready: BTreeMap::new(),
+            in_place: 0,
             last_served: None,
         })
     }
@@ -501,7 +541,7 @@ impl ShmReceiver {
     }
 
     /// Take one sample: `Some(batch)` for a new batch, `None` for nothing new (empty, hello, dup).
-    fn take_one(&mut self) -> Result<Option<Option<TransitionBatch>>, TransportError> {
+    fn take_one(&mut self) -> Result<Option<Option<Held>>, TransportError> {
         let service = self.config.data_service();
         let Some(sample) = self
             .data_rx
@@ -538,12 +578,26 @@ impl ShmReceiver {
                     seq: h.seq,
                     dims,
                 };
-                let batch =
-                    TransitionBatch::from_concatenated(header, h.len as usize, sample.payload())?;
-                drop(sample);
-                Ok(Some(
-                    (self.ledger.admit(&header) == Admission::Deliver).then_some(batch),
-                ))
+                let len = h.len as usize;
+                let copied = {
+                    let view = BatchView::from_concatenated(header, len, sample.payload())?;
+                    if self.ledger.admit(&header) != Admission::Deliver {
+                        return Ok(Some(None));
+                    }
+                    (self.in_place >= self.config.max_window).then(|| view.to_owned())
+                };
+                let held = match copied {
+                    Some(batch) => Held::Copied(Box::new(batch)),
+                    None => {
+                        self.in_place += 1;
+                        Held::InPlace {
+                            header,
+                            len,
+                            sample,
+                        }
+                    }
+                };
+                Ok(Some(Some(held)))
             }
             other => Err(TransportError::Protocol {
                 field: "ShmBatchHeader.kind",
@@ -552,23 +606,35 @@ impl ShmReceiver {
         }
     }
 
-    fn next(
+    /// Hand the next batch to `store` (in place while it is still in shared memory), then
+    /// release its sample; `None` at `deadline`.
+    fn next_with<R>(
         &mut self,
         deadline: Option<Instant>,
-    ) -> Result<Option<TransitionBatch>, TransportError> {
-        poll_until(deadline, || {
+        store: impl FnOnce(BatchView<'_>) -> R,
+    ) -> Result<Option<R>, TransportError> {
+        let held = poll_until(deadline, || {
             while let Some(got) = self.take_one()? {
-                if let Some(batch) = got {
-                    let actor = batch.header().actor_id;
-                    self.ready.entry(actor).or_default().push_back(batch);
+                if let Some(held) = got {
+                    self.ready
+                        .entry(held.actor_id())
+                        .or_default()
+                        .push_back(held);
                 }
             }
             Ok(self.pop_next_actor())
-        })
+        })?;
+        let Some(held) = held else {
+            return Ok(None);
+        };
+        if matches!(held, Held::InPlace { .. }) {
+            self.in_place -= 1;
+        }
+        Ok(Some(store(held.view()?)))
     }
 
     /// The oldest ready batch of the next actor after the last one served (round-robin).
-    fn pop_next_actor(&mut self) -> Option<TransitionBatch> {
+    fn pop_next_actor(&mut self) -> Option<Held> {
         let after = self.last_served.map_or(0, |a| a.wrapping_add(1));
         let actor = self
             .ready
@@ -589,7 +655,7 @@ impl ShmReceiver {
 impl TransitionReceiver for ShmReceiver {
     fn recv(&mut self) -> Result<TransitionBatch, TransportError> {
         loop {
-            if let Some(b) = self.next(None)? {
+            if let Some(b) = self.next_with(None, |b| b.to_owned())? {
                 return Ok(b);
             }
         }
@@ -599,11 +665,26 @@ impl TransitionReceiver for ShmReceiver {
         &mut self,
         timeout: Duration,
     ) -> Result<Option<TransitionBatch>, TransportError> {
-        self.next(Some(Instant::now() + timeout))
+        self.next_with(Some(Instant::now() + timeout), |b| b.to_owned())
     }
 
     fn try_recv(&mut self) -> Result<Option<TransitionBatch>, TransportError> {
-        self.next(Some(Instant::now()))
+        self.next_with(Some(Instant::now()), |b| b.to_owned())
+    }
+
+    fn try_recv_with<R>(
+        &mut self,
+        store: impl FnOnce(BatchView<'_>) -> R,
+    ) -> Result<Option<R>, TransportError> {
+        self.next_with(Some(Instant::now()), store)
+    }
+
+    fn recv_timeout_with<R>(
+        &mut self,
+        timeout: Duration,
+        store: impl FnOnce(BatchView<'_>) -> R,
+    ) -> Result<Option<R>, TransportError> {
+        self.next_with(Some(Instant::now() + timeout), store)
     }
 
     fn ack(&mut self, id: BatchId) -> Result<(), TransportError> {

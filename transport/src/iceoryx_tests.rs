@@ -184,3 +184,38 @@ fn a_busy_sender_does_not_starve_the_others() {
         .collect();
     assert_eq!(order, [1, 2, 3].repeat(4), "served round-robin");
 }
+
+#[test]
+fn batches_read_in_place_are_intact_and_their_samples_come_back() {
+    // 3 senders × window 4 = 12 batches waiting, past the in-place budget of max_window = 4:
+    // the first 4 are read from shared memory, the rest copied out. Three rounds: a sample
+    // that was never released would leave its publisher without one to loan.
+    let cfg = shm("in-place");
+    let mut rx = ShmReceiver::bind(&cfg).unwrap();
+    let mut senders: Vec<ShmSender> = (1..=3)
+        .map(|id| ShmSender::connect(&cfg, id, config(4)).unwrap())
+        .collect();
+    for round in 0..3u32 {
+        for tx in &mut senders {
+            for k in 0..4 {
+                tx.send(batch(round * 4 + k)).unwrap();
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        for _ in 0..12 {
+            let (id, got) = rx
+                .recv_timeout_with(WAIT, |b| (BatchId::of(b.header()), b.to_owned()))
+                .unwrap()
+                .expect("a batch within the wait");
+            let mut want = batch(round * 4 + (id.seq as u32 - 1) % 4);
+            *want.header_mut() = *got.header();
+            assert_eq!(got, want, "batch {id:?} arrives intact");
+            rx.ack(id).unwrap();
+        }
+        assert_eq!(rx.in_place, 0, "every sample was released");
+        for tx in &mut senders {
+            tx.flush(WAIT).unwrap();
+        }
+    }
+    assert!(rx.try_recv().unwrap().is_none());
+}

@@ -14,7 +14,7 @@ use crate::algo::pser::PserState;
 use crate::algo::ring::{RingFill, Rings};
 use crate::algo::running_window::RunningWindow;
 use crate::history::GraphCounts;
-use crate::transition::{BatchDims, Column, TransitionBatch, TransitionFlags};
+use crate::transition::{BatchDims, BatchView, Column, TransitionFlags};
 use skild_envs::{EnvSpec, Graph};
 use std::collections::{HashMap, VecDeque};
 
@@ -387,7 +387,11 @@ impl LowerReplay {
     /// Store a batch: validates it against the env spec, registers new streams, writes each
     /// transition into its stream's ring. Returns the global slots written, in batch order.
     /// Nothing is written when any check fails.
-    pub fn ingest(&mut self, batch: &TransitionBatch) -> Result<Vec<usize>, ReplayError> {
+    pub fn ingest<'b>(
+        &mut self,
+        batch: impl Into<BatchView<'b>>,
+    ) -> Result<Vec<usize>, ReplayError> {
+        let batch = batch.into();
         batch.check_spec(self.spec)?;
         self.check_values(batch)?;
         let actor = batch.header().actor_id;
@@ -464,7 +468,7 @@ impl LowerReplay {
     }
 
     /// Counters must be 0/1 and z < K (the batch format allows any byte).
-    fn check_values(&self, batch: &TransitionBatch) -> Result<(), ReplayError> {
+    fn check_values(&self, batch: BatchView<'_>) -> Result<(), ReplayError> {
         for (field, column) in [
             ("counter_before", Column::CounterBefore),
             ("counter_after", Column::CounterAfter),
