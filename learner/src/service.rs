@@ -95,14 +95,14 @@ pub fn run_learner_service(
     }
     // Batches acknowledged after that checkpoint, before a crash: store them again.
     let (mut ingest_log, logged) = IngestLog::open(run.root(), learner.counters().env_steps)?;
-    let mut per_actor: BTreeMap<u32, u64> = BTreeMap::new();
+    let mut actors: BTreeMap<u32, ActorIngest> = BTreeMap::new();
     // Newest logged batch of each actor: what the receive ledgers start from (below).
     let mut newest_logged: BTreeMap<u32, BatchId> = BTreeMap::new();
     if !logged.is_empty() {
         let transitions: usize = logged.iter().map(TransitionBatch::len).sum();
         for b in &logged {
             learner.ingest(b)?;
-            *per_actor.entry(b.header().actor_id).or_default() += b.len() as u64;
+            actors.entry(b.header().actor_id).or_default().transitions += b.len() as u64;
             newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
         }
         tracing::info!(
@@ -163,7 +163,6 @@ pub fn run_learner_service(
         Ok(bundle.version)
     };
     publish(&mut learner)?;
-    let mut last_batch: BTreeMap<u32, Instant> = BTreeMap::new();
     let mut last_publish = learner.counters().env_steps;
     let mut last_mode = learner.phase().collect_mode();
     let mut next_checkpoint = cfg.train.checkpoint_every_env_steps.max(1);
@@ -188,14 +187,14 @@ pub fn run_learner_service(
             let mut any = false;
             let stored = grpc.try_recv_with(|b| ingest(&mut learner, &mut ingest_log, b))?;
             if let Some(stored) = stored {
-                acknowledge(&mut grpc, stored?, &mut per_actor, &mut last_batch)?;
+                acknowledge(&mut grpc, stored?, &mut actors)?;
                 any = true;
             }
             if let Some(rx) = shm.as_mut() {
                 // Stored straight from the shared-memory sample, then acked.
                 let stored = rx.try_recv_with(|b| ingest(&mut learner, &mut ingest_log, b))?;
                 if let Some(stored) = stored {
-                    acknowledge(rx, stored?, &mut per_actor, &mut last_batch)?;
+                    acknowledge(rx, stored?, &mut actors)?;
                     any = true;
                 }
             }
@@ -224,7 +223,7 @@ pub fn run_learner_service(
         }
         if last_stats.elapsed() >= Duration::from_millis(500) {
             last_stats = Instant::now();
-            hub.publish(snapshot(&learner, &grpc, &per_actor, &last_batch, started));
+            hub.publish(snapshot(&learner, &grpc, &actors, started));
             let l = learner.losses();
             let mut scalars: Vec<(&str, f64)> = vec![
                 ("charts/graph_coverage", learner.history().len() as f64),
@@ -246,13 +245,13 @@ pub fn run_learner_service(
             std::thread::sleep(Duration::from_millis(2));
         }
     };
-    hub.publish(snapshot(&learner, &grpc, &per_actor, &last_batch, started));
+    hub.publish(snapshot(&learner, &grpc, &actors, started));
     save_run_checkpoint(&run, &learner, &[], cfg)?;
     ingest_log.rotate(learner.counters().env_steps)?;
     metrics.flush()?;
     let summary = LearnerSummary {
         env_steps: learner.counters().env_steps,
-        transitions_per_actor: per_actor,
+        transitions_per_actor: actors.iter().map(|(&id, a)| (id, a.transitions)).collect(),
         gradient_steps: learner.gradient_steps(),
         weights_version: learner.counters().weights_version,
         interrupted,
@@ -287,13 +286,21 @@ fn ingest(learner: &mut SkillLearner, log: &mut IngestLog, batch: BatchView<'_>)
 fn acknowledge(
     rx: &mut dyn TransitionReceiver,
     stored: Stored,
-    per_actor: &mut BTreeMap<u32, u64>,
-    last_batch: &mut BTreeMap<u32, Instant>,
+    actors: &mut BTreeMap<u32, ActorIngest>,
 ) -> Result<()> {
     rx.ack(stored.id)?;
-    *per_actor.entry(stored.id.actor_id).or_default() += stored.transitions;
-    last_batch.insert(stored.id.actor_id, Instant::now());
+    let actor = actors.entry(stored.id.actor_id).or_default();
+    actor.transitions += stored.transitions;
+    actor.last_batch = Some(Instant::now());
     Ok(())
+}
+
+/// What the learner has stored from one actor (for stats and the summary).
+#[derive(Debug, Default)]
+struct ActorIngest {
+    transitions: u64,
+    /// When its newest batch was stored (none yet after a restart that only re-ingested its log).
+    last_batch: Option<Instant>,
 }
 
 /// The newest weight version the model server holds (0 = none), waiting up to 30 s for it to
@@ -331,19 +338,18 @@ const ACTOR_ACTIVE_WINDOW: Duration = Duration::from_secs(3);
 fn snapshot(
     learner: &SkillLearner,
     grpc: &GrpcIngest,
-    per_actor: &BTreeMap<u32, u64>,
-    last_batch: &BTreeMap<u32, Instant>,
+    per_actor: &BTreeMap<u32, ActorIngest>,
     started: Instant,
 ) -> StatsSnapshot {
     let c = learner.counters();
     let connected = grpc.counters();
     let actors: Vec<ActorStats> = per_actor
         .iter()
-        .map(|(&id, &n)| ActorStats {
+        .map(|(&id, a)| ActorStats {
             actor_id: id,
-            transitions_received: n,
-            connected: last_batch
-                .get(&id)
+            transitions_received: a.transitions,
+            connected: a
+                .last_batch
                 .is_some_and(|t| t.elapsed() < ACTOR_ACTIVE_WINDOW),
             batches_received: connected.get(&id).map(|s| s.batches).unwrap_or(0),
             ..ActorStats::default()
