@@ -187,14 +187,18 @@ pub fn run_learner_service(
             let mut any = false;
             let stored = grpc.try_recv_with(|b| ingest(&mut learner, &mut ingest_log, b))?;
             if let Some(stored) = stored {
-                acknowledge(&mut grpc, stored?, &mut actors)?;
+                if let Some(stored) = stored? {
+                    acknowledge(&mut grpc, stored, &mut actors)?;
+                }
                 any = true;
             }
             if let Some(rx) = shm.as_mut() {
                 // Stored straight from the shared-memory sample, then acked.
                 let stored = rx.try_recv_with(|b| ingest(&mut learner, &mut ingest_log, b))?;
                 if let Some(stored) = stored {
-                    acknowledge(rx, stored?, &mut actors)?;
+                    if let Some(stored) = stored? {
+                        acknowledge(rx, stored, &mut actors)?;
+                    }
                     any = true;
                 }
             }
@@ -272,13 +276,24 @@ struct Stored {
     transitions: u64,
 }
 
-fn ingest(learner: &mut SkillLearner, log: &mut IngestLog, batch: BatchView<'_>) -> Result<Stored> {
-    learner.ingest(batch)?;
+/// Store and log `batch`. A batch this learner cannot store (another env's shape, values out of
+/// range; the replay then writes nothing) is refused, not fatal: one misconfigured actor must not
+/// stop the training of the others. It is never acknowledged, and the log names the actor.
+fn ingest(
+    learner: &mut SkillLearner,
+    log: &mut IngestLog,
+    batch: BatchView<'_>,
+) -> Result<Option<Stored>> {
+    let h = batch.header();
+    if let Err(e) = learner.ingest(batch) {
+        tracing::warn!(actor = h.actor_id, seq = h.seq, error = %e, "refused a batch");
+        return Ok(None);
+    }
     log.append(batch)?;
-    Ok(Stored {
-        id: BatchId::of(batch.header()),
+    Ok(Some(Stored {
+        id: BatchId::of(h),
         transitions: batch.len() as u64,
-    })
+    }))
 }
 
 /// Acknowledged only once stored and logged: a crash of this process loses nothing the actor
@@ -383,5 +398,42 @@ fn snapshot(
         losses,
         weight_version: c.weights_version,
         uptime_s: started.elapsed().as_secs_f64(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use skild_core::transition::{synthetic_batch, BatchDims};
+    use skild_envs::spec_of;
+
+    #[test]
+    fn a_batch_the_learner_cannot_store_is_refused_and_not_logged() {
+        let cfg = SkildConfig::default();
+        let mut learner = SkillLearner::new(&cfg, 64).unwrap();
+        let dir = std::env::temp_dir().join(format!("skild-service-refuse-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (mut log, _) = IngestLog::open(&dir, 0).unwrap();
+        let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
+        let other = BatchDims {
+            num_factors: dims.num_factors + 1,
+            ..dims
+        };
+        let wrong_env = synthetic_batch(1, other, 5, 1);
+        assert!(ingest(&mut learner, &mut log, wrong_env.as_view())
+            .unwrap()
+            .is_none());
+        let mut good = synthetic_batch(1, dims, 5, 2);
+        good.header_mut().seq = 1; // as a transport stamps it
+        good.header_mut().sender_epoch = 9;
+        let stored = ingest(&mut learner, &mut log, good.as_view())
+            .unwrap()
+            .expect("a batch of the learner's env is stored");
+        assert_eq!((stored.id.actor_id, stored.transitions), (1, 5));
+        assert_eq!(learner.replay().len(), 5);
+        drop(log);
+        let (_, logged) = IngestLog::open(&dir, 0).unwrap();
+        assert_eq!(logged, vec![good], "only the stored batch was logged");
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -446,6 +446,8 @@ pub struct ShmReceiver {
     ready: BTreeMap<u32, VecDeque<Held>>,
     /// `Held::InPlace` entries in `ready` (at most `max_window`, the borrowed-sample budget).
     in_place: usize,
+    /// Samples refused as malformed (wrong protocol version, unknown kind, bad values).
+    refused: u64,
     last_served: Option<u32>,
 }
 
@@ -508,6 +510,7 @@ impl ShmReceiver {
             ledger: ReceiveLedger::new(),
             ready: BTreeMap::new(),
             in_place: 0,
+            refused: 0,
             last_served: None,
         })
     }
@@ -515,6 +518,11 @@ impl ShmReceiver {
     /// See [`ReceiveLedger::restore`]: `id`'s stream was stored through `id.seq` before.
     pub fn restore_delivered(&mut self, id: BatchId) {
         self.ledger.restore(id);
+    }
+
+    /// Samples refused as malformed so far (each one is also logged with its reason).
+    pub fn refused(&self) -> u64 {
+        self.refused
     }
 
     /// The dedup/ack ledger (duplicate and gap counts for stats).
@@ -540,7 +548,8 @@ impl ShmReceiver {
         Ok(())
     }
 
-    /// Take one sample: `Some(batch)` for a new batch, `None` for nothing new (empty, hello, dup).
+    /// Take one sample: `Some(batch)` for a new batch, `None` for nothing new (empty, hello, dup,
+    /// refused).
     fn take_one(&mut self) -> Result<Option<Option<Held>>, TransportError> {
         let service = self.config.data_service();
         let Some(sample) = self
@@ -550,6 +559,21 @@ impl ShmReceiver {
         else {
             return Ok(None);
         };
+        let h = *sample.user_header();
+        match self.admit_sample(sample) {
+            // One actor's bad sample must not stop the learner: it is refused (never acked, so
+            // that actor's window stalls) and the log names the actor and the field.
+            Err(e @ (TransportError::Protocol { .. } | TransportError::Batch(_))) => {
+                self.refused += 1;
+                tracing::warn!(actor = h.actor_id, seq = h.seq, error = %e, "refused an iceoryx2 sample");
+                Ok(Some(None))
+            }
+            other => other.map(Some),
+        }
+    }
+
+    /// Check a sample and admit it: `Some(batch)` for a new batch, `None` for a hello or a dup.
+    fn admit_sample(&mut self, sample: DataSample) -> Result<Option<Held>, TransportError> {
         let h = *sample.user_header();
         if h.protocol_version != PROTOCOL_VERSION {
             return Err(TransportError::Protocol {
@@ -564,7 +588,7 @@ impl ShmReceiver {
             ShmBatchHeader::HELLO => {
                 let acked = self.ledger.acked_through(h.actor_id, h.sender_epoch);
                 self.publish_ack(h.actor_id, h.sender_epoch, acked)?;
-                Ok(Some(None))
+                Ok(None)
             }
             ShmBatchHeader::BATCH => {
                 let dims = BatchDims {
@@ -582,7 +606,7 @@ impl ShmReceiver {
                 let copied = {
                     let view = BatchView::from_concatenated(header, len, sample.payload())?;
                     if self.ledger.admit(&header) != Admission::Deliver {
-                        return Ok(Some(None));
+                        return Ok(None);
                     }
                     (self.in_place >= self.config.max_window).then(|| view.to_owned())
                 };
@@ -597,7 +621,7 @@ impl ShmReceiver {
                         }
                     }
                 };
-                Ok(Some(Some(held)))
+                Ok(Some(held))
             }
             other => Err(TransportError::Protocol {
                 field: "ShmBatchHeader.kind",

@@ -219,3 +219,34 @@ fn batches_read_in_place_are_intact_and_their_samples_come_back() {
     }
     assert!(rx.try_recv().unwrap().is_none());
 }
+
+#[test]
+fn a_malformed_sample_is_refused_and_the_receiver_goes_on() {
+    let cfg = shm("refuse");
+    let mut rx = ShmReceiver::bind(&cfg).unwrap();
+    let mut bad_tx = ShmSender::connect(&cfg, 1, config(4)).unwrap();
+    let mut good_tx = ShmSender::connect(&cfg, 2, config(4)).unwrap();
+    // The batch format cannot stop a sender from writing a factor index past N.
+    let proto = batch(0);
+    let mut record = proto.get(0).unwrap().record();
+    record.skill.factor = 200;
+    let mut bad = TransitionBatch::new(0, DIMS);
+    bad.push(&record).unwrap();
+    bad_tx.try_send(bad).unwrap();
+    good_tx.try_send(batch(1)).unwrap();
+    let got = recv(&mut rx);
+    assert_eq!(
+        got.header().actor_id,
+        2,
+        "the good actor's batch still arrives"
+    );
+    assert_eq!(rx.refused(), 1);
+    rx.ack(BatchId::of(got.header())).unwrap();
+    good_tx.flush(WAIT).unwrap();
+    assert_eq!(
+        bad_tx.poll_acks().unwrap(),
+        0,
+        "the refused batch is never acknowledged"
+    );
+    assert!(rx.try_recv().unwrap().is_none());
+}
