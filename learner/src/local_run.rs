@@ -247,9 +247,10 @@ pub fn run_local(
         let mut batch = actor.new_batch();
         let report = actor.step(phase.collect_mode(), false, &mut batch)?;
         sender.send(batch)?;
-        while let Some(batch) = receiver.try_recv()? {
-            learner.ingest(&batch)?;
-            receiver.ack(BatchId::of(batch.header()))?;
+        while let Some(stored) =
+            receiver.try_recv_with(|b| learner.ingest(b).map(|()| BatchId::of(b.header())))?
+        {
+            receiver.ack(stored?)?;
         }
         sender.poll_acks()?;
         window.observe(&report, task_index);

@@ -7,7 +7,7 @@ use super::{
     Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
     TransitionSender, TransportError, TrySendError,
 };
-use crate::transition::TransitionBatch;
+use crate::transition::{BatchView, TransitionBatch};
 use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -239,11 +239,11 @@ impl InProcessReceiver {
         &self.ledger
     }
 
-    /// Pop until a new batch or an empty queue.
-    fn pop_new(&mut self, state: &mut State) -> Option<TransitionBatch> {
+    /// Pop until a new batch or an empty queue (still shared with its sender's window).
+    fn pop_new(&mut self, state: &mut State) -> Option<Arc<TransitionBatch>> {
         while let Some(batch) = state.queue.pop_front() {
             if self.ledger.admit(batch.header()) == Admission::Deliver {
-                return Some(Arc::unwrap_or_clone(batch));
+                return Some(batch);
             }
         }
         None
@@ -252,7 +252,7 @@ impl InProcessReceiver {
     fn wait(
         &mut self,
         deadline: Option<Instant>,
-    ) -> Result<Option<TransitionBatch>, TransportError> {
+    ) -> Result<Option<Arc<TransitionBatch>>, TransportError> {
         let shared = self.shared.clone();
         let mut state = shared.lock();
         loop {
@@ -284,7 +284,7 @@ impl TransitionReceiver for InProcessReceiver {
     fn recv(&mut self) -> Result<TransitionBatch, TransportError> {
         loop {
             if let Some(b) = self.wait(None)? {
-                return Ok(b);
+                return Ok(Arc::unwrap_or_clone(b));
             }
         }
     }
@@ -293,13 +293,34 @@ impl TransitionReceiver for InProcessReceiver {
         &mut self,
         timeout: Duration,
     ) -> Result<Option<TransitionBatch>, TransportError> {
-        self.wait(Some(Instant::now() + timeout))
+        Ok(self
+            .wait(Some(Instant::now() + timeout))?
+            .map(Arc::unwrap_or_clone))
     }
 
     fn try_recv(&mut self) -> Result<Option<TransitionBatch>, TransportError> {
         let shared = self.shared.clone();
         let mut state = shared.lock();
-        Ok(self.pop_new(&mut state))
+        Ok(self.pop_new(&mut state).map(Arc::unwrap_or_clone))
+    }
+
+    /// Lends the batch its sender's window still holds: no copy (and no lock while storing).
+    fn try_recv_with<R>(
+        &mut self,
+        store: impl FnOnce(BatchView<'_>) -> R,
+    ) -> Result<Option<R>, TransportError> {
+        let shared = self.shared.clone();
+        let batch = self.pop_new(&mut shared.lock());
+        Ok(batch.map(|b| store(b.as_view())))
+    }
+
+    fn recv_timeout_with<R>(
+        &mut self,
+        timeout: Duration,
+        store: impl FnOnce(BatchView<'_>) -> R,
+    ) -> Result<Option<R>, TransportError> {
+        let batch = self.wait(Some(Instant::now() + timeout))?;
+        Ok(batch.map(|b| store(b.as_view())))
     }
 
     fn ack(&mut self, id: BatchId) -> Result<(), TransportError> {

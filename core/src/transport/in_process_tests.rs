@@ -173,3 +173,34 @@ fn dropped_receiver_closes_senders() {
     ));
     assert!(matches!(tx.send(batch(0)), Err(TransportError::Closed(_))));
 }
+
+#[test]
+fn try_recv_with_lends_the_sent_batch_without_copying_it() {
+    use crate::transition::Column;
+    let (connect, mut rx) = in_process(8);
+    let mut tx = connect.sender(2, config(4));
+    let sent = batch(3);
+    let shipped = sent.clone();
+    let obs_at = shipped.col(Column::Obs).as_ptr();
+    tx.send(shipped).unwrap();
+    let (id, at, got) = rx
+        .try_recv_with(|b| {
+            (
+                BatchId::of(b.header()),
+                b.col(Column::Obs).as_ptr(),
+                b.to_owned(),
+            )
+        })
+        .unwrap()
+        .expect("the batch is waiting");
+    assert_eq!(at, obs_at, "the receiver reads the sender's own buffer");
+    let mut want = sent;
+    *want.header_mut() = *got.header();
+    assert_eq!(got, want);
+    assert!(
+        rx.try_recv_with(|_| ()).unwrap().is_none(),
+        "delivered once"
+    );
+    rx.ack(id).unwrap();
+    tx.flush(Duration::from_secs(5)).unwrap();
+}
