@@ -278,7 +278,9 @@ struct Stored {
 
 /// Store and log `batch`. A batch this learner cannot store (another env's shape, values out of
 /// range; the replay then writes nothing) is refused, not fatal: one misconfigured actor must not
-/// stop the training of the others. It is never acknowledged, and the log names the actor.
+/// stop the training of the others. The log names the actor. It is not acked here, but the
+/// transport counted it as delivered, so the actor's next ack covers it (acks are cumulative):
+/// the batch is dropped rather than resent forever.
 fn ingest(
     learner: &mut SkillLearner,
     log: &mut IngestLog,
