@@ -387,21 +387,20 @@ impl TransitionBatch {
     ) -> Result<Self, BatchError> {
         header.dims.validate()?;
         for (c, col) in Column::ALL.iter().zip(&cols) {
-            check_column_length(*c, &header.dims, len, col.len())?;
+            let width = c.width(&header.dims);
+            if col.len() != len * width {
+                return Err(BatchError::ColumnLength {
+                    column: c.name(),
+                    got: col.len(),
+                    expected: len * width,
+                    len,
+                    width,
+                });
+            }
         }
         let batch = TransitionBatch { header, len, cols };
         batch.as_view().validate_values()?;
         Ok(batch)
-    }
-
-    /// Build from the concatenated layout (columns back to back in [`Column::ALL`] order),
-    /// copying the columns out; [`BatchView::from_concatenated`] reads them in place.
-    pub fn from_concatenated(
-        header: BatchHeader,
-        len: usize,
-        bytes: &[u8],
-    ) -> Result<Self, BatchError> {
-        Ok(BatchView::from_concatenated(header, len, bytes)?.to_owned())
     }
 
     /// The batch as a [`BatchView`] (what the replay and the ingest log read).
@@ -543,25 +542,6 @@ impl<'a> From<&'a TransitionBatch> for BatchView<'a> {
     fn from(batch: &'a TransitionBatch) -> Self {
         batch.as_view()
     }
-}
-
-fn check_column_length(
-    c: Column,
-    dims: &BatchDims,
-    len: usize,
-    got: usize,
-) -> Result<(), BatchError> {
-    let width = c.width(dims);
-    if got != len * width {
-        return Err(BatchError::ColumnLength {
-            column: c.name(),
-            got,
-            expected: len * width,
-            len,
-            width,
-        });
-    }
-    Ok(())
 }
 
 /// A batch whose columns are borrowed: from a [`TransitionBatch`] ([`TransitionBatch::as_view`])

@@ -90,9 +90,9 @@ fn concatenated_layout_round_trips() {
     let mut buf = vec![MaybeUninit::new(0xAAu8); batch.byte_size()];
     batch.write_concatenated(&mut buf).unwrap();
     let bytes: Vec<u8> = buf.iter().map(|b| unsafe { b.assume_init() }).collect();
-    let back = TransitionBatch::from_concatenated(*batch.header(), 33, &bytes).unwrap();
-    assert_eq!(back, batch);
-    let short = TransitionBatch::from_concatenated(*batch.header(), 34, &bytes).unwrap_err();
+    let back = BatchView::from_concatenated(*batch.header(), 33, &bytes).unwrap();
+    assert_eq!(back.to_owned(), batch);
+    let short = BatchView::from_concatenated(*batch.header(), 34, &bytes).unwrap_err();
     assert!(
         matches!(short, BatchError::PayloadLength { len: 34, .. }),
         "{short}"

@@ -184,23 +184,10 @@ pub fn run_learner_service(
             if learner.updates_owed() >= MAX_UPDATES_OWED_PER_ROUND {
                 break;
             }
-            let mut any = false;
-            let stored = grpc.try_recv_with(|b| ingest(&mut learner, &mut ingest_log, b))?;
-            if let Some(stored) = stored {
-                if let Some(stored) = stored? {
-                    acknowledge(&mut grpc, stored, &mut actors)?;
-                }
-                any = true;
-            }
+            let mut any = ingest_next(&mut grpc, &mut learner, &mut ingest_log, &mut actors)?;
             if let Some(rx) = shm.as_mut() {
                 // Stored straight from the shared-memory sample, then acked.
-                let stored = rx.try_recv_with(|b| ingest(&mut learner, &mut ingest_log, b))?;
-                if let Some(stored) = stored {
-                    if let Some(stored) = stored? {
-                        acknowledge(rx, stored, &mut actors)?;
-                    }
-                    any = true;
-                }
+                any |= ingest_next(rx, &mut learner, &mut ingest_log, &mut actors)?;
             }
             if !any {
                 break;
@@ -268,6 +255,23 @@ pub fn run_learner_service(
     runtime.block_on(server.stopped()).ok();
     grpc.shutdown();
     Ok(summary)
+}
+
+/// Store, log and ack the next batch `rx` holds; `false` when it held none. The batch is read
+/// where the transport keeps it ([`TransitionReceiver::try_recv_with`]).
+fn ingest_next<R: TransitionReceiver>(
+    rx: &mut R,
+    learner: &mut SkillLearner,
+    log: &mut IngestLog,
+    actors: &mut BTreeMap<u32, ActorIngest>,
+) -> Result<bool> {
+    let Some(stored) = rx.try_recv_with(|b| ingest(learner, log, b))? else {
+        return Ok(false);
+    };
+    if let Some(stored) = stored? {
+        acknowledge(rx, stored, actors)?;
+    }
+    Ok(true)
 }
 
 /// What [`acknowledge`] needs of a stored batch.
