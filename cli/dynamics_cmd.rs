@@ -10,6 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skild_core::config::SkildConfig;
+use skild_core::dynamics::pcmi::GraphInference;
 use skild_core::dynamics::warmup::{RawTransition, WarmupReplay};
 use skild_core::dynamics::{DynamicsBatch, DynamicsTrainer};
 use skild_core::graph_eval::GraphAccuracy;
@@ -36,6 +37,15 @@ pub enum DynamicsCommand {
         episodes: usize,
         #[arg(long, default_value_t = 12345)]
         seed: u64,
+        /// Edge thresholds ε to evaluate (comma-separated; default: the run's `cmi_threshold`).
+        /// One forward pass per transition; each ε re-thresholds the same pCMI values.
+        #[arg(long, value_delimiter = ',')]
+        cmi_thresholds: Vec<f32>,
+        /// Also write every evaluated transition to this CSV: its variables before and after,
+        /// the action, the ground-truth and inferred graph rows (bit masks over factors, then the
+        /// action) and the factor-level pCMI of every (child, parent) pair.
+        #[arg(long)]
+        dump_csv: Option<PathBuf>,
     },
 }
 
@@ -207,7 +217,20 @@ fn evaluate(
     data: &TransitionRing,
     spec: &EnvSpec,
 ) -> Result<GraphAccuracy> {
-    let mut acc = GraphAccuracy::new(spec.num_factors());
+    let eps = trainer.thresholds().cmi;
+    Ok(evaluate_at(trainer, data, spec, &[eps], |_, _, _| Ok(()))?.remove(0))
+}
+
+/// [`evaluate`] at several edge thresholds ε from one inference pass over `data`; `each` sees
+/// every transition `k` of `data` with its inference (row `s` of it).
+fn evaluate_at(
+    trainer: &DynamicsTrainer,
+    data: &TransitionRing,
+    spec: &EnvSpec,
+    thresholds: &[f32],
+    mut each: impl FnMut(usize, &GraphInference, usize) -> Result<()>,
+) -> Result<Vec<GraphAccuracy>> {
+    let mut accs = vec![GraphAccuracy::new(spec.num_factors()); thresholds.len()];
     let mut buf = (Vec::new(), Vec::new(), Vec::new());
     let idx: Vec<usize> = (0..data.len()).collect();
     for chunk in idx.chunks(512) {
@@ -219,11 +242,15 @@ fn evaluate(
         };
         let inference = trainer.infer(&batch)?;
         let n = spec.num_factors();
-        for (s, (g, &k)) in inference.graphs.iter().zip(chunk).enumerate() {
-            acc.add_with_change(g, &data.graphs[k], |i| inference.changed[s * n + i]);
+        for (s, &k) in chunk.iter().enumerate() {
+            each(k, &inference, s)?;
+            for (acc, &eps) in accs.iter_mut().zip(thresholds) {
+                let g = inference.graph_at(s, eps);
+                acc.add_with_change(&g, &data.graphs[k], |i| inference.changed[s * n + i]);
+            }
         }
     }
-    Ok(acc)
+    Ok(accs)
 }
 
 /// Run one `skild dynamics` subcommand.
@@ -234,7 +261,15 @@ pub fn run(cmd: DynamicsCommand) -> Result<ExitCode> {
             checkpoint,
             episodes,
             seed,
-        } => eval(&checkpoint, episodes, seed),
+            cmi_thresholds,
+            dump_csv,
+        } => eval(
+            &checkpoint,
+            episodes,
+            seed,
+            &cmi_thresholds,
+            dump_csv.as_deref(),
+        ),
     }
 }
 
@@ -604,7 +639,16 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn eval(checkpoint: &Path, episodes: usize, seed: u64) -> Result<ExitCode> {
+fn eval(
+    checkpoint: &Path,
+    episodes: usize,
+    seed: u64,
+    thresholds: &[f32],
+    dump_csv: Option<&Path>,
+) -> Result<ExitCode> {
+    if let Some(bad) = thresholds.iter().find(|e| !e.is_finite() || **e < 0.0) {
+        bail!("--cmi-thresholds: {bad} is not a finite threshold ≥ 0");
+    }
     let meta_path = checkpoint.join("meta.json");
     let meta: DynamicsCheckpointMeta = serde_json::from_str(
         &std::fs::read_to_string(&meta_path)
@@ -617,12 +661,110 @@ fn eval(checkpoint: &Path, episodes: usize, seed: u64) -> Result<ExitCode> {
     trainer
         .load_weights(&weights)
         .with_context(|| format!("loading {}", weights.display()))?;
+    let thresholds = if thresholds.is_empty() {
+        vec![trainer.thresholds().cmi]
+    } else {
+        thresholds.to_vec()
+    };
     let data = collect(&meta.env, episodes * spec.horizon as usize, seed)?;
-    let acc = evaluate(&trainer, &data, spec)?;
+    let mut dump = dump_csv
+        .map(|p| TransitionDump::create(p, spec))
+        .transpose()?;
+    let accs = evaluate_at(
+        &trainer,
+        &data,
+        spec,
+        &thresholds,
+        |k, inf, s| match &mut dump {
+            Some(d) => d.write(&data, k, inf, s),
+            None => Ok(()),
+        },
+    )?;
+    if let (Some(d), Some(path)) = (dump, dump_csv) {
+        d.finish()?;
+        println!("wrote {} transitions to {}", data.len(), path.display());
+    }
     println!(
         "{} after {} env steps ({} updates); {episodes} random episodes",
         meta.env, meta.env_steps, meta.updates
     );
-    println!("{}", acc.report(&spec.factor_names()));
+    for (acc, eps) in accs.iter().zip(&thresholds) {
+        if thresholds.len() > 1 {
+            println!("\n== edge threshold ε = {eps} ==");
+        }
+        println!("{}", acc.report(&spec.factor_names()));
+    }
+    if thresholds.len() > 1 {
+        println!(
+            "\n{:>8} {:>10} {:>8} {:>8}",
+            "ε", "precision", "recall", "exact"
+        );
+        for (acc, eps) in accs.iter().zip(&thresholds) {
+            let all = acc.overall();
+            let (p, r, x) = (all.precision(), all.recall(), acc.exact_fraction());
+            println!("{eps:>8} {p:>10.3} {r:>8.3} {x:>8.3}");
+        }
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The per-transition CSV of `skild dynamics eval --dump-csv`.
+struct TransitionDump {
+    out: std::io::BufWriter<std::fs::File>,
+    spec: &'static EnvSpec,
+}
+
+impl TransitionDump {
+    fn create(path: &Path, spec: &'static EnvSpec) -> Result<Self> {
+        let file =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut out = std::io::BufWriter::new(file);
+        let mut head = vec!["transition".to_string(), "action".to_string()];
+        for when in ["obs", "next"] {
+            for f in spec.factors {
+                head.extend((0..f.nvec.len()).map(|v| format!("{when}_{}_{v}", f.name)));
+            }
+        }
+        let names = spec.factor_names();
+        for kind in ["gt", "inferred"] {
+            head.extend(names.iter().map(|n| format!("{kind}_{n}")));
+        }
+        let parents = names.iter().copied().chain(std::iter::once("action"));
+        let parents: Vec<&str> = parents.collect();
+        for child in &names {
+            head.extend(parents.iter().map(|p| format!("cmi_{p}_to_{child}")));
+        }
+        writeln!(out, "{}", head.join(","))?;
+        Ok(TransitionDump { out, spec })
+    }
+
+    fn write(
+        &mut self,
+        data: &TransitionRing,
+        k: usize,
+        inf: &GraphInference,
+        s: usize,
+    ) -> Result<()> {
+        let (n, v) = (self.spec.num_factors(), self.spec.num_vars());
+        let mut row = vec![k.to_string(), data.actions[k].to_string()];
+        for vars in [&data.obs, &data.next_obs] {
+            row.extend(vars[k * v..(k + 1) * v].iter().map(u8::to_string));
+        }
+        for g in [&data.graphs[k], &inf.graphs[s]] {
+            row.extend((0..n).map(|i| g.row(i).to_string()));
+        }
+        let t = n + 1;
+        row.extend(
+            inf.cmi[s * n * t..(s + 1) * n * t]
+                .iter()
+                .map(|c| format!("{c:.5}")),
+        );
+        writeln!(self.out, "{}", row.join(","))?;
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<()> {
+        self.out.flush()?;
+        Ok(())
+    }
 }

@@ -182,6 +182,7 @@ pub fn snapshot_json(s: &StatsSnapshot) -> serde_json::Value {
                 "batches_received": a.batches_received,
                 "duplicates_dropped": a.duplicates_dropped,
                 "gaps_dropped": a.gaps_dropped,
+                "batches_refused": a.batches_refused,
                 "connected": a.connected,
             })
         })
@@ -204,6 +205,7 @@ pub fn snapshot_json(s: &StatsSnapshot) -> serde_json::Value {
         "weight_version": s.weight_version,
         "actors_connected": s.actors_connected,
         "uptime_s": s.uptime_s,
+        "malformed_samples_refused": s.malformed_samples_refused,
     })
 }
 
@@ -216,21 +218,23 @@ pub fn snapshot_table(addr: &str, s: &StatsSnapshot) -> String {
         ("graph coverage", s.graph_coverage.to_string()),
         ("weight version", s.weight_version.to_string()),
         ("actors connected", s.actors_connected.to_string()),
+        ("malformed refused", s.malformed_samples_refused.to_string()),
     ] {
         out.push_str(&format!("  {name:<18}{value}\n"));
     }
     if !s.actors.is_empty() {
-        out.push_str("  actor   transitions    batches  duplicates   gaps  connected\n");
+        out.push_str("  actor   transitions    batches  duplicates   gaps  refused  connected\n");
         let mut actors: Vec<_> = s.actors.iter().collect();
         actors.sort_by_key(|a| a.actor_id);
         for a in actors {
             out.push_str(&format!(
-                "  {:<6}{:>13}{:>11}{:>12}{:>7}  {}\n",
+                "  {:<6}{:>13}{:>11}{:>12}{:>7}{:>9}  {}\n",
                 a.actor_id,
                 a.transitions_received,
                 a.batches_received,
                 a.duplicates_dropped,
                 a.gaps_dropped,
+                a.batches_refused,
                 if a.connected { "yes" } else { "no" }
             ));
         }

@@ -69,6 +69,56 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     );
     assert!(s.contains("transitions 150"), "{s}");
 
+    // A threshold sweep re-thresholds one inference pass; the dump holds every transition.
+    let dump = run.join("eval.csv");
+    let sweep = skild(&[
+        "dynamics",
+        "eval",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--cmi-thresholds",
+        "0.02,1e9",
+        "--dump-csv",
+        dump.to_str().unwrap(),
+    ]);
+    let s = text(&sweep);
+    assert!(sweep.status.success(), "{s}");
+    assert!(
+        s.contains("== edge threshold ε = 0.02 ==")
+            && s.contains("== edge threshold ε = 1000000000 =="),
+        "{s}"
+    );
+    let csv = std::fs::read_to_string(&dump).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
+    // transition, action, 10 + 10 variables, 3 + 3 graph rows, 3 × 4 pCMI values.
+    assert_eq!(
+        rows[0].len(),
+        2 + 20 + 6 + 12,
+        "{}",
+        csv.lines().next().unwrap()
+    );
+    assert_eq!(rows.len(), 151, "header + one row per transition");
+    assert!(rows.iter().all(|r| r.len() == rows[0].len()));
+    assert!(rows[0].contains(&"cmi_printer_to_agent") && rows[0].contains(&"gt_agent"));
+    assert!(rows[1..]
+        .iter()
+        .all(|r| r[28..].iter().all(|c| c.parse::<f32>().unwrap() >= 0.0)));
+    let bad = skild(&[
+        "dynamics",
+        "eval",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--cmi-thresholds=-1",
+    ]);
+    assert!(!bad.status.success());
+    assert!(
+        text(&bad).contains("--cmi-thresholds: -1"),
+        "{}",
+        text(&bad)
+    );
+
     // --resume continues from the checkpoint up to the new total, appending to metrics.csv.
     let mut resume = args.to_vec();
     resume[5] = "800";

@@ -232,3 +232,31 @@ fn batched_masked_inference_equals_one_forward_per_transition_and_mask() {
         }
     }
 }
+
+#[test]
+fn rethresholding_the_same_cmi_matches_inference_at_that_threshold() {
+    let fx = load();
+    let batch = DynamicsBatch {
+        obs: &fx.obs,
+        actions: &fx.actions,
+        next_obs: &fx.next_obs,
+    };
+    let at = |cmi| GraphThresholds { cmi, correct: 0.05 };
+    let base = infer_graphs(&fx.model, &batch, at(0.02)).unwrap();
+    let mut fewer_edges = false;
+    for eps in [0.0, 0.02, 0.05, 0.3, f32::INFINITY] {
+        let direct = infer_graphs(&fx.model, &batch, at(eps)).unwrap();
+        for s in 0..batch.len() {
+            let g = base.graph_at(s, eps);
+            assert_eq!(g, direct.graphs[s], "transition {s} at ε {eps}");
+            // A higher threshold only removes edges.
+            if eps >= 0.02 {
+                for (&hi, &lo) in g.rows().iter().zip(base.graphs[s].rows()) {
+                    assert_eq!(hi & !lo, 0, "transition {s}: an edge appeared at ε {eps}");
+                    fewer_edges |= lo & !hi != 0;
+                }
+            }
+        }
+    }
+    assert!(fewer_edges, "ε = ∞ leaves only the post-rule rows");
+}

@@ -102,7 +102,9 @@ pub fn run_learner_service(
         let transitions: usize = logged.iter().map(TransitionBatch::len).sum();
         for b in &logged {
             learner.ingest(b)?;
-            actors.entry(b.header().actor_id).or_default().transitions += b.len() as u64;
+            let actor = actors.entry(b.header().actor_id).or_default();
+            actor.transitions += b.len() as u64;
+            actor.batches += 1;
             newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
         }
         tracing::info!(
@@ -214,7 +216,7 @@ pub fn run_learner_service(
         }
         if last_stats.elapsed() >= Duration::from_millis(500) {
             last_stats = Instant::now();
-            hub.publish(snapshot(&learner, &grpc, &actors, started));
+            hub.publish(snapshot(&learner, &grpc, shm.as_ref(), &actors, started));
             let l = learner.losses();
             let mut scalars: Vec<(&str, f64)> = vec![
                 ("charts/graph_coverage", learner.history().len() as f64),
@@ -236,7 +238,7 @@ pub fn run_learner_service(
             std::thread::sleep(Duration::from_millis(2));
         }
     };
-    hub.publish(snapshot(&learner, &grpc, &actors, started));
+    hub.publish(snapshot(&learner, &grpc, shm.as_ref(), &actors, started));
     save_run_checkpoint(&run, &learner, &[], cfg)?;
     ingest_log.rotate(learner.counters().env_steps)?;
     metrics.flush()?;
@@ -265,11 +267,12 @@ fn ingest_next<R: TransitionReceiver>(
     log: &mut IngestLog,
     actors: &mut BTreeMap<u32, ActorIngest>,
 ) -> Result<bool> {
-    let Some(stored) = rx.try_recv_with(|b| ingest(learner, log, b))? else {
+    let Some(ingested) = rx.try_recv_with(|b| ingest(learner, log, b))? else {
         return Ok(false);
     };
-    if let Some(stored) = stored? {
-        acknowledge(rx, stored, actors)?;
+    match ingested? {
+        Ingested::Stored(stored) => acknowledge(rx, stored, actors)?,
+        Ingested::Refused { actor_id } => actors.entry(actor_id).or_default().refused += 1,
     }
     Ok(true)
 }
@@ -278,6 +281,12 @@ fn ingest_next<R: TransitionReceiver>(
 struct Stored {
     id: BatchId,
     transitions: u64,
+}
+
+/// What [`ingest`] did with a batch.
+enum Ingested {
+    Stored(Stored),
+    Refused { actor_id: u32 },
 }
 
 /// Store and log `batch`. A batch this learner cannot store (another env's shape, values out of
@@ -289,14 +298,16 @@ fn ingest(
     learner: &mut SkillLearner,
     log: &mut IngestLog,
     batch: BatchView<'_>,
-) -> Result<Option<Stored>> {
+) -> Result<Ingested> {
     let h = batch.header();
     if let Err(e) = learner.ingest(batch) {
         tracing::warn!(actor = h.actor_id, seq = h.seq, error = %e, "refused a batch");
-        return Ok(None);
+        return Ok(Ingested::Refused {
+            actor_id: h.actor_id,
+        });
     }
     log.append(batch)?;
-    Ok(Some(Stored {
+    Ok(Ingested::Stored(Stored {
         id: BatchId::of(h),
         transitions: batch.len() as u64,
     }))
@@ -312,6 +323,7 @@ fn acknowledge(
     rx.ack(stored.id)?;
     let actor = actors.entry(stored.id.actor_id).or_default();
     actor.transitions += stored.transitions;
+    actor.batches += 1;
     actor.last_batch = Some(Instant::now());
     Ok(())
 }
@@ -320,6 +332,10 @@ fn acknowledge(
 #[derive(Debug, Default)]
 struct ActorIngest {
     transitions: u64,
+    /// Batches stored.
+    batches: u64,
+    /// Batches refused because the replay could not store them.
+    refused: u64,
     /// When its newest batch was stored (none yet after a restart that only re-ingested its log).
     last_batch: Option<Instant>,
 }
@@ -359,11 +375,12 @@ const ACTOR_ACTIVE_WINDOW: Duration = Duration::from_secs(3);
 fn snapshot(
     learner: &SkillLearner,
     grpc: &GrpcIngest,
+    shm: Option<&ShmReceiver>,
     per_actor: &BTreeMap<u32, ActorIngest>,
     started: Instant,
 ) -> StatsSnapshot {
     let c = learner.counters();
-    let connected = grpc.counters();
+    let grpc_counters = grpc.counters();
     let actors: Vec<ActorStats> = per_actor
         .iter()
         .map(|(&id, a)| ActorStats {
@@ -372,8 +389,10 @@ fn snapshot(
             connected: a
                 .last_batch
                 .is_some_and(|t| t.elapsed() < ACTOR_ACTIVE_WINDOW),
-            batches_received: connected.get(&id).map(|s| s.batches).unwrap_or(0),
-            ..ActorStats::default()
+            batches_received: a.batches + a.refused,
+            duplicates_dropped: grpc_counters.get(&id).map(|s| s.duplicates).unwrap_or(0),
+            gaps_dropped: grpc_counters.get(&id).map(|s| s.gaps).unwrap_or(0),
+            batches_refused: a.refused,
         })
         .collect();
     let l = learner.losses();
@@ -404,6 +423,7 @@ fn snapshot(
         losses,
         weight_version: c.weights_version,
         uptime_s: started.elapsed().as_secs_f64(),
+        malformed_samples_refused: shm.map_or(0, ShmReceiver::refused),
     }
 }
 
@@ -411,6 +431,7 @@ fn snapshot(
 mod tests {
     use super::*;
     use skild_core::transition::{synthetic_batch, BatchDims};
+    use skild_core::transport::{in_process, SenderConfig, TransitionSender};
     use skild_envs::spec_of;
 
     #[test]
@@ -425,21 +446,25 @@ mod tests {
             num_factors: dims.num_factors + 1,
             ..dims
         };
-        let wrong_env = synthetic_batch(1, other, 5, 1);
-        assert!(ingest(&mut learner, &mut log, wrong_env.as_view())
-            .unwrap()
-            .is_none());
-        let mut good = synthetic_batch(1, dims, 5, 2);
-        good.header_mut().seq = 1; // as a transport stamps it
-        good.header_mut().sender_epoch = 9;
-        let stored = ingest(&mut learner, &mut log, good.as_view())
-            .unwrap()
-            .expect("a batch of the learner's env is stored");
-        assert_eq!((stored.id.actor_id, stored.transitions), (1, 5));
+        let (connector, mut rx) = in_process(8);
+        let mut tx = connector.sender(1, SenderConfig::default());
+        tx.send(synthetic_batch(1, other, 5, 1)).unwrap();
+        tx.send(synthetic_batch(1, dims, 5, 2)).unwrap();
+        let mut actors = BTreeMap::new();
+        for _ in 0..2 {
+            assert!(ingest_next(&mut rx, &mut learner, &mut log, &mut actors).unwrap());
+        }
+        assert!(!ingest_next(&mut rx, &mut learner, &mut log, &mut actors).unwrap());
+        let a = &actors[&1];
+        assert_eq!((a.transitions, a.batches, a.refused), (5, 1, 1));
         assert_eq!(learner.replay().len(), 5);
+        // The stored batch's ack covers the refused one before it: nothing is left to resend.
+        tx.poll_acks().unwrap();
+        assert_eq!(tx.in_flight(), 0);
         drop(log);
         let (_, logged) = IngestLog::open(&dir, 0).unwrap();
-        assert_eq!(logged, vec![good], "only the stored batch was logged");
+        assert_eq!(logged.len(), 1, "only the stored batch was logged");
+        assert_eq!(logged[0].header().seq, 2);
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -21,6 +21,8 @@ use super::{DynamicsBatch, DynamicsError};
 /// Everything graph inference computes for a batch (row-major host arrays).
 #[derive(Debug, Clone, PartialEq)]
 pub struct GraphInference {
+    /// N, the factors of each graph.
+    pub num_factors: usize,
     /// Inferred graph per transition.
     pub graphs: Vec<Graph>,
     /// `(batch, V)`: unmasked per-variable NLL (also the dynamics PER error e_v, §2.6).
@@ -89,7 +91,8 @@ pub fn graphs_from_nll(
         batch.len(),
     );
     let mut out = GraphInference {
-        graphs: Vec::with_capacity(b),
+        num_factors: n,
+        graphs: Vec::new(),
         nll_full: nll[..b * v].to_vec(),
         nll_masked: vec![0.0; b * v * t],
         cmi: vec![0.0; b * n * t],
@@ -114,20 +117,40 @@ pub fn graphs_from_nll(
                 *cell = cell.max(pcmi);
             }
         }
+    }
+    out.graphs = (0..b).map(|s| out.graph_at(s, thresholds.cmi)).collect();
+    out
+}
+
+impl GraphInference {
+    /// Transitions in the batch.
+    pub fn len(&self) -> usize {
+        self.graphs.len()
+    }
+
+    /// True for an empty batch.
+    pub fn is_empty(&self) -> bool {
+        self.graphs.is_empty()
+    }
+
+    /// The graph of transition `s` under the edge threshold `eps` (cmi > eps), with the
+    /// post-rules. `graphs` holds these at the configured ε; other values re-threshold the same
+    /// CMI without another forward (e.g. `skild dynamics eval --cmi-thresholds`).
+    pub fn graph_at(&self, s: usize, eps: f32) -> Graph {
+        let (n, t) = (self.num_factors, self.num_factors + 1);
         let mut g = Graph::empty(n);
         for i in 0..n {
-            let row = if !out.changed[s * n + i] {
+            let row = if !self.changed[s * n + i] {
                 1u32 << i
-            } else if !out.pred_correct[s * n + i] {
+            } else if !self.pred_correct[s * n + i] {
                 0
             } else {
                 (0..t)
-                    .filter(|&j| out.cmi[(s * n + i) * t + j] > thresholds.cmi)
+                    .filter(|&j| self.cmi[(s * n + i) * t + j] > eps)
                     .fold(0, |r, j| r | 1 << j)
             };
             g.set_row(i, row);
         }
-        out.graphs.push(g);
+        g
     }
-    out
 }

@@ -37,10 +37,22 @@ pub fn render_prometheus(s: &StatsSnapshot) -> String {
         "Env steps consumed, all actors.",
     );
     sample(&mut out, "skild_env_steps_total", &[], s.env_steps as f64);
+    family(
+        &mut out,
+        "skild_malformed_samples_refused_total",
+        "counter",
+        "Shared-memory samples dropped as malformed.",
+    );
+    sample(
+        &mut out,
+        "skild_malformed_samples_refused_total",
+        &[],
+        s.malformed_samples_refused as f64,
+    );
 
     let mut actors: Vec<_> = s.actors.iter().collect();
     actors.sort_by_key(|a| a.actor_id);
-    let per_actor: [PerActor; 5] = [
+    let per_actor: [PerActor; 6] = [
         (
             "skild_transitions_received_total",
             "counter",
@@ -64,6 +76,12 @@ pub fn render_prometheus(s: &StatsSnapshot) -> String {
             "counter",
             "Out-of-order batches dropped, per actor.",
             |a| a.gaps_dropped as f64,
+        ),
+        (
+            "skild_batches_refused_total",
+            "counter",
+            "Batches the learner could not store and refused, per actor.",
+            |a| a.batches_refused as f64,
         ),
         (
             "skild_actor_connected",

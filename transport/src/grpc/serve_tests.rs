@@ -34,6 +34,7 @@ fn snapshot() -> StatsSnapshot {
                 batches_received: 9,
                 duplicates_dropped: 1,
                 gaps_dropped: 0,
+                batches_refused: 0,
                 connected: true,
             },
             ActorStats {
@@ -42,6 +43,7 @@ fn snapshot() -> StatsSnapshot {
                 batches_received: 3,
                 duplicates_dropped: 0,
                 gaps_dropped: 2,
+                batches_refused: 1,
                 connected: false,
             },
         ],
@@ -52,6 +54,7 @@ fn snapshot() -> StatsSnapshot {
         weight_version: 4,
         actors_connected: 1,
         uptime_s: 3.5,
+        malformed_samples_refused: 6,
         ..StatsSnapshot::default()
     }
 }
@@ -205,6 +208,8 @@ async fn metrics_endpoint_serves_the_published_figures() {
         "skild_transitions_received_total{actor=\"2\"} 300",
         "skild_gaps_dropped_total{actor=\"2\"} 2",
         "skild_actor_connected{actor=\"7\"} 1",
+        "skild_batches_refused_total{actor=\"2\"} 1",
+        "skild_malformed_samples_refused_total 6",
         "skild_updates_total{learner=\"dynamics\"} 40",
         "skild_updates_total{learner=\"lower/3\"} 11",
         "skild_loss{loss=\"losses/dynamics\"} 0.25",
