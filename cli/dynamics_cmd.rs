@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skild_core::config::SkildConfig;
-use skild_core::dynamics::pcmi::GraphInference;
+use skild_core::dynamics::pcmi::{GraphInference, GraphThresholds};
 use skild_core::dynamics::warmup::{RawTransition, WarmupReplay};
 use skild_core::dynamics::{DynamicsBatch, DynamicsTrainer};
 use skild_core::graph_eval::GraphAccuracy;
@@ -41,6 +41,11 @@ pub enum DynamicsCommand {
         /// One forward pass per transition; each ε re-thresholds the same pCMI values.
         #[arg(long, value_delimiter = ',')]
         cmi_thresholds: Vec<f32>,
+        /// Correctness threshold of the "mispredicted → empty row" rule for this evaluation
+        /// (NLL of every changed variable below it; default: the run's
+        /// `classification_correct_threshold`).
+        #[arg(long)]
+        correct_threshold: Option<f32>,
         /// Also write every evaluated transition to this CSV: its variables before and after,
         /// the action, the ground-truth and inferred graph rows (bit masks over factors, then the
         /// action) and the factor-level pCMI of every (child, parent) pair.
@@ -217,8 +222,8 @@ fn evaluate(
     data: &TransitionRing,
     spec: &EnvSpec,
 ) -> Result<GraphAccuracy> {
-    let eps = trainer.thresholds().cmi;
-    Ok(evaluate_at(trainer, data, spec, &[eps], |_, _, _| Ok(()))?.remove(0))
+    let configured = [trainer.thresholds()];
+    Ok(evaluate_at(trainer, data, spec, &configured, |_, _, _| Ok(()))?.remove(0))
 }
 
 /// [`evaluate`] at several edge thresholds ε from one inference pass over `data`; `each` sees
@@ -227,7 +232,7 @@ fn evaluate_at(
     trainer: &DynamicsTrainer,
     data: &TransitionRing,
     spec: &EnvSpec,
-    thresholds: &[f32],
+    thresholds: &[GraphThresholds],
     mut each: impl FnMut(usize, &GraphInference, usize) -> Result<()>,
 ) -> Result<Vec<GraphAccuracy>> {
     let mut accs = vec![GraphAccuracy::new(spec.num_factors()); thresholds.len()];
@@ -244,8 +249,8 @@ fn evaluate_at(
         let n = spec.num_factors();
         for (s, &k) in chunk.iter().enumerate() {
             each(k, &inference, s)?;
-            for (acc, &eps) in accs.iter_mut().zip(thresholds) {
-                let g = inference.graph_at(s, eps);
+            for (acc, &th) in accs.iter_mut().zip(thresholds) {
+                let g = inference.graph_at(s, th);
                 acc.add_with_change(&g, &data.graphs[k], |i| inference.changed[s * n + i]);
             }
         }
@@ -262,12 +267,14 @@ pub fn run(cmd: DynamicsCommand) -> Result<ExitCode> {
             episodes,
             seed,
             cmi_thresholds,
+            correct_threshold,
             dump_csv,
         } => eval(
             &checkpoint,
             episodes,
             seed,
             &cmi_thresholds,
+            correct_threshold,
             dump_csv.as_deref(),
         ),
     }
@@ -644,10 +651,14 @@ fn eval(
     episodes: usize,
     seed: u64,
     thresholds: &[f32],
+    correct_threshold: Option<f32>,
     dump_csv: Option<&Path>,
 ) -> Result<ExitCode> {
     if let Some(bad) = thresholds.iter().find(|e| !e.is_finite() || **e < 0.0) {
         bail!("--cmi-thresholds: {bad} is not a finite threshold ≥ 0");
+    }
+    if let Some(bad) = correct_threshold.filter(|c| !c.is_finite() || *c <= 0.0) {
+        bail!("--correct-threshold: {bad} is not a finite threshold > 0");
     }
     let meta_path = checkpoint.join("meta.json");
     let meta: DynamicsCheckpointMeta = serde_json::from_str(
@@ -661,11 +672,16 @@ fn eval(
     trainer
         .load_weights(&weights)
         .with_context(|| format!("loading {}", weights.display()))?;
-    let thresholds = if thresholds.is_empty() {
-        vec![trainer.thresholds().cmi]
+    let configured = trainer.thresholds();
+    let correct = correct_threshold.unwrap_or(configured.correct);
+    let thresholds: Vec<GraphThresholds> = if thresholds.is_empty() {
+        vec![configured.cmi]
     } else {
         thresholds.to_vec()
-    };
+    }
+    .into_iter()
+    .map(|cmi| GraphThresholds { cmi, correct })
+    .collect();
     let data = collect(&meta.env, episodes * spec.horizon as usize, seed)?;
     let mut dump = dump_csv
         .map(|p| TransitionDump::create(p, spec))
@@ -685,12 +701,12 @@ fn eval(
         println!("wrote {} transitions to {}", data.len(), path.display());
     }
     println!(
-        "{} after {} env steps ({} updates); {episodes} random episodes",
+        "{} after {} env steps ({} updates); {episodes} random episodes; correct iff NLL < {correct}",
         meta.env, meta.env_steps, meta.updates
     );
-    for (acc, eps) in accs.iter().zip(&thresholds) {
+    for (acc, th) in accs.iter().zip(&thresholds) {
         if thresholds.len() > 1 {
-            println!("\n== edge threshold ε = {eps} ==");
+            println!("\n== edge threshold ε = {} ==", th.cmi);
         }
         println!("{}", acc.report(&spec.factor_names()));
     }
@@ -699,10 +715,10 @@ fn eval(
             "\n{:>8} {:>10} {:>8} {:>8}",
             "ε", "precision", "recall", "exact"
         );
-        for (acc, eps) in accs.iter().zip(&thresholds) {
+        for (acc, th) in accs.iter().zip(&thresholds) {
             let all = acc.overall();
             let (p, r, x) = (all.precision(), all.recall(), acc.exact_fraction());
-            println!("{eps:>8} {p:>10.3} {r:>8.3} {x:>8.3}");
+            println!("{:>8} {p:>10.3} {r:>8.3} {x:>8.3}", th.cmi);
         }
     }
     Ok(ExitCode::SUCCESS)

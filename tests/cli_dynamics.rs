@@ -80,6 +80,8 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
         "1",
         "--cmi-thresholds",
         "0.02,1e9",
+        "--correct-threshold",
+        "0.2",
         "--dump-csv",
         dump.to_str().unwrap(),
     ]);
@@ -90,6 +92,7 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
             && s.contains("== edge threshold ε = 1000000000 =="),
         "{s}"
     );
+    assert!(s.contains("correct iff NLL < 0.2"), "{s}");
     let csv = std::fs::read_to_string(&dump).unwrap();
     let rows: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
     // transition, action, 10 + 10 variables, 3 + 3 graph rows, 3 × 4 pCMI values.
@@ -105,19 +108,20 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     assert!(rows[1..]
         .iter()
         .all(|r| r[28..].iter().all(|c| c.parse::<f32>().unwrap() >= 0.0)));
-    let bad = skild(&[
-        "dynamics",
-        "eval",
-        "--checkpoint",
-        ckpt.to_str().unwrap(),
-        "--cmi-thresholds=-1",
-    ]);
-    assert!(!bad.status.success());
-    assert!(
-        text(&bad).contains("--cmi-thresholds: -1"),
-        "{}",
-        text(&bad)
-    );
+    for (flag, named) in [
+        ("--cmi-thresholds=-1", "--cmi-thresholds: -1"),
+        ("--correct-threshold=0", "--correct-threshold: 0"),
+    ] {
+        let bad = skild(&[
+            "dynamics",
+            "eval",
+            "--checkpoint",
+            ckpt.to_str().unwrap(),
+            flag,
+        ]);
+        assert!(!bad.status.success(), "{flag} was accepted");
+        assert!(text(&bad).contains(named), "{}", text(&bad));
+    }
 
     // --resume continues from the checkpoint up to the new total, appending to metrics.csv.
     let mut resume = args.to_vec();

@@ -247,7 +247,7 @@ fn rethresholding_the_same_cmi_matches_inference_at_that_threshold() {
     for eps in [0.0, 0.02, 0.05, 0.3, f32::INFINITY] {
         let direct = infer_graphs(&fx.model, &batch, at(eps)).unwrap();
         for s in 0..batch.len() {
-            let g = base.graph_at(s, eps);
+            let g = base.graph_at(s, at(eps));
             assert_eq!(g, direct.graphs[s], "transition {s} at ε {eps}");
             // A higher threshold only removes edges.
             if eps >= 0.02 {
@@ -259,4 +259,21 @@ fn rethresholding_the_same_cmi_matches_inference_at_that_threshold() {
         }
     }
     assert!(fewer_edges, "ε = ∞ leaves only the post-rule rows");
+    // Another correctness threshold: the same as inferring with it.
+    let mut tightened = false;
+    for correct in [0.0, 0.01, 0.05, 0.5, f32::INFINITY] {
+        let th = GraphThresholds { cmi: 0.02, correct };
+        let direct = infer_graphs(&fx.model, &batch, th).unwrap();
+        for s in 0..batch.len() {
+            let g = base.graph_at(s, th);
+            assert_eq!(g, direct.graphs[s], "transition {s} at correct {correct}");
+            for (&now, &was) in g.rows().iter().zip(base.graphs[s].rows()) {
+                tightened |= correct < 0.05 && was != 0 && now == 0;
+            }
+        }
+    }
+    assert!(
+        tightened,
+        "a correctness threshold of 0 makes every changed row unreliable"
+    );
 }

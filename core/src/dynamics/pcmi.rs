@@ -33,6 +33,9 @@ pub struct GraphInference {
     pub cmi: Vec<f32>,
     /// `(batch, N)`: every variable of the factor has NLL_full < the correctness threshold.
     pub pred_correct: Vec<bool>,
+    /// `(batch, N)`: the largest NLL_full over the factor's variables (NaN if any is NaN), so
+    /// [`GraphInference::graph_at`] can apply another correctness threshold.
+    pub nll_factor_max: Vec<f32>,
     /// `(batch, N)`: some variable of the factor changed.
     pub changed: Vec<bool>,
 }
@@ -97,6 +100,7 @@ pub fn graphs_from_nll(
         nll_masked: vec![0.0; b * v * t],
         cmi: vec![0.0; b * n * t],
         pred_correct: vec![true; b * n],
+        nll_factor_max: vec![0.0; b * n],
         changed: vec![false; b * n],
     };
     for s in 0..b {
@@ -106,6 +110,8 @@ pub fn graphs_from_nll(
             if full >= thresholds.correct || full.is_nan() {
                 out.pred_correct[s * n + i] = false;
             }
+            let worst = &mut out.nll_factor_max[s * n + i];
+            *worst = if full.is_nan() { full } else { worst.max(full) };
             if batch.obs[s * v + k] != batch.next_obs[s * v + k] {
                 out.changed[s * n + i] = true;
             }
@@ -118,7 +124,7 @@ pub fn graphs_from_nll(
             }
         }
     }
-    out.graphs = (0..b).map(|s| out.graph_at(s, thresholds.cmi)).collect();
+    out.graphs = (0..b).map(|s| out.graph_at(s, thresholds)).collect();
     out
 }
 
@@ -133,20 +139,23 @@ impl GraphInference {
         self.graphs.is_empty()
     }
 
-    /// The graph of transition `s` under the edge threshold `eps` (cmi > eps), with the
-    /// post-rules. `graphs` holds these at the configured ε; other values re-threshold the same
-    /// CMI without another forward (e.g. `skild dynamics eval --cmi-thresholds`).
-    pub fn graph_at(&self, s: usize, eps: f32) -> Graph {
+    /// The graph of transition `s` under `thresholds` (edge iff cmi > ε; a changed factor is
+    /// mispredicted iff some variable has NLL_full ≥ the correctness threshold), with the
+    /// post-rules. `graphs` holds these at the configured thresholds; other values re-threshold
+    /// the same NLLs without another forward (`skild dynamics eval --cmi-thresholds`).
+    pub fn graph_at(&self, s: usize, thresholds: GraphThresholds) -> Graph {
         let (n, t) = (self.num_factors, self.num_factors + 1);
         let mut g = Graph::empty(n);
         for i in 0..n {
+            // Written so that a NaN NLL counts as mispredicted.
+            let correct = self.nll_factor_max[s * n + i] < thresholds.correct;
             let row = if !self.changed[s * n + i] {
                 1u32 << i
-            } else if !self.pred_correct[s * n + i] {
+            } else if !correct {
                 0
             } else {
                 (0..t)
-                    .filter(|&j| self.cmi[(s * n + i) * t + j] > eps)
+                    .filter(|&j| self.cmi[(s * n + i) * t + j] > thresholds.cmi)
                     .fold(0, |r, j| r | 1 << j)
             };
             g.set_row(i, row);
