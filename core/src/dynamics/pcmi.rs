@@ -111,7 +111,12 @@ pub fn graphs_from_nll(
                 out.pred_correct[s * n + i] = false;
             }
             let worst = &mut out.nll_factor_max[s * n + i];
-            *worst = if full.is_nan() { full } else { worst.max(full) };
+            // f32::max drops a NaN, so keep it sticky: a NaN NLL means mispredicted.
+            *worst = if full.is_nan() || worst.is_nan() {
+                f32::NAN
+            } else {
+                worst.max(full)
+            };
             if batch.obs[s * v + k] != batch.next_obs[s * v + k] {
                 out.changed[s * n + i] = true;
             }
@@ -161,5 +166,46 @@ impl GraphInference {
             g.set_row(i, row);
         }
         g
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::TokenLayout;
+
+    #[test]
+    fn a_nan_nll_marks_its_factor_mispredicted_at_every_threshold() {
+        // Two factors of two variables each; every variable changes.
+        let layout = TokenLayout::from_nvecs(&[vec![3, 3], vec![3, 3]], 2);
+        let (obs, next) = ([0u8, 0, 0, 0], [1u8, 1, 1, 1]);
+        let batch = DynamicsBatch {
+            obs: &obs,
+            actions: &[0],
+            next_obs: &next,
+        };
+        // Pass-major (N+2 = 4 passes, batch 1, V = 4): factor 0's first variable is NaN, its
+        // second finite; masking the action raises every NLL by 1.
+        let mut nll = vec![0.01f32; 4 * 4];
+        nll[0] = f32::NAN;
+        for k in 0..4 {
+            nll[3 * 4 + k] += 1.0;
+        }
+        let th = GraphThresholds {
+            cmi: 0.02,
+            correct: 0.05,
+        };
+        let inf = graphs_from_nll(&layout, &batch, &nll, th);
+        assert!(inf.nll_factor_max[0].is_nan());
+        assert_eq!(inf.graphs[0].row(0), 0, "NaN → unreliable row");
+        assert_eq!(
+            inf.graphs[0].row(1),
+            1 << 2,
+            "factor 1 depends on the action"
+        );
+        for correct in [0.05, 10.0, f32::INFINITY] {
+            let g = inf.graph_at(0, GraphThresholds { correct, ..th });
+            assert_eq!(g.row(0), 0, "correct {correct}");
+        }
     }
 }
