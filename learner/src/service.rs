@@ -103,8 +103,7 @@ pub fn run_learner_service(
         for b in &logged {
             learner.ingest(b)?;
             let actor = actors.entry(b.header().actor_id).or_default();
-            actor.transitions += b.len() as u64;
-            actor.batches += 1;
+            actor.stored(b.len() as u64);
             newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
         }
         tracing::info!(
@@ -322,8 +321,7 @@ fn acknowledge(
 ) -> Result<()> {
     rx.ack(stored.id)?;
     let actor = actors.entry(stored.id.actor_id).or_default();
-    actor.transitions += stored.transitions;
-    actor.batches += 1;
+    actor.stored(stored.transitions);
     actor.last_batch = Some(Instant::now());
     Ok(())
 }
@@ -338,6 +336,14 @@ struct ActorIngest {
     refused: u64,
     /// When its newest batch was stored (none yet after a restart that only re-ingested its log).
     last_batch: Option<Instant>,
+}
+
+impl ActorIngest {
+    /// Count one stored batch of `transitions`.
+    fn stored(&mut self, transitions: u64) {
+        self.transitions += transitions;
+        self.batches += 1;
+    }
 }
 
 /// The newest weight version the model server holds (0 = none), waiting up to 30 s for it to
@@ -383,16 +389,19 @@ fn snapshot(
     let grpc_counters = grpc.counters();
     let actors: Vec<ActorStats> = per_actor
         .iter()
-        .map(|(&id, a)| ActorStats {
-            actor_id: id,
-            transitions_received: a.transitions,
-            connected: a
-                .last_batch
-                .is_some_and(|t| t.elapsed() < ACTOR_ACTIVE_WINDOW),
-            batches_received: a.batches + a.refused,
-            duplicates_dropped: grpc_counters.get(&id).map(|s| s.duplicates).unwrap_or(0),
-            gaps_dropped: grpc_counters.get(&id).map(|s| s.gaps).unwrap_or(0),
-            batches_refused: a.refused,
+        .map(|(&id, a)| {
+            let grpc = grpc_counters.get(&id);
+            ActorStats {
+                actor_id: id,
+                transitions_received: a.transitions,
+                connected: a
+                    .last_batch
+                    .is_some_and(|t| t.elapsed() < ACTOR_ACTIVE_WINDOW),
+                batches_received: a.batches + a.refused,
+                duplicates_dropped: grpc.map_or(0, |s| s.duplicates),
+                gaps_dropped: grpc.map_or(0, |s| s.gaps),
+                batches_refused: a.refused,
+            }
         })
         .collect();
     let l = learner.losses();

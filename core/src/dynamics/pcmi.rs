@@ -99,7 +99,7 @@ pub fn graphs_from_nll(
         nll_full: nll[..b * v].to_vec(),
         nll_masked: vec![0.0; b * v * t],
         cmi: vec![0.0; b * n * t],
-        pred_correct: vec![true; b * n],
+        pred_correct: Vec::new(),
         nll_factor_max: vec![0.0; b * n],
         changed: vec![false; b * n],
     };
@@ -107,9 +107,6 @@ pub fn graphs_from_nll(
         for k in 0..v {
             let full = nll[s * v + k];
             let i = layout.var_factor[k];
-            if full >= thresholds.correct || full.is_nan() {
-                out.pred_correct[s * n + i] = false;
-            }
             let worst = &mut out.nll_factor_max[s * n + i];
             // f32::max drops a NaN, so keep it sticky: a NaN NLL means mispredicted.
             *worst = if full.is_nan() || worst.is_nan() {
@@ -129,21 +126,17 @@ pub fn graphs_from_nll(
             }
         }
     }
+    // `<` is false for NaN: a NaN NLL counts as mispredicted.
+    out.pred_correct = out
+        .nll_factor_max
+        .iter()
+        .map(|&worst| worst < thresholds.correct)
+        .collect();
     out.graphs = (0..b).map(|s| out.graph_at(s, thresholds)).collect();
     out
 }
 
 impl GraphInference {
-    /// Transitions in the batch.
-    pub fn len(&self) -> usize {
-        self.graphs.len()
-    }
-
-    /// True for an empty batch.
-    pub fn is_empty(&self) -> bool {
-        self.graphs.is_empty()
-    }
-
     /// The graph of transition `s` under `thresholds` (edge iff cmi > ε; a changed factor is
     /// mispredicted iff some variable has NLL_full ≥ the correctness threshold), with the
     /// post-rules. `graphs` holds these at the configured thresholds; other values re-threshold
