@@ -203,6 +203,66 @@ fn resume_continues_bit_for_bit() {
     std::fs::remove_dir_all(&split).ok();
 }
 
+/// Numbered checkpoints of a run, by env step (a folder appears only once it is complete).
+fn numbered_checkpoints(run_dir: &Path) -> Vec<u64> {
+    let mut steps: Vec<u64> = std::fs::read_dir(run_dir.join("checkpoints"))
+        .map(|dir| {
+            dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    steps.sort_unstable();
+    steps
+}
+
+/// A run killed with SIGKILL keeps in metrics.csv every row up to its last checkpoint, so a
+/// resumed run's curves have no hole. The rows are those of the same run left to finish.
+#[test]
+fn a_killed_run_keeps_its_metrics_up_to_the_last_checkpoint() {
+    let whole = scratch("metrics-whole");
+    let killed = scratch("metrics-killed");
+    train(&whole, "ground-truth", 2400, &[]);
+    let mut cmd = skild();
+    cmd.args(["train", "--local", "--env", "installing_printer"])
+        .args(["--graphs", "ground-truth", "--steps", "1000000"])
+        .args(["--seed", "3", "--no-bar", "--config"])
+        .arg(tiny_config())
+        .arg("--run-dir")
+        .arg(&killed)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    let mut child = common::KillOnDrop(cmd.spawn().unwrap());
+    // The flush after checkpoint k is done once checkpoint k + 1 exists.
+    let kept_to = loop {
+        let steps = numbered_checkpoints(&killed);
+        if steps.len() >= 2 {
+            break steps[steps.len() - 2];
+        }
+        assert!(child.0.try_wait().unwrap().is_none(), "the run ended early");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    child.0.kill().unwrap();
+    child.0.wait().unwrap();
+    let (a, b) = (metrics(&whole), metrics(&killed));
+    let mut rows = 0;
+    for (name, series) in &a {
+        for (step, value) in series.range(..=kept_to) {
+            let kept = b.get(name).and_then(|s| s.get(step));
+            assert!(
+                kept.is_some(),
+                "{name} at {step} lost (checkpoint at {kept_to})"
+            );
+            if name.starts_with("losses/") {
+                assert_eq!(kept, Some(value), "{name} at {step}");
+            }
+            rows += 1;
+        }
+    }
+    assert!(rows >= 20, "only {rows} rows before step {kept_to}");
+    std::fs::remove_dir_all(&whole).ok();
+    std::fs::remove_dir_all(&killed).ok();
+}
+
 #[test]
 fn task_phase_trains_a_fresh_policy_over_frozen_skills() {
     let skills = scratch("task-skills");

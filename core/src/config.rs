@@ -567,4 +567,22 @@ mod tests {
             .to_string();
         assert!(err.contains("env.id"), "{err}");
     }
+
+    /// Every config the repo ships (README commands, RESULTS runs, tests) loads and validates,
+    /// so a renamed key cannot leave a documented command broken.
+    #[test]
+    fn every_shipped_config_loads() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut loaded = 0;
+        for dir in ["configs", "tests/configs"] {
+            for entry in std::fs::read_dir(root.join(dir)).unwrap() {
+                let path = entry.unwrap().path();
+                if path.extension().is_some_and(|e| e == "toml") {
+                    SkildConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                    loaded += 1;
+                }
+            }
+        }
+        assert!(loaded >= 5, "only {loaded} configs found");
+    }
 }
