@@ -43,6 +43,8 @@ fn check_against_single_envs<E: FactoredEnv + Clone>(make: fn(u64) -> E) {
     let num_actions = venv.spec().num_actions() as u32;
     let mut acts = Actions(7);
     let mut returns = [0f32; B];
+    let tasks = venv.spec().tasks.len();
+    let mut any_success = [[false; skild_envs::env::MAX_TASKS]; B];
     for t in 1..=horizon + 3 {
         let before = venv.obs().to_vec();
         let actions = acts.batch(B, num_actions);
@@ -62,6 +64,9 @@ fn check_against_single_envs<E: FactoredEnv + Clone>(make: fn(u64) -> E) {
             assert_eq!(venv.truncated()[k], t == horizon);
             assert_eq!(venv.done(k), t == horizon);
             returns[k] += info.tasks[0].reward;
+            for (j, task) in info.tasks[..tasks].iter().enumerate() {
+                any_success[k][j] |= task.success;
+            }
             if t == horizon {
                 singles[k].reset(episode_seed(42, k, 1));
                 assert_eq!(
@@ -84,6 +89,7 @@ fn check_against_single_envs<E: FactoredEnv + Clone>(make: fn(u64) -> E) {
             for (k, ep) in done.iter().enumerate() {
                 assert_eq!((ep.env, ep.length), (k, horizon as u32));
                 assert_eq!(ep.returns[0], returns[k]);
+                assert_eq!(ep.success, any_success[k], "env {k}: success per task");
             }
         } else {
             assert!(venv.finished_episodes().is_empty());

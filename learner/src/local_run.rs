@@ -370,7 +370,7 @@ impl TrainWindow {
         for ep in &report.finished {
             self.episodes += 1;
             self.returns += ep.returns[task] as f64;
-            self.successes += usize::from(ep.success);
+            self.successes += usize::from(ep.success[task]);
         }
         for s in &report.skills_ended {
             self.skills += 1;

@@ -85,7 +85,7 @@ pub fn run_ppo_baseline(
             for ep in envs.finished_episodes() {
                 episodes += 1;
                 ep_return += ep.returns[task] as f64;
-                ep_success += usize::from(ep.success);
+                ep_success += usize::from(ep.success[task]);
             }
             env_steps += e as u64;
         }

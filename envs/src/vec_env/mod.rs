@@ -33,8 +33,9 @@ pub struct FinishedEpisode {
     pub returns: [f32; MAX_TASKS],
     /// Steps in the episode.
     pub length: u32,
-    /// Default task's `success` on the last step.
-    pub success: bool,
+    /// Per task (first `spec.tasks.len()` entries used): did its `success` hold at any step of
+    /// the episode (spec §6.1)? Runs on a task other than the env's first read their entry.
+    pub success: [bool; MAX_TASKS],
 }
 
 /// B copies of one env type with flat per-batch buffers.
@@ -65,6 +66,8 @@ pub struct VecEnv<E: FactoredEnv + Clone> {
     graphs: Vec<Graph>,
     /// (batch, tasks): returns of the running episodes.
     running_returns: Vec<f32>,
+    /// (batch, tasks): has the task succeeded at some step of the running episode?
+    running_success: Vec<bool>,
     /// Episodes that ended in the last step (capacity batch).
     finished: Vec<FinishedEpisode>,
 }
@@ -102,6 +105,7 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
             truncated: vec![false; batch],
             graphs: vec![Graph::identity(spec.num_factors()); batch],
             running_returns: vec![0.0; batch * t],
+            running_success: vec![false; batch * t],
             finished: Vec::with_capacity(batch),
         };
         venv.reset_all(seed);
@@ -154,6 +158,7 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
         self.envs[k].reset(episode_seed(self.seed, k, self.episodes[k]));
         self.episodes[k] += 1;
         self.running_returns[k * self.num_tasks..(k + 1) * self.num_tasks].fill(0.0);
+        self.running_success[k * self.num_tasks..(k + 1) * self.num_tasks].fill(false);
         let v = self.num_vars;
         self.envs[k].observe(&mut self.obs[k * v..(k + 1) * v]);
     }
@@ -186,6 +191,7 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
                 self.rewards[k * t + j] = task.reward;
                 self.success[k * t + j] = task.success;
                 self.running_returns[k * t + j] += task.reward;
+                self.running_success[k * t + j] |= task.success;
             }
             self.terminated[k] = info.terminated;
             self.truncated[k] = info.truncated;
@@ -193,12 +199,14 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
             if info.terminated || info.truncated {
                 let mut returns = [0.0; MAX_TASKS];
                 returns[..t].copy_from_slice(&self.running_returns[k * t..(k + 1) * t]);
+                let mut success = [false; MAX_TASKS];
+                success[..t].copy_from_slice(&self.running_success[k * t..(k + 1) * t]);
                 let length = self.envs[k].step_count();
                 self.finished.push(FinishedEpisode {
                     env: k,
                     returns,
                     length,
-                    success: info.tasks[0].success,
+                    success,
                 });
             }
         }
