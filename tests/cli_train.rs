@@ -232,7 +232,7 @@ fn a_killed_run_keeps_its_metrics_up_to_the_last_checkpoint() {
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null());
     let mut child = common::KillOnDrop(cmd.spawn().unwrap());
-    // The flush after checkpoint k is done once checkpoint k + 1 exists.
+    // Every row up to checkpoint k has been logged once checkpoint k + 1 exists.
     let kept_to = loop {
         let steps = numbered_checkpoints(&killed);
         if steps.len() >= 2 {

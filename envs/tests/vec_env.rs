@@ -3,7 +3,7 @@
 use skild_envs::minecraft2d::Minecraft2d;
 use skild_envs::mini_behavior::{CleaningCar, InstallingPrinter, Thawing};
 use skild_envs::vec_env::{episode_seed, one_hot_batch, AnyVecEnv, VecEnv};
-use skild_envs::{EnvError, FactoredEnv, ENV_IDS};
+use skild_envs::{EnvError, FactoredEnv, ENV_IDS, MAX_TASKS};
 
 /// Tiny deterministic action stream (xorshift64*).
 struct Actions(u64);
@@ -44,7 +44,7 @@ fn check_against_single_envs<E: FactoredEnv + Clone>(make: fn(u64) -> E) {
     let mut acts = Actions(7);
     let mut returns = [0f32; B];
     let tasks = venv.spec().tasks.len();
-    let mut any_success = [[false; skild_envs::env::MAX_TASKS]; B];
+    let mut any_success = [[false; MAX_TASKS]; B];
     for t in 1..=horizon + 3 {
         let before = venv.obs().to_vec();
         let actions = acts.batch(B, num_actions);

@@ -226,7 +226,6 @@ pub fn run_local(
         let boundary = actor.at_episode_boundary();
         if shutdown.is_requested() {
             let path = checkpoint(&learner, &actor, &last_bundle, last_publish)?;
-            metrics.flush()?;
             progress.finish("interrupted; checkpoint written");
             return Ok(summary(&learner, path, last_test, true, phase_speeds));
         }
@@ -239,8 +238,6 @@ pub fn run_local(
             }
             if env_steps >= next_checkpoint {
                 checkpoint(&learner, &actor, &last_bundle, last_publish)?;
-                // A crash after this point keeps every metric up to the checkpoint it resumes from.
-                metrics.flush()?;
                 next_checkpoint = next_multiple(env_steps, cfg.train.checkpoint_every_env_steps);
             }
         }

@@ -210,7 +210,6 @@ pub fn run_learner_service(
         if steps >= next_checkpoint {
             save_run_checkpoint(&run, &learner, &[], cfg)?;
             ingest_log.rotate(steps)?;
-            metrics.flush()?;
             next_checkpoint = (steps / cfg.train.checkpoint_every_env_steps.max(1) + 1)
                 * cfg.train.checkpoint_every_env_steps.max(1);
         }

@@ -124,7 +124,9 @@ impl MetricsWriter {
         self.scalars(step, &[(name, value)])
     }
 
-    /// Log several scalars at the same step (one TensorBoard event).
+    /// Log several scalars at the same step (one TensorBoard event), and hand them to the OS at
+    /// once: a crashed run keeps every row it logged, and a running TensorBoard sees them.
+    /// Callers log a few times per second at most, so the write per call costs nothing.
     pub fn scalars(&mut self, step: u64, scalars: &[(&str, f64)]) -> Result<()> {
         for (name, _) in scalars {
             if !self.seen.contains(*name) {
@@ -138,7 +140,8 @@ impl MetricsWriter {
                 .write_all(format_row(step, wall_time, name, *value).as_bytes())
                 .map_err(io_err("write", &self.csv_path))?;
         }
-        self.tb.write_scalars(step, wall_time, scalars)
+        self.tb.write_scalars(step, wall_time, scalars)?;
+        self.flush()
     }
 
     /// Every metric name logged through this writer, sorted.
@@ -151,7 +154,7 @@ impl MetricsWriter {
         self.tb.path()
     }
 
-    /// Push buffered rows and events to the OS (call at each log interval and before exit).
+    /// Push buffered rows and events to the OS (`scalars` already does after every call).
     pub fn flush(&mut self) -> Result<()> {
         self.csv.flush().map_err(io_err("flush", &self.csv_path))?;
         self.tb.flush()
