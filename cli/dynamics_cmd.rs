@@ -5,7 +5,6 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -17,6 +16,9 @@ use skild_core::graph_eval::GraphAccuracy;
 use skild_core::replay::ReplaySettings;
 use skild_envs::vec_env::AnyVecEnv;
 use skild_envs::{spec_of, EnvSpec, Graph};
+use skild_learner::run_dir::{
+    MetricsWriter, Phase, ProgressSnapshot, ProgressView, ShutdownSignal,
+};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -336,10 +338,6 @@ fn start_run(args: &TrainArgs, cfg: &SkildConfig, spec: &'static EnvSpec) -> Res
     std::fs::create_dir_all(&files.dir)
         .with_context(|| format!("creating {}", files.dir.display()))?;
     std::fs::write(args.run_dir.join("config.toml"), cfg.to_toml())?;
-    std::fs::write(
-        args.run_dir.join("metrics.csv"),
-        "step,wall_time,name,value\n",
-    )?;
     let trainer = DynamicsTrainer::from_spec(spec, cfg.dynamics.clone(), args.seed)?;
     Ok(WarmupState {
         trainer,
@@ -518,6 +516,8 @@ fn collect_step(st: &mut WarmupState, actions: &mut [u32]) -> Result<()> {
 
 fn train(args: TrainArgs) -> Result<ExitCode> {
     crate::kernel_threads::set(args.threads)?;
+    // Installed before the run directory is written: Ctrl-C from then on ends in a checkpoint.
+    let shutdown = ShutdownSignal::install()?;
     let spec = spec_of(&args.env)?;
     let (cfg, mut st) = if args.resume {
         resume_run(&args, spec)?
@@ -539,12 +539,9 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
         let st = start_run(&args, &cfg, spec)?;
         (cfg, st)
     };
-    let mut metrics = std::io::BufWriter::new(
-        std::fs::OpenOptions::new()
-            .append(true)
-            .open(args.run_dir.join("metrics.csv"))
-            .context("opening metrics.csv")?,
-    );
+    // The same writer as `skild train`: metrics.csv plus tb/, each eval point handed to the OS.
+    let mut metrics =
+        MetricsWriter::open(&args.run_dir.join("metrics.csv"), &args.run_dir.join("tb"))?;
     let held_out = collect(
         &args.env,
         args.eval_transitions,
@@ -556,15 +553,11 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     let names = spec.factor_names();
     let batch = cfg.dynamics.batch_size;
 
-    let bar = ProgressBar::new(args.steps);
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} env steps  {msg}")?
-            .progress_chars("=> "),
-    );
-    bar.set_position(st.steps.min(args.steps));
+    // A bar on a terminal, an info line every 30 s otherwise (background runs, docker logs).
+    let mut progress = ProgressView::auto(args.steps);
     let start = Instant::now();
-    let (start_steps, start_updates) = (st.steps, st.trainer.updates());
-    let (mut last_loss, mut last_pr) = (f32::NAN, (f64::NAN, f64::NAN));
+    let start_steps = st.steps;
+    let mut last_loss = f32::NAN;
     while st.steps < args.steps {
         collect_step(&mut st, &mut actions)?;
         st.steps += st.env.batch() as u64;
@@ -580,31 +573,21 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
             let all = acc.overall();
             let wall = start.elapsed().as_secs_f64();
             let steps = st.steps;
-            for (name, value) in [
-                ("losses/dynamics", last_loss as f64),
-                ("graphs/precision", all.precision()),
-                ("graphs/recall", all.recall()),
-                ("graphs/exact_fraction", acc.exact_fraction()),
-                ("charts/SPS", (steps - start_steps) as f64 / wall),
-                ("charts/updates", st.trainer.updates() as f64),
-            ] {
-                writeln!(metrics, "{steps},{wall:.3},{name},{value}")?;
-            }
+            let mut rows: Vec<(String, f64)> = vec![
+                ("losses/dynamics".into(), last_loss as f64),
+                ("graphs/precision".into(), all.precision()),
+                ("graphs/recall".into(), all.recall()),
+                ("graphs/exact_fraction".into(), acc.exact_fraction()),
+                ("charts/SPS".into(), (steps - start_steps) as f64 / wall),
+                ("charts/updates".into(), st.trainer.updates() as f64),
+            ];
             for (i, name) in names.iter().enumerate() {
                 let c = acc.factor(i);
-                writeln!(
-                    metrics,
-                    "{steps},{wall:.3},graphs/precision/{name},{}",
-                    c.precision()
-                )?;
-                writeln!(
-                    metrics,
-                    "{steps},{wall:.3},graphs/recall/{name},{}",
-                    c.recall()
-                )?;
+                rows.push((format!("graphs/precision/{name}"), c.precision()));
+                rows.push((format!("graphs/recall/{name}"), c.recall()));
             }
-            metrics.flush()?;
-            last_pr = (all.precision(), all.recall());
+            let rows: Vec<(&str, f64)> = rows.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+            metrics.scalars(steps, &rows)?;
             tracing::info!(
                 env_steps = steps,
                 updates = st.trainer.updates(),
@@ -616,18 +599,28 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
             );
             save_checkpoint(&args.run_dir, &args, &cfg, &mut st)?;
         }
-        let secs = start.elapsed().as_secs_f64().max(1e-9);
-        bar.set_position(st.steps.min(args.steps));
-        bar.set_message(format!(
-            "{:.0} steps/s  {:.1} updates/s  loss {:.4}  precision {:.3} recall {:.3}",
-            (st.steps - start_steps) as f64 / secs,
-            (st.trainer.updates() - start_updates) as f64 / secs,
-            last_loss,
-            last_pr.0,
-            last_pr.1
-        ));
+        progress.update(&ProgressSnapshot {
+            env_steps: st.steps.min(args.steps),
+            updates: st.trainer.updates(),
+            phase: Phase::WarmUp,
+            graph_coverage: None,
+            last_loss: Some(("losses/dynamics".into(), last_loss as f64)),
+        });
+        if shutdown.is_requested() {
+            save_checkpoint(&args.run_dir, &args, &cfg, &mut st)?;
+            progress.finish(&format!(
+                "stopped at {} env steps ({} updates); checkpoint written, continue with --resume",
+                st.steps,
+                st.trainer.updates()
+            ));
+            return Ok(ExitCode::from(130));
+        }
     }
-    bar.finish();
+    progress.finish(&format!(
+        "dynamics warm-up done: {} env steps, {} updates",
+        st.steps,
+        st.trainer.updates()
+    ));
     if !CheckpointFiles::new(&args.run_dir).meta().exists() {
         // Resumed at or past --steps: nothing ran, but leave a complete checkpoint.
         save_checkpoint(&args.run_dir, &args, &cfg, &mut st)?;

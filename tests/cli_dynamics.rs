@@ -183,3 +183,58 @@ fn resume_without_a_checkpoint_names_the_missing_file() {
     assert!(!out.status.success());
     assert!(text(&out).contains("meta.json"), "{}", text(&out));
 }
+
+/// Ctrl-C (SIGINT) between eval points writes a checkpoint at the current step and exits with
+/// 130; `--resume` continues from that step, not from the last eval point.
+#[test]
+fn ctrl_c_checkpoints_the_warm_up_where_it_stopped() {
+    let run = common::scratch("dyn-ctrl-c");
+    let mut cmd = common::skild_cmd();
+    cmd.args(["dynamics", "train", "--env", "installing_printer"])
+        .args(["--steps", "1000000", "--eval-every", "1000000"])
+        .args(["--eval-transitions", "64", "--run-dir"])
+        .arg(&run)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    let mut child = common::KillOnDrop(cmd.spawn().unwrap());
+    // metrics.csv is written after the handler is installed; let a few hundred steps run.
+    while !run.join("metrics.csv").exists() {
+        assert!(child.0.try_wait().unwrap().is_none(), "the run ended early");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    // SAFETY: kill(2) on our own child's pid has no memory effects.
+    assert_eq!(unsafe { libc::kill(child.0.id() as i32, libc::SIGINT) }, 0);
+    let status = child.0.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "exit status {status}");
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.join("checkpoints/latest/meta.json")).unwrap(),
+    )
+    .unwrap();
+    let stopped_at = meta["env_steps"].as_u64().unwrap();
+    assert!(stopped_at > 0 && stopped_at < 1_000_000, "{meta}");
+
+    let total = (stopped_at + 100).to_string();
+    let out = common::skild(&[
+        "dynamics",
+        "train",
+        "--env",
+        "installing_printer",
+        "--steps",
+        &total,
+        "--eval-every",
+        "1000000",
+        "--eval-transitions",
+        "64",
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--resume",
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains(&format!("({total} env steps")),
+        "{}",
+        text(&out)
+    );
+    std::fs::remove_dir_all(&run).ok();
+}
