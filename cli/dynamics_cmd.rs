@@ -358,6 +358,7 @@ fn start_run(args: &TrainArgs, cfg: &SkildConfig, spec: &'static EnvSpec) -> Res
 /// Continue a run from its last checkpoint (the run's own config.toml is used; flags that would
 /// change what was trained are errors naming the flag).
 fn resume_run(args: &TrainArgs, spec: &'static EnvSpec) -> Result<(SkildConfig, WarmupState)> {
+    recover_interrupted_swap(&args.run_dir)?;
     let files = CheckpointFiles::new(&args.run_dir);
     let meta: DynamicsCheckpointMeta = serde_json::from_str(
         &std::fs::read_to_string(files.meta())
@@ -473,10 +474,36 @@ fn save_checkpoint(
         }),
     };
     std::fs::write(tmp.meta(), serde_json::to_string_pretty(&meta)?)?;
+    // Swap by renames, so some complete checkpoint exists at every instant (see
+    // `recover_interrupted_swap`).
+    let old = previous_checkpoint_dir(run_dir);
+    if old.exists() {
+        std::fs::remove_dir_all(&old)?;
+    }
     if files.dir.exists() {
-        std::fs::remove_dir_all(&files.dir)?;
+        std::fs::rename(&files.dir, &old)?;
     }
     std::fs::rename(&tmp.dir, &files.dir)?;
+    std::fs::remove_dir_all(&old).ok();
+    Ok(())
+}
+
+/// Where `save_checkpoint` moves the previous checkpoint while it swaps in the new one.
+fn previous_checkpoint_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints").join("latest.old")
+}
+
+/// A process that died between the two renames of `save_checkpoint` left no `latest`, only the
+/// previous checkpoint in `latest.old`: put it back.
+fn recover_interrupted_swap(run_dir: &Path) -> Result<()> {
+    let (latest, old) = (
+        CheckpointFiles::new(run_dir).dir,
+        previous_checkpoint_dir(run_dir),
+    );
+    if !latest.exists() && old.join("meta.json").exists() {
+        tracing::warn!(dir = %old.display(), "a checkpoint swap was interrupted; resuming from the previous checkpoint");
+        std::fs::rename(&old, &latest).with_context(|| format!("restoring {}", old.display()))?;
+    }
     Ok(())
 }
 

@@ -127,6 +127,8 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     let mut resume = args.to_vec();
     resume[5] = "800";
     resume.push("--resume");
+    // As if the process had died mid-swap in save_checkpoint: only `latest.old` is left.
+    std::fs::rename(&ckpt, run.join("checkpoints/latest.old")).unwrap();
     let out = skild(&resume);
     assert!(out.status.success(), "{}", text(&out));
     assert!(
