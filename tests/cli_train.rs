@@ -331,3 +331,40 @@ fn bad_flags_and_configs_are_named() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("batch_sise"));
     std::fs::remove_file(&bad).ok();
 }
+
+/// The flat-PPO baseline of the task comparisons: it rolls out, updates its policy, tests, logs
+/// progress lines when not on a terminal, and saves its weights.
+#[test]
+fn ppo_baseline_trains_tests_and_saves_its_policy() {
+    let dir = scratch("ppo-baseline");
+    let out = skild()
+        .args(["train", "--local", "--env", "installing_printer"])
+        .args(["--task", "install_printer", "--baseline", "ppo"])
+        .args(["--steps", "8192", "--seed", "3", "--config"])
+        .arg(tiny_config())
+        .arg("--run-dir")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("baseline ppo finished at"), "{stdout}");
+    assert!(
+        stderr.contains("env steps (") && stderr.contains("| task |"),
+        "{stderr}"
+    );
+    assert!(dir.join("ppo_baseline.safetensors").is_file());
+    let m = metrics(&dir);
+    // One PPO update per 2048-step rollout.
+    let entropy: Vec<f64> = m["losses/ppo_entropy"].values().copied().collect();
+    assert_eq!(entropy.len(), 4, "{entropy:?}");
+    assert!(
+        entropy.windows(2).any(|w| w[0] != w[1]),
+        "the policy never changed: {entropy:?}"
+    );
+    assert!(m.contains_key("test/success") && m.contains_key("train/success"));
+    std::fs::remove_dir_all(&dir).ok();
+}

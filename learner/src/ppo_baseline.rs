@@ -5,7 +5,9 @@
 
 use crate::evaluation::EVAL_SEED_OFFSET;
 use crate::run_dir::metrics;
-use crate::run_dir::{MetricsWriter, OpenMode, RunDir, ShutdownSignal};
+use crate::run_dir::{
+    MetricsWriter, OpenMode, Phase, ProgressSnapshot, ProgressView, RunDir, ShutdownSignal,
+};
 use crate::updates::{UpperBatch, UpperLearner};
 use anyhow::{Context, Result};
 use candle_core::{Device, Tensor};
@@ -60,7 +62,8 @@ pub fn run_ppo_baseline(
     let mut updates = 0u64;
     let mut next_test = cfg.train.test_every_env_steps;
     let mut test_success = 0.0;
-    let bar = indicatif::ProgressBar::new(cfg.train.env_steps);
+    // A bar on a terminal, an info line every 30 s otherwise.
+    let mut progress = ProgressView::auto(cfg.train.env_steps);
     while env_steps < cfg.train.env_steps && !shutdown.is_requested() {
         let mut batch = UpperBatch::default();
         // Per env stream, then concatenated: GAE runs along each stream.
@@ -111,9 +114,17 @@ pub fn run_ppo_baseline(
             next_test += cfg.train.test_every_env_steps.max(1);
             test_success = test(cfg, spec, &ppo, &mask, task, &mut metrics_out, env_steps)?;
         }
-        bar.set_position(env_steps.min(cfg.train.env_steps));
+        progress.update(&ProgressSnapshot {
+            env_steps: env_steps.min(cfg.train.env_steps),
+            updates,
+            phase: Phase::Task,
+            graph_coverage: None,
+            last_loss: Some((metrics::TEST_SUCCESS.into(), test_success)),
+        });
     }
-    bar.finish();
+    progress.finish(&format!(
+        "baseline ppo: {env_steps} env steps, {updates} PPO updates, test success {test_success:.3}"
+    ));
     metrics_out.flush()?;
     let path = run.root().join("ppo_baseline.safetensors");
     ppo.save(&path)
