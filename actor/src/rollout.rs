@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skild_core::algo::goal::SkillGoal;
 use skild_core::algo::rewards::reached_graph;
-use skild_core::config::{GraphSource, SkildConfig};
+use skild_core::config::{GraphSource, Mode, SkildConfig};
 use skild_core::dynamics::DynamicsBatch;
 use skild_core::rng_state::{rng_from_words, rng_words};
 use skild_core::transition::{
@@ -271,15 +271,18 @@ impl SkillActor {
                 self.counters[k] = s.counter;
             }
             let obs = self.envs.obs().to_vec();
+            let explore = !eval
+                && (self.cfg.train.mode != Mode::TaskLearning
+                    || self.cfg.lower.explore_in_task_phase);
             self.policies.lower_actions(
                 &obs,
                 &self.goals,
                 &self.counters,
-                !eval,
+                explore,
                 &mut self.actions,
             )?;
             let eps = self.cfg.lower.epsilon;
-            if eps > 0.0 && !eval {
+            if eps > 0.0 && explore {
                 let a = self.spec.num_actions() as u32;
                 for act in &mut self.actions {
                     if self.rng.random::<f64>() < eps {

@@ -188,6 +188,10 @@ pub struct LowerConfig {
     pub adaptive_diayn_coef: f64,
     /// Skill executions per sub-graph kept for a_g.
     pub adaptive_history_size: usize,
+    /// Task phase: the frozen skills act with NoisyNet noise (and ε) in training rollouts, as
+    /// the reference's training collector does. `false`: with the mean weights, as at test, so
+    /// π_task learns on the skills it is tested with (our addition; see RESULTS.md).
+    pub explore_in_task_phase: bool,
 }
 
 impl Default for LowerConfig {
@@ -210,6 +214,7 @@ impl Default for LowerConfig {
             reached_graph_negative_constant: -1.0,
             adaptive_diayn_coef: 0.75,
             adaptive_history_size: 200,
+            explore_in_task_phase: true,
         }
     }
 }
