@@ -189,7 +189,8 @@ pub struct LowerConfig {
     /// Skill executions per sub-graph kept for a_g.
     pub adaptive_history_size: usize,
     /// Task phase: the frozen skills act with NoisyNet noise (and ε) in training rollouts, as
-    /// the reference's training collector does. `false`: with the mean weights, as at test, so
+    /// every collection does (spec §2.4: noisy weights when collecting, mean weights at eval; the
+    /// spec does not single out the task phase). `false`: with the mean weights, as at test, so
     /// π_task learns on the skills it is tested with (our addition; see RESULTS.md).
     pub explore_in_task_phase: bool,
 }

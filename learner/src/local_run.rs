@@ -233,7 +233,6 @@ pub fn run_local(
             if env_steps >= total {
                 let path = checkpoint(&learner, &actor, &last_bundle, last_publish)?;
                 progress.finish("done");
-                metrics.flush()?;
                 return Ok(summary(&learner, path, last_test, false, phase_speeds));
             }
             if env_steps >= next_checkpoint {

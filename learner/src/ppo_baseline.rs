@@ -125,7 +125,6 @@ pub fn run_ppo_baseline(
     progress.finish(&format!(
         "baseline ppo: {env_steps} env steps, {updates} PPO updates, test success {test_success:.3}"
     ));
-    metrics_out.flush()?;
     let path = run.root().join("ppo_baseline.safetensors");
     ppo.save(&path)
         .with_context(|| format!("saving {}", path.display()))?;

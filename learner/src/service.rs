@@ -240,7 +240,6 @@ pub fn run_learner_service(
     hub.publish(snapshot(&learner, &grpc, shm.as_ref(), &actors, started));
     save_run_checkpoint(&run, &learner, &[], cfg)?;
     ingest_log.rotate(learner.counters().env_steps)?;
-    metrics.flush()?;
     let summary = LearnerSummary {
         env_steps: learner.counters().env_steps,
         transitions_per_actor: actors.iter().map(|(&id, a)| (id, a.transitions)).collect(),
