@@ -7,7 +7,7 @@ use skild_core::config::{GraphSource, Mode, SkildConfig};
 use skild_learner::episode_recorder::EpisodeRecorder;
 use skild_learner::evaluation::{graph_visitation, run_episodes, EVAL_SEED_OFFSET};
 use skild_learner::local_run::{run_local, task_index, LocalRunOptions};
-use skild_learner::ppo_baseline::run_ppo_baseline;
+use skild_learner::ppo_baseline::{evaluate_baseline, run_ppo_baseline, POLICY_FILE};
 use skild_learner::run_dir::{load_checkpoint, plot_run, ShutdownSignal};
 use skild_learner::skill_learner::SkillLearner;
 use std::path::{Path, PathBuf};
@@ -162,6 +162,9 @@ pub fn train(a: TrainArgs) -> Result<ExitCode> {
     if a.baseline.is_some() {
         if a.task.is_none() {
             bail!("--baseline ppo trains on a task reward: pass --task <task>");
+        }
+        if a.resume {
+            bail!("--baseline ppo cannot --resume: it saves its policy at every test, not its envs and sampling streams; start a new --run-dir (a 1M-step baseline takes minutes)");
         }
         eprintln!(
             "skild train --local --baseline ppo: env {}, task {}, {} env steps, run dir {}",
@@ -326,12 +329,12 @@ pub enum EvalActions {
 impl EvalArgs {
     /// The recorder of `--record`, if given (the file is created first, so a bad path fails
     /// before the evaluation runs).
-    fn recorder(&self, env_id: &str, mode: &str) -> Result<Option<EpisodeRecorder>> {
+    fn recorder(&self, env_id: &str, kind: &str, mode: &str) -> Result<Option<EpisodeRecorder>> {
         let Some(path) = &self.record else {
             return Ok(None);
         };
         let policy = serde_json::json!({
-            "kind": "skild",
+            "kind": kind,
             "checkpoint": self.checkpoint.display().to_string(),
             "skills": mode,
         });
@@ -370,6 +373,7 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
             let random = a.actions == EvalActions::Random;
             let mut recorder = a.recorder(
                 &cfg.env.id,
+                "skild",
                 if random {
                     "random skills from the history, random actions"
                 } else {
@@ -410,10 +414,13 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
             if a.actions != EvalActions::Skills {
                 bail!("--actions random is for `skild eval graphs`; `eval task` evaluates the policies");
             }
+            if a.checkpoint.join(POLICY_FILE).is_file() {
+                return eval_baseline(&a);
+            }
             let (cfg, bundle) = load_for_eval(&a.checkpoint)?;
             let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
             let t = task_index(&cfg);
-            let mut recorder = a.recorder(&cfg.env.id, "chosen by the upper policy")?;
+            let mut recorder = a.recorder(&cfg.env.id, "skild", "chosen by the upper policy")?;
             let result = run_episodes(
                 &cfg,
                 &bundle,
@@ -439,6 +446,30 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
             write_recording(recorder, &a.record)?;
         }
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `skild eval task` on the run dir of `skild train --baseline ppo`: its flat policy over
+/// primitive actions, on the same evaluation episodes as a SkiLD task policy.
+fn eval_baseline(a: &EvalArgs) -> Result<ExitCode> {
+    let run_dir = &a.checkpoint;
+    let cfg = SkildConfig::load(&run_dir.join("config.toml"))?;
+    let mut recorder = a.recorder(&cfg.env.id, "ppo_baseline", "none: primitive actions")?;
+    let result = evaluate_baseline(&cfg, run_dir, a.episodes, a.seed, |envs, actions| {
+        if let Some(r) = recorder.as_mut() {
+            let steps = (0..envs.batch()).map(|k| (actions[k], envs.done(k)));
+            r.observe_step(envs.batch(), |k| envs.current_episode_seed(k), steps);
+        }
+    })?;
+    let spec = skild_envs::spec_of(&cfg.env.id)?;
+    println!(
+        "task {} (baseline ppo): success rate {:.3} over {} episodes (mean return {:.3})",
+        spec.tasks[task_index(&cfg)],
+        result.success,
+        result.episodes,
+        result.mean_return
+    );
+    write_recording(recorder, &a.record)?;
     Ok(ExitCode::SUCCESS)
 }
 

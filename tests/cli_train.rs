@@ -333,7 +333,7 @@ fn bad_flags_and_configs_are_named() {
 }
 
 /// The flat-PPO baseline of the task comparisons: it rolls out, updates its policy, tests, logs
-/// progress lines when not on a terminal, and saves its weights.
+/// progress lines when not on a terminal, and saves its weights, which `eval task` plays.
 #[test]
 fn ppo_baseline_trains_tests_and_saves_its_policy() {
     let dir = scratch("ppo-baseline");
@@ -366,5 +366,60 @@ fn ppo_baseline_trains_tests_and_saves_its_policy() {
         "the policy never changed: {entropy:?}"
     );
     assert!(m.contains_key("test/success") && m.contains_key("train/success"));
+
+    // `eval task` on the run dir plays the saved policy. With --episodes = test_episodes (2)
+    // and the default seed it meets the training's last test episodes with the same sampling
+    // stream, so it must print that test's figures: the file holds the final policy.
+    let record = dir.join("eval.jsonl");
+    let out = skild()
+        .args(["eval", "task", "--checkpoint"])
+        .arg(&dir)
+        .args(["--episodes", "2", "--record"])
+        .arg(&record)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    let last = |name: &str| *m[name].values().last().unwrap();
+    let expected = format!(
+        "task install_printer (baseline ppo): success rate {:.3} over 2 episodes (mean return {:.3})",
+        last("test/success"),
+        last("test/episodic_return")
+    );
+    assert!(stdout.contains(&expected), "{stdout}\nexpected: {expected}");
+    assert!(stdout.contains("recorded 2 episodes"), "{stdout}");
+    let out = skild()
+        .args(["env", "replay"])
+        .arg(&record)
+        .output()
+        .unwrap();
+    let replay = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{replay}");
+    assert!(replay.contains("2/2 episodes match"), "{replay}");
+
+    // A damaged policy file is an error naming it, not a fresh policy.
+    std::fs::write(dir.join("ppo_baseline.safetensors"), b"not safetensors").unwrap();
+    let out = skild()
+        .args(["eval", "task", "--episodes", "2", "--checkpoint"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("ppo_baseline.safetensors"), "{stderr}");
+
+    let out = skild()
+        .args(["train", "--local", "--env", "installing_printer"])
+        .args(["--task", "install_printer", "--baseline", "ppo", "--resume"])
+        .arg("--run-dir")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("--baseline ppo cannot --resume"),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

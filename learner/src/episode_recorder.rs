@@ -50,16 +50,32 @@ impl EpisodeRecorder {
 
     /// See one vector step of `actor` (call after every step, as `run_episodes`' `on_step`).
     pub fn observe(&mut self, actor: &SkillActor, batch: &TransitionBatch) {
-        if self.open.len() != actor.num_envs() {
-            self.open = vec![None; actor.num_envs()];
-        }
-        for (k, view) in batch.iter().enumerate() {
+        let steps = batch.iter().map(|view| {
             let rec = view.record();
-            // First step of an episode: the env has not reset since, so this is its seed.
-            let (seed, actions) =
-                self.open[k].get_or_insert_with(|| (actor.current_episode_seed(k), Vec::new()));
-            actions.push(rec.action as u32);
-            if rec.flags.truncated || rec.flags.terminated {
+            (
+                rec.action as u32,
+                rec.flags.truncated || rec.flags.terminated,
+            )
+        });
+        self.observe_step(actor.num_envs(), |k| actor.current_episode_seed(k), steps);
+    }
+
+    /// See one vector step of any acting loop: per env, `(action, episode ended)`.
+    /// Call it after every step: `episode_seed(k)` is read on an episode's first step, when
+    /// env k has not reset since, so it names that episode.
+    pub fn observe_step(
+        &mut self,
+        num_envs: usize,
+        episode_seed: impl Fn(usize) -> u64,
+        steps: impl IntoIterator<Item = (u32, bool)>,
+    ) {
+        if self.open.len() != num_envs {
+            self.open = vec![None; num_envs];
+        }
+        for (k, (action, ended)) in steps.into_iter().enumerate() {
+            let (seed, actions) = self.open[k].get_or_insert_with(|| (episode_seed(k), Vec::new()));
+            actions.push(action);
+            if ended {
                 let (seed, actions) = (*seed, std::mem::take(actions));
                 self.open[k] = None;
                 if self.error.is_none() {

@@ -29,6 +29,12 @@ pub struct TestResult {
     pub reached_by_row: BTreeMap<GraphRow, (usize, usize)>,
 }
 
+/// Env seed of an evaluation's round `round` (of up to `env.num_envs` episodes), shared by the
+/// SkiLD and the baseline evaluations so both meet the same start states.
+pub fn round_seed(seed: u64, round: u64) -> u64 {
+    seed.wrapping_add(round * 7919)
+}
+
 /// Run `episodes` full episodes (in rounds of up to `cfg.env.num_envs` envs) with the policies
 /// of `bundle` in eval mode; `mode` Policy = π picks skills, RandomUpper = random skills.
 /// `on_step` sees every vector step's batch (graphs, recordings).
@@ -51,7 +57,7 @@ pub fn run_episodes(
             ActorSettings {
                 actor_id: 1_000_000 + round as u32,
                 num_envs: e,
-                seed: seed.wrapping_add(round * 7919),
+                seed: round_seed(seed, round),
             },
         )?;
         actor.load_weights(bundle)?;

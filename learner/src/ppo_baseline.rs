@@ -3,7 +3,7 @@
 //! phase. It reuses the masked-PPO learner of π_G with an all-valid mask over the A actions and
 //! one record per env step.
 
-use crate::evaluation::EVAL_SEED_OFFSET;
+use crate::evaluation::{round_seed, TestResult, EVAL_SEED_OFFSET};
 use crate::run_dir::metrics;
 use crate::run_dir::{
     MetricsWriter, OpenMode, Phase, ProgressSnapshot, ProgressView, RunDir, ShutdownSignal,
@@ -21,6 +21,10 @@ use std::path::Path;
 
 /// Env steps per PPO rollout (all envs together).
 pub const ROLLOUT_STEPS: usize = 2048;
+
+/// Where a baseline run keeps its policy and PPO state, in the run dir. It is rewritten at
+/// every test and at the end, so `skild eval task` can read a run that is still going.
+pub const POLICY_FILE: &str = "ppo_baseline.safetensors";
 
 /// What a baseline run reports.
 #[derive(Debug, Clone)]
@@ -113,6 +117,7 @@ pub fn run_ppo_baseline(
         if env_steps >= next_test || env_steps >= cfg.train.env_steps {
             next_test += cfg.train.test_every_env_steps.max(1);
             test_success = test(cfg, spec, &ppo, &mask, task, &mut metrics_out, env_steps)?;
+            save_policy(&ppo, run.root())?;
         }
         progress.update(&ProgressSnapshot {
             env_steps: env_steps.min(cfg.train.env_steps),
@@ -125,9 +130,7 @@ pub fn run_ppo_baseline(
     progress.finish(&format!(
         "baseline ppo: {env_steps} env steps, {updates} PPO updates, test success {test_success:.3}"
     ));
-    let path = run.root().join("ppo_baseline.safetensors");
-    ppo.save(&path)
-        .with_context(|| format!("saving {}", path.display()))?;
+    save_policy(&ppo, run.root())?;
     Ok(BaselineSummary {
         env_steps,
         updates,
@@ -167,6 +170,12 @@ fn act(
         .collect())
 }
 
+fn save_policy(ppo: &UpperLearner, run_root: &Path) -> Result<()> {
+    let path = run_root.join(POLICY_FILE);
+    ppo.save(&path)
+        .with_context(|| format!("saving {}", path.display()))
+}
+
 /// Test episodes (sampling policy, seed + 10000): success at any step of the task.
 fn test(
     cfg: &SkildConfig,
@@ -180,20 +189,8 @@ fn test(
     let e = cfg.env.test_episodes.max(1);
     let mut envs = AnyVecEnv::new(&cfg.env.id, e, cfg.train.seed + EVAL_SEED_OFFSET)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.train.seed + EVAL_SEED_OFFSET);
-    let mut flat = vec![0f32; e * spec.flat_dim()];
-    let t = spec.tasks.len();
-    let mut success = vec![false; e];
-    let mut ret = 0f64;
-    for _ in 0..spec.horizon {
-        one_hot(spec, envs.obs(), &mut flat);
-        let actions = act(ppo, &flat, e, mask, &mut rng)?;
-        envs.step(&actions)?;
-        for (k, ok) in success.iter_mut().enumerate() {
-            *ok |= envs.success()[k * t + task];
-            ret += envs.rewards()[k * t + task] as f64;
-        }
-    }
-    let rate = success.iter().filter(|s| **s).count() as f64 / e as f64;
+    let (successes, ret) = play_round(spec, ppo, mask, task, &mut envs, &mut rng, |_, _| {})?;
+    let rate = successes as f64 / e as f64;
     out.scalars(
         step,
         &[
@@ -202,4 +199,78 @@ fn test(
         ],
     )?;
     Ok(rate)
+}
+
+/// Every env of `envs` plays one episode (the horizon) with the sampling policy: the episodes
+/// that reached the task's success at any step, and the summed task return. `on_step` sees
+/// the envs and the actions after every step.
+fn play_round(
+    spec: &EnvSpec,
+    ppo: &UpperLearner,
+    mask: &[bool],
+    task: usize,
+    envs: &mut AnyVecEnv,
+    rng: &mut ChaCha8Rng,
+    mut on_step: impl FnMut(&AnyVecEnv, &[u32]),
+) -> Result<(usize, f64)> {
+    let e = envs.batch();
+    let mut flat = vec![0f32; e * spec.flat_dim()];
+    let t = spec.tasks.len();
+    let mut success = vec![false; e];
+    let mut ret = 0f64;
+    for _ in 0..spec.horizon {
+        one_hot(spec, envs.obs(), &mut flat);
+        let actions = act(ppo, &flat, e, mask, rng)?;
+        envs.step(&actions)?;
+        for (k, ok) in success.iter_mut().enumerate() {
+            *ok |= envs.success()[k * t + task];
+            ret += envs.rewards()[k * t + task] as f64;
+        }
+        on_step(envs, &actions);
+    }
+    Ok((success.iter().filter(|s| **s).count(), ret))
+}
+
+/// `skild eval task` on a baseline run dir (`cfg` is its `config.toml`): `episodes` episodes
+/// of its saved policy, in rounds of `env.num_envs` envs seeded as
+/// [`crate::evaluation::run_episodes`] seeds its rounds, so a baseline and a SkiLD task policy
+/// meet the same start states. `seed` defaults to the run's seed + 10000. There are no
+/// skills, so the result has no reached rows.
+pub fn evaluate_baseline(
+    cfg: &SkildConfig,
+    run_dir: &Path,
+    episodes: usize,
+    seed: Option<u64>,
+    mut on_step: impl FnMut(&AnyVecEnv, &[u32]),
+) -> Result<TestResult> {
+    let spec = skild_envs::spec_of(&cfg.env.id)?;
+    let task = crate::local_run::task_index(cfg);
+    let mut ppo = UpperLearner::new(
+        spec.flat_dim(),
+        spec.num_actions(),
+        cfg,
+        true,
+        cfg.train.seed,
+    )?;
+    let path = run_dir.join(POLICY_FILE);
+    ppo.load(&path)
+        .with_context(|| format!("loading the baseline policy {}", path.display()))?;
+    let mask = vec![true; spec.num_actions()];
+    let seed = seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut done, mut successes, mut ret) = (0usize, 0usize, 0f64);
+    let mut round = 0u64;
+    while done < episodes {
+        let e = (episodes - done).min(cfg.env.num_envs.max(1));
+        let mut envs = AnyVecEnv::new(&cfg.env.id, e, round_seed(seed, round))?;
+        let (s, r) = play_round(spec, &ppo, &mask, task, &mut envs, &mut rng, &mut on_step)?;
+        (done, successes, ret, round) = (done + e, successes + s, ret + r, round + 1);
+    }
+    let n = done.max(1) as f64;
+    Ok(TestResult {
+        episodes: done,
+        success: successes as f64 / n,
+        mean_return: ret / n,
+        ..TestResult::default()
+    })
 }
