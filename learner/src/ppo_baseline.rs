@@ -47,15 +47,7 @@ pub fn run_ppo_baseline(
     cfg.validate()?;
     let run = RunDir::open(run_dir, cfg, OpenMode::default(), command_line)?;
     let mut metrics_out = run.metrics_writer()?;
-    let spec = skild_envs::spec_of(&cfg.env.id)?;
-    let task = crate::local_run::task_index(cfg);
-    let mut ppo = UpperLearner::new(
-        spec.flat_dim(),
-        spec.num_actions(),
-        cfg,
-        true,
-        cfg.train.seed,
-    )?;
+    let (spec, task, mut ppo) = fresh_policy(cfg)?;
     let mask = vec![true; spec.num_actions()];
     let e = cfg.env.num_envs;
     let mut envs = AnyVecEnv::new(&cfg.env.id, e, cfg.train.seed)?;
@@ -136,6 +128,20 @@ pub fn run_ppo_baseline(
         updates,
         test_success,
     })
+}
+
+/// The env's spec, the task's index and a fresh seeded flat policy over its primitive actions.
+fn fresh_policy(cfg: &SkildConfig) -> Result<(&'static EnvSpec, usize, UpperLearner)> {
+    let spec = skild_envs::spec_of(&cfg.env.id)?;
+    let task = crate::local_run::task_index(cfg);
+    let ppo = UpperLearner::new(
+        spec.flat_dim(),
+        spec.num_actions(),
+        cfg,
+        true,
+        cfg.train.seed,
+    )?;
+    Ok((spec, task, ppo))
 }
 
 fn append(into: &mut UpperBatch, s: UpperBatch) {
@@ -243,15 +249,7 @@ pub fn evaluate_baseline(
     seed: Option<u64>,
     mut on_step: impl FnMut(&AnyVecEnv, &[u32]),
 ) -> Result<TestResult> {
-    let spec = skild_envs::spec_of(&cfg.env.id)?;
-    let task = crate::local_run::task_index(cfg);
-    let mut ppo = UpperLearner::new(
-        spec.flat_dim(),
-        spec.num_actions(),
-        cfg,
-        true,
-        cfg.train.seed,
-    )?;
+    let (spec, task, mut ppo) = fresh_policy(cfg)?;
     let path = run_dir.join(POLICY_FILE);
     ppo.load(&path)
         .with_context(|| format!("loading the baseline policy {}", path.display()))?;
