@@ -298,7 +298,8 @@ pub enum EvalCommand {
 /// Flags of `skild eval graphs|task`.
 #[derive(Args)]
 pub struct EvalArgs {
-    /// Checkpoint folder, `<run>/checkpoints/latest`, or the run dir.
+    /// Checkpoint folder, `<run>/checkpoints/latest`, or the run dir (`eval task` also takes
+    /// the run dir of `train --baseline ppo`).
     #[arg(long)]
     checkpoint: PathBuf,
     /// Episodes to roll out.
