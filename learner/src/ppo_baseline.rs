@@ -122,7 +122,10 @@ pub fn run_ppo_baseline(
     progress.finish(&format!(
         "baseline ppo: {env_steps} env steps, {updates} PPO updates, test success {test_success:.3}"
     ));
-    save_policy(&ppo, run.root())?;
+    // The last full iteration tested and saved; only a Ctrl-C can leave later updates unsaved.
+    if shutdown.is_requested() {
+        save_policy(&ppo, run.root())?;
+    }
     Ok(BaselineSummary {
         env_steps,
         updates,
