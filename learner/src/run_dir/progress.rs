@@ -61,28 +61,34 @@ pub struct RateMeter {
 /// Weight of the newest interval in the smoothed rate.
 const RATE_SMOOTHING: f64 = 0.3;
 
+/// Shortest interval a rate is measured over. Reports can come in bursts (a vector step of
+/// random play takes microseconds, the dynamics update after it seconds); a rate taken over one
+/// such burst would read millions of env steps/s, so reports closer than this add up first.
+const MIN_RATE_INTERVAL: Duration = Duration::from_secs(1);
+
 impl RateMeter {
-    /// Record counters at `now`; returns (env steps/s, updates/s), `None` before two reports.
+    /// Record counters at `now`; returns (env steps/s, updates/s), `None` until
+    /// [`MIN_RATE_INTERVAL`] has passed since the first report.
     pub fn observe(&mut self, now: Instant, env_steps: u64, updates: u64) -> Option<(f64, f64)> {
         if let Some((then, steps0, updates0)) = self.last {
-            let dt = now.saturating_duration_since(then).as_secs_f64();
-            if dt > 0.0 {
-                let fresh = (
-                    env_steps.saturating_sub(steps0) as f64 / dt,
-                    updates.saturating_sub(updates0) as f64 / dt,
-                );
-                self.rates = Some(match self.rates {
-                    None => fresh,
-                    Some((s, u)) => (
-                        s + RATE_SMOOTHING * (fresh.0 - s),
-                        u + RATE_SMOOTHING * (fresh.1 - u),
-                    ),
-                });
+            let elapsed = now.saturating_duration_since(then);
+            if elapsed < MIN_RATE_INTERVAL {
+                return self.rates;
             }
+            let dt = elapsed.as_secs_f64();
+            let fresh = (
+                env_steps.saturating_sub(steps0) as f64 / dt,
+                updates.saturating_sub(updates0) as f64 / dt,
+            );
+            self.rates = Some(match self.rates {
+                None => fresh,
+                Some((s, u)) => (
+                    s + RATE_SMOOTHING * (fresh.0 - s),
+                    u + RATE_SMOOTHING * (fresh.1 - u),
+                ),
+            });
         }
-        if self.last.is_none_or(|(then, ..)| now > then) {
-            self.last = Some((now, env_steps, updates));
-        }
+        self.last = Some((now, env_steps, updates));
         self.rates
     }
 }
@@ -293,6 +299,20 @@ mod tests {
             later.contains("3200/10000") && later.contains("| 50 env/s | 1.2 upd/s"),
             "{later}"
         );
+    }
+
+    #[test]
+    fn rates_are_measured_over_at_least_a_second() {
+        let mut meter = RateMeter::default();
+        let t0 = Instant::now();
+        assert_eq!(meter.observe(t0, 0, 0), None);
+        // A burst: 20 env steps in 10 µs, then the slow update that follows it.
+        assert_eq!(meter.observe(t0 + Duration::from_micros(10), 20, 0), None);
+        let (steps, updates) = meter
+            .observe(t0 + Duration::from_secs(4), 20, 4)
+            .expect("a rate after 4 s");
+        assert!((steps - 5.0).abs() < 1e-9, "{steps}");
+        assert!((updates - 1.0).abs() < 1e-9, "{updates}");
     }
 
     #[test]
