@@ -3,17 +3,19 @@
 //! written without zero-filling first.
 
 use candle_core::{Device, Tensor, Var};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 /// A fixed stream of values in [-1000, 1000), so every case is the same on every machine.
-struct Values(u64);
+struct Values(ChaCha8Rng);
 
 impl Values {
+    fn new(seed: u64) -> Self {
+        Values(ChaCha8Rng::seed_from_u64(seed))
+    }
+
     fn next(&mut self) -> f32 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 33) as f32 / (1u64 << 31) as f32) * 2000.0 - 1000.0
+        self.0.random_range(-1000.0..1000.0)
     }
 }
 
@@ -43,7 +45,7 @@ fn memory_order_sum(values: &[f32], dims: &[usize], reduce: &[usize]) -> Vec<f32
 
 #[test]
 fn sum_keepdim_over_any_dims_equals_the_memory_order_sum() -> candle_core::Result<()> {
-    let mut values = Values(12345);
+    let mut values = Values::new(12345);
     let mut checked = 0;
     for rank in 1..=4usize {
         for code in 0..5usize.pow(rank as u32) {
@@ -91,7 +93,7 @@ fn sum_keepdim_over_any_dims_equals_the_memory_order_sum() -> candle_core::Resul
 #[test]
 fn broadcast_bias_gradient_sums_over_the_batch() -> candle_core::Result<()> {
     // y = x·W + b over a [3, 2, 4] batch; dL/db of L = Σ y·c is Σ over the two batch dims of c.
-    let mut values = Values(7);
+    let mut values = Values::new(7);
     let x = Tensor::from_vec(
         (0..24).map(|_| values.next()).collect::<Vec<_>>(),
         (3, 2, 4),
@@ -139,7 +141,7 @@ fn gradients_of_a_variable_used_several_times_add_up() -> candle_core::Result<()
 
 #[test]
 fn matmul_equals_the_triple_loop_including_empty_inner_dims() -> candle_core::Result<()> {
-    let mut values = Values(99);
+    let mut values = Values::new(99);
     for (batch, m, k, n) in [(1, 1, 1, 1), (2, 3, 0, 4), (3, 17, 33, 9), (1, 64, 128, 64)] {
         let a: Vec<f32> = (0..batch * m * k).map(|_| values.next() / 100.0).collect();
         let b: Vec<f32> = (0..batch * k * n).map(|_| values.next() / 100.0).collect();
