@@ -83,7 +83,7 @@ fn save_load_then_update_equals_uninterrupted_update() {
     // A corrupted file names the tensor and changes nothing.
     let mut t = candle_core::safetensors::load(&path, &candle_core::Device::Cpu).unwrap();
     t.insert(
-        "online.trunk0.weight".into(),
+        "online.trunk0.weight_t".into(),
         Tensor::zeros((2, 2), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
     );
     t.remove("noise.target.adv1.eps_out");
@@ -91,7 +91,7 @@ fn save_load_then_update_equals_uninterrupted_update() {
     let before = values(b.online_varmap());
     let err = b.load(&path).unwrap_err().to_string();
     assert!(
-        err.contains("online.trunk0.weight") && err.contains("lower.safetensors"),
+        err.contains("online.trunk0.weight_t") && err.contains("lower.safetensors"),
         "{err}"
     );
     assert_eq!(before, values(b.online_varmap()));

@@ -6,6 +6,8 @@
 //! the ~11 M parameters of the wide skill network the chain costs more than the matmuls.
 //! The element maths is the same f32 sequence as the tensor-op form it replaced:
 //! g ← g·s, m ← β1·m + (1−β1)·g, v ← β2·v + (1−β2)·g², p ← p − lr·(m/b1)/(√(v/b2) + ε).
+//! Large variables update in blocks shared out between the rayon threads (the step is
+//! memory-bound; the bits do not depend on the thread count).
 //!
 //! *Stacked* variables (leading dim = F independent networks, e.g. the N factor nets) can keep
 //! one step count per network and update only some networks in a step
@@ -242,6 +244,11 @@ impl Adam {
     }
 }
 
+/// Variables (per group) of at least this many elements update in parallel blocks.
+const PARALLEL_MIN: usize = 1 << 16;
+/// Elements per parallel block.
+const PARALLEL_BLOCK: usize = 1 << 14;
+
 /// The fused update of one variable (param in place, gradient read-only, moments in `m`/`v`).
 struct AdamKernel<'a> {
     m: RefCell<&'a mut Vec<f32>>,
@@ -286,24 +293,41 @@ impl InplaceOp2 for AdamKernel<'_> {
         let (b1, b2) = (Adam::BETA1 as f32, Adam::BETA2 as f32);
         let (c1, c2) = ((1.0 - Adam::BETA1) as f32, (1.0 - Adam::BETA2) as f32);
         let eps = Adam::EPS as f32;
-        for (grp, coef) in self.coefs.iter().enumerate() {
-            let Some((inv_b1, inv_b2)) = *coef else {
-                continue;
-            };
-            let r = grp * chunk..(grp + 1) * chunk;
-            let it = p[r.clone()]
-                .iter_mut()
-                .zip(&g[r.clone()])
-                .zip(m[r.clone()].iter_mut().zip(v[r].iter_mut()));
-            for ((p, &g), (m, v)) in it {
-                // Same f32 sequence as the tensor-op form (affine = x·mul + add).
-                let g = g * self.scale + 0.0;
+        let (scale, lr) = (self.scale, self.lr);
+        // One element's update: the same f32 sequence as the tensor-op form (affine = x·mul + add).
+        let update =
+            move |p: &mut f32, g: f32, m: &mut f32, v: &mut f32, inv_b1: f32, inv_b2: f32| {
+                let g = g * scale + 0.0;
                 *m = (*m * b1 + 0.0) + (g * c1 + 0.0);
                 *v = (*v * b2 + 0.0) + ((g * g) * c2 + 0.0);
                 let m_hat = *m * inv_b1 + 0.0;
                 let v_hat = *v * inv_b2 + 0.0;
                 let adjusted = m_hat / (v_hat.sqrt() * 1.0 + eps);
-                *p -= adjusted * self.lr + 0.0;
+                *p -= adjusted * lr + 0.0;
+            };
+        for (grp, coef) in self.coefs.iter().enumerate() {
+            let Some((inv_b1, inv_b2)) = *coef else {
+                continue;
+            };
+            let r = grp * chunk..(grp + 1) * chunk;
+            let (p, g) = (&mut p[r.clone()], &g[r.clone()]);
+            let (m, v) = (&mut m[r.clone()], &mut v[r]);
+            let run = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
+                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                    update(p, g, m, v, inv_b1, inv_b2);
+                }
+            };
+            // The step is memory-bound and every element is independent: large variables are
+            // cut into blocks shared out between the rayon threads (same bits for any count).
+            if p.len() >= PARALLEL_MIN && rayon::current_num_threads() > 1 {
+                use rayon::prelude::*;
+                p.par_chunks_mut(PARALLEL_BLOCK)
+                    .zip(g.par_chunks(PARALLEL_BLOCK))
+                    .zip(m.par_chunks_mut(PARALLEL_BLOCK))
+                    .zip(v.par_chunks_mut(PARALLEL_BLOCK))
+                    .for_each(|(((p, g), m), v)| run(p, g, m, v));
+            } else {
+                run(p, g, m, v);
             }
         }
         Ok(())
@@ -390,5 +414,60 @@ mod tests {
         bad.remove("m.w");
         let err = other.load_state(&bad).unwrap_err().to_string();
         assert!(err.contains("`m.w`") && err.contains("missing"), "{err}");
+    }
+
+    /// A variable large enough for the parallel blocks (two groups, one of them inactive, and a
+    /// length that is not a multiple of the block) gives the tensor-op form's bits in a 1- and
+    /// in a 3-thread pool.
+    #[test]
+    fn parallel_blocks_give_the_same_bits_for_any_thread_count() {
+        let n = PARALLEL_MIN + PARALLEL_BLOCK / 2 + 3;
+        let vals: Vec<f32> = (0..2 * n)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 25.0)
+            .collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let x = var(&vals, &[2, n]);
+                let mut adam = Adam::stacked(vec![("x".into(), x.clone())], 1e-2, 2).unwrap();
+                for _ in 0..3 {
+                    let loss = (x.as_tensor().sqr().unwrap() * 3.0)
+                        .unwrap()
+                        .sum_all()
+                        .unwrap();
+                    let grads = loss.backward().unwrap();
+                    adam.step_groups(&grads, 1.0, &[true, false]).unwrap();
+                }
+                x.as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap()
+            })
+        };
+        let one = run(1);
+        assert_eq!(one, run(3));
+        assert_eq!(&one[n..], &vals[n..], "group 1 inactive");
+        let p = Tensor::from_slice(&vals[..n], n, &Device::Cpu).unwrap();
+        let (mut m, mut v) = (p.zeros_like().unwrap(), p.zeros_like().unwrap());
+        let mut expect = p.clone();
+        for step in 1..=3 {
+            let xv = Var::from_tensor(&expect).unwrap();
+            let loss = (xv.as_tensor().sqr().unwrap() * 3.0)
+                .unwrap()
+                .sum_all()
+                .unwrap();
+            let g = loss
+                .backward()
+                .unwrap()
+                .get(xv.as_tensor())
+                .unwrap()
+                .clone();
+            expect = reference_step(&expect, &g, &mut m, &mut v, step, 1e-2);
+        }
+        assert_eq!(&one[..n], expect.to_vec1::<f32>().unwrap().as_slice());
     }
 }
