@@ -243,15 +243,16 @@ impl LowerLearner {
         let x_cur = Tensor::from_vec(x_cur, (n, b, w), &dev)?;
         let x_next = Tensor::from_vec(x_next, (n, b, w), &dev)?;
 
-        // 5. Forwards: online at s and s' under one noise draw, target at s'.
-        let mut outs = self.online.forward_many(&[&x_cur, &x_next], true)?;
+        // 5. Forwards: online at s and s' under one noise draw, target at s'. The target's
+        // pass is independent of the online ones, so it runs beside them on another thread.
+        let (online_outs, target_out) = rayon::join(
+            || self.online.forward_many(&[&x_cur, &x_next], true),
+            || self.target.forward_per_factor(&x_next, true),
+        );
+        let mut outs = online_outs?;
         let p_next_online: Vec<f32> = outs.pop().expect("two outputs").flatten_all()?.to_vec1()?;
         let p_cur = outs.pop().expect("two outputs");
-        let p_next_target: Vec<f32> = self
-            .target
-            .forward_per_factor(&x_next, true)?
-            .flatten_all()?
-            .to_vec1()?;
+        let p_next_target: Vec<f32> = target_out?.flatten_all()?.to_vec1()?;
 
         // C51 target per row.
         let (na, atoms) = (self.net_cfg.num_actions, self.net_cfg.num_atoms);
