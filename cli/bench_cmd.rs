@@ -153,6 +153,17 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
             i.calls_per_env_step
         );
     }
+    if let Some(p) = &b.paired {
+        println!(
+            "{:<42} {:>6} {:>9.2} {:>9.2}   ×{:.2} against the two one after the other ({:.2} ms)",
+            "dynamics + skill step side by side",
+            "",
+            1.0 / p.seconds_per_call,
+            p.seconds_per_call * 1e3,
+            p.sequential_seconds / p.seconds_per_call,
+            p.sequential_seconds * 1e3
+        );
+    }
     let skills = Phase::Skills;
     let limit = b.arithmetic_limit(skills);
     let measured = b.measured_limit(skills);

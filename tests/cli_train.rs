@@ -12,6 +12,22 @@ fn tiny_config() -> PathBuf {
 }
 
 fn train(run_dir: &Path, graphs: &str, steps: u64, extra: &[&str]) -> String {
+    run_ok(&mut train_cmd(
+        &tiny_config(),
+        run_dir,
+        graphs,
+        steps,
+        extra,
+    ))
+}
+
+fn train_cmd(
+    config: &Path,
+    run_dir: &Path,
+    graphs: &str,
+    steps: u64,
+    extra: &[&str],
+) -> std::process::Command {
     let mut cmd = skild();
     cmd.args([
         "train",
@@ -23,11 +39,11 @@ fn train(run_dir: &Path, graphs: &str, steps: u64, extra: &[&str]) -> String {
     ])
     .args(["--steps", &steps.to_string(), "--seed", "3", "--no-bar"])
     .arg("--config")
-    .arg(tiny_config())
+    .arg(config)
     .arg("--run-dir")
     .arg(run_dir)
     .args(extra);
-    run_ok(&mut cmd)
+    cmd
 }
 
 /// metrics.csv as name → (step → value).
@@ -201,6 +217,55 @@ fn resume_continues_bit_for_bit() {
     assert!(compared >= 2, "too few losses to compare: {:?}", a.keys());
     std::fs::remove_dir_all(&whole).ok();
     std::fs::remove_dir_all(&split).ok();
+}
+
+/// Every `losses/` series of a run.
+fn loss_series(run_dir: &Path) -> BTreeMap<String, BTreeMap<u64, f64>> {
+    let mut m = metrics(run_dir);
+    m.retain(|name, _| name.starts_with("losses/"));
+    m
+}
+
+/// `train.parallel_updates` (the default) runs dynamics and skill steps on two threads; the run
+/// must not depend on how many there are, and must differ from the one-after-the-other order
+/// (else the key would do nothing). Twice as many dynamics as skill steps: one of each pairs up
+/// and the other dynamics step follows, so the two orders draw from the RNG differently. (At
+/// equal ratios they draw alike, and in this tiny run the re-inferred graphs that the skill step
+/// would see differently rarely change.)
+#[test]
+fn parallel_updates_do_not_depend_on_the_thread_count() {
+    let one = scratch("parallel-1-thread");
+    let two = scratch("parallel-2-threads");
+    let seq = scratch("sequential-updates");
+    let text = std::fs::read_to_string(tiny_config()).unwrap().replace(
+        "[train]\n",
+        "[train]\ndynamics_updates_per_env_step = 0.4\n",
+    );
+    let (parallel, sequential) = (one.with_extension("toml"), seq.with_extension("toml"));
+    std::fs::write(&parallel, &text).unwrap();
+    std::fs::write(
+        &sequential,
+        text.replace("[train]\n", "[train]\nparallel_updates = false\n"),
+    )
+    .unwrap();
+    for (dir, threads) in [(&one, "1"), (&two, "2")] {
+        run_ok(train_cmd(&parallel, dir, "learned", 1200, &[]).env("RAYON_NUM_THREADS", threads));
+    }
+    run_ok(&mut train_cmd(&sequential, &seq, "learned", 1200, &[]));
+    let (a, b, c) = (loss_series(&one), loss_series(&two), loss_series(&seq));
+    assert!(
+        a.get("losses/dynamics").is_some_and(|s| s.len() >= 2),
+        "{a:?}"
+    );
+    assert!(a.contains_key("losses/rainbow"), "{a:?}");
+    assert_eq!(a, b, "1 and 2 threads gave different losses");
+    assert_ne!(a, c, "parallel_updates = false changed nothing");
+    for dir in [&one, &two, &seq] {
+        std::fs::remove_dir_all(dir).ok();
+    }
+    for file in [&parallel, &sequential] {
+        std::fs::remove_file(file).ok();
+    }
 }
 
 /// Numbered checkpoints of a run, by env step (a folder appears only once it is complete).

@@ -104,6 +104,12 @@ pub struct TrainConfig {
     pub keep_checkpoints: usize,
     /// Seed of every RNG stream of the run.
     pub seed: u64,
+    /// Learned graphs: run each dynamics gradient step beside a skill-network step, on two
+    /// threads. Both batches are drawn from the replay first and both write-backs applied
+    /// after, in a fixed order, so a run stays reproducible; the skill step then sees the
+    /// graphs re-inferred by the dynamics steps before it, not by the one beside it. `false`:
+    /// all dynamics steps, then all skill steps (the order of runs made before this key).
+    pub parallel_updates: bool,
 }
 
 impl Default for TrainConfig {
@@ -125,6 +131,7 @@ impl Default for TrainConfig {
             publish_weights_every_env_steps: 500,
             keep_checkpoints: 3,
             seed: 0,
+            parallel_updates: true,
         }
     }
 }

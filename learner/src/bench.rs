@@ -68,7 +68,28 @@ pub struct LearnerBench {
     pub replay_bytes_per_transition: usize,
     /// Bytes of the priority structures per replay slot.
     pub replay_priority_bytes_per_slot: f64,
+    /// Learned graphs with `train.parallel_updates`: a dynamics and a skill step timed together,
+    /// on two threads, as the learner runs them.
+    pub paired: Option<PairedTiming>,
 }
+
+/// A dynamics step and a skill-network step run side by side (`train.parallel_updates`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairedTiming {
+    /// Pairs timed.
+    pub calls: u64,
+    /// Mean wall time of one pair.
+    pub seconds_per_call: f64,
+    /// The same two steps one after the other, from their own items.
+    pub sequential_seconds: f64,
+    /// Pairs per env step (the smaller of the two update ratios).
+    pub calls_per_env_step: f64,
+}
+
+/// Item names (the paired timing replaces these two where it applies).
+pub const SKILL_ITEM: &str = "skill networks (Rainbow, all factors)";
+/// See [`SKILL_ITEM`].
+pub const DYNAMICS_ITEM: &str = "dynamics model";
 
 impl LearnerBench {
     /// The reference peak (GFLOP/s of the best measured matmul shape).
@@ -87,11 +108,19 @@ impl LearnerBench {
             .sum()
     }
 
-    /// Wall seconds per env step the operations of `phase` cost at the measured speeds.
+    /// Wall seconds per env step the operations of `phase` cost at the measured speeds (in the
+    /// skills phase, the paired steps at their own measured speed).
     pub fn seconds_per_env_step(&self, phase: Phase) -> f64 {
-        self.in_phase(phase)
+        let each: f64 = self
+            .in_phase(phase)
             .map(|i| i.seconds_per_call * i.calls_per_env_step)
-            .sum()
+            .sum();
+        match &self.paired {
+            Some(p) if phase == Phase::Skills => {
+                each - p.calls_per_env_step * (p.sequential_seconds - p.seconds_per_call)
+            }
+            _ => each,
+        }
     }
 
     /// Env steps/s in `phase` if every FLOP ran at the measured peak.
@@ -169,7 +198,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     })?;
     let b = cfg.lower.batch_size;
     items.push(BenchItem {
-        name: "skill networks (Rainbow, all factors)",
+        name: SKILL_ITEM,
         phases: SKILL_PHASES,
         batch: b,
         calls,
@@ -209,7 +238,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         Ok(())
     })?;
     items.push(BenchItem {
-        name: "dynamics model",
+        name: DYNAMICS_ITEM,
         phases: DYNAMICS_PHASES,
         batch: dyn_cfg.batch_size,
         calls,
@@ -221,6 +250,29 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
             0.0
         },
     });
+    let paired = if learned && t.parallel_updates {
+        let (calls, s) = time_calls(seconds, || {
+            let call = lower.prepare(&mut replay, &disc, &gate, &mut rng)?;
+            let (d, l) = rayon::join(|| dynamics.update(&data), || lower.learn(call));
+            d?;
+            l?.1.write_into(&mut replay)?;
+            Ok(())
+        })?;
+        Some(PairedTiming {
+            calls,
+            seconds_per_call: s,
+            sequential_seconds: [SKILL_ITEM, DYNAMICS_ITEM]
+                .iter()
+                .filter_map(|name| items.iter().find(|i| i.name == *name))
+                .map(|i| i.seconds_per_call)
+                .sum(),
+            calls_per_env_step: t
+                .policy_updates_per_env_step
+                .min(t.dynamics_updates_per_env_step),
+        })
+    } else {
+        None
+    };
     // The actor infers the graphs of one vector step (num_envs transitions) per call.
     let e = cfg.env.num_envs;
     let (obs, actions, next_obs) = random_transitions(spec, e, 2);
@@ -275,6 +327,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         items,
         replay_bytes_per_transition: replay.bytes_per_transition(),
         replay_priority_bytes_per_slot: replay.priority_bytes_per_slot(),
+        paired,
     })
 }
 
@@ -303,5 +356,54 @@ fn synthetic_upper_batch(obs_dim: usize, num_actions: usize, records: usize) -> 
         terminated: (0..records).map(|r| r % 25 == 24).collect(),
         truncated: vec![false; records],
         stream_end: (0..records).map(|r| r + 1 == records).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn item(
+        name: &'static str,
+        seconds: f64,
+        per_step: f64,
+        phases: &'static [Phase],
+    ) -> BenchItem {
+        BenchItem {
+            name,
+            batch: 1,
+            calls: 2,
+            seconds_per_call: seconds,
+            flops_per_call: 1e9,
+            calls_per_env_step: per_step,
+            phases,
+        }
+    }
+
+    #[test]
+    fn paired_steps_replace_their_two_items_in_the_skills_phase_only() {
+        let mut b = LearnerBench {
+            env: "installing_printer".into(),
+            threads: 1,
+            matmul: vec![],
+            items: vec![
+                item(SKILL_ITEM, 0.05, 0.2, SKILL_PHASES),
+                item(DYNAMICS_ITEM, 0.03, 0.2, DYNAMICS_PHASES),
+            ],
+            replay_bytes_per_transition: 0,
+            replay_priority_bytes_per_slot: 0.0,
+            paired: None,
+        };
+        let each = 0.2 * 0.05 + 0.2 * 0.03;
+        assert!((b.seconds_per_env_step(Phase::Skills) - each).abs() < 1e-12);
+        b.paired = Some(PairedTiming {
+            calls: 2,
+            seconds_per_call: 0.06,
+            sequential_seconds: 0.08,
+            calls_per_env_step: 0.2,
+        });
+        assert!((b.seconds_per_env_step(Phase::Skills) - 0.2 * 0.06).abs() < 1e-12);
+        let warmup = b.seconds_per_env_step(Phase::DynamicsWarmup);
+        assert!((warmup - 0.2 * 0.03).abs() < 1e-12, "{warmup}");
     }
 }

@@ -12,7 +12,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skild_core::algo::rewards::{step_novelty, AdaptiveDiaynGate};
 use skild_core::config::{GraphSource, Mode, SkildConfig};
-use skild_core::dynamics::warmup::{replay_update, WarmupError};
+use skild_core::dynamics::warmup::{
+    replay_update, train_on_sample, write_back_update, WarmupError,
+};
 use skild_core::dynamics::DynamicsTrainer;
 use skild_core::history::GraphHistory;
 use skild_core::replay::{LowerReplay, ReplayError, ReplaySettings};
@@ -271,11 +273,20 @@ impl SkillLearner {
     pub fn train(&mut self) -> Result<TrainReport, LearnerError> {
         let mut report = TrainReport::default();
         let due = self.debt.take_due();
-        for _ in 0..due.dynamics {
+        let paired = if self.cfg.train.parallel_updates && self.dynamics.is_some() {
+            due.dynamics.min(due.lower)
+        } else {
+            0
+        };
+        for _ in 0..paired {
+            self.paired_step()?;
+            report.gradient_steps += 2;
+        }
+        for _ in paired..due.dynamics {
             self.dynamics_step()?;
             report.gradient_steps += 1;
         }
-        for _ in 0..due.lower {
+        for _ in paired..due.lower {
             self.lower_step()?;
             report.gradient_steps += 1;
         }
@@ -324,8 +335,7 @@ impl SkillLearner {
             self.cfg.dynamics.batch_size,
             &mut self.rng,
         )?;
-        self.losses.dynamics = Some(stats.loss as f64);
-        self.counters.dynamics_updates += 1;
+        self.dynamics_done(&stats);
         Ok(())
     }
 
@@ -333,12 +343,49 @@ impl SkillLearner {
         let stats = self
             .lower
             .update(&mut self.replay, &self.disc, &self.gate, &mut self.rng)?;
+        self.lower_done(&stats);
+        Ok(())
+    }
+
+    /// A dynamics step and a skill step at once (`train.parallel_updates`). Their draws from
+    /// the replay and the RNG come first, dynamics then skills; the two updates touch disjoint
+    /// state and run on two threads; their write-backs follow, dynamics then skills. So the
+    /// result depends on neither the thread count nor the timing.
+    fn paired_step(&mut self) -> Result<(), LearnerError> {
+        if self.dynamics.is_none() || self.replay.is_empty() {
+            self.dynamics_step()?;
+            return self.lower_step();
+        }
+        let sample = self
+            .replay
+            .sample_dynamics(self.cfg.dynamics.batch_size, &mut self.rng)?;
+        let call = self
+            .lower
+            .prepare(&mut self.replay, &self.disc, &self.gate, &mut self.rng)?;
+        let dynamics = self.dynamics.as_mut().expect("checked above");
+        let lower = &mut self.lower;
+        let (dyn_out, lower_out) =
+            rayon::join(|| train_on_sample(dynamics, &sample), || lower.learn(call));
+        let dyn_stats = dyn_out?;
+        let (lower_stats, priorities) = lower_out?;
+        write_back_update(&mut self.replay, &sample.sampled, &dyn_stats)?;
+        priorities.write_into(&mut self.replay)?;
+        self.dynamics_done(&dyn_stats);
+        self.lower_done(&lower_stats);
+        Ok(())
+    }
+
+    fn dynamics_done(&mut self, stats: &skild_core::dynamics::UpdateStats) {
+        self.losses.dynamics = Some(stats.loss as f64);
+        self.counters.dynamics_updates += 1;
+    }
+
+    fn lower_done(&mut self, stats: &crate::updates::LowerStats) {
         if stats.trained_factors > 0 {
             self.losses.lower = Some(stats.loss);
             self.losses.lower_q = Some(stats.mean_q);
         }
         self.counters.lower_updates += 1;
-        Ok(())
     }
 
     /// Append newly seen non-trivial rows to the history (spec §2.2); a full table keeps its rows.

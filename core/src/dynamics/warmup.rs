@@ -15,7 +15,7 @@ use skild_envs::{EnvSpec, Graph};
 
 use super::trainer::{DynamicsTrainer, UpdateStats};
 use super::{DynamicsBatch, DynamicsError};
-use crate::replay::{LowerReplay, ReplayError, ReplaySettings};
+use crate::replay::{LowerReplay, ReplayError, ReplaySettings, SampledSlots};
 use crate::transition::{BatchDims, Skill, TransitionBatch, TransitionFlags, TransitionRecord};
 
 /// Errors of the warm-up data path.
@@ -208,7 +208,8 @@ impl WarmupReplay {
 
 /// One dynamics learner step of §4A.1 against a replay: a PER batch, the masked/mixup update,
 /// the re-inferred graphs written back (counts follow) and the dynamics priorities from the
-/// unmasked per-variable NLLs. Shared by the warm-up CLI and the learner.
+/// unmasked per-variable NLLs. Shared by the warm-up CLI and the learner, which may also run
+/// the three parts apart ([`train_on_sample`] beside other work, then [`write_back_update`]).
 pub fn replay_update<R: Rng + ?Sized>(
     trainer: &mut DynamicsTrainer,
     replay: &mut LowerReplay,
@@ -216,14 +217,32 @@ pub fn replay_update<R: Rng + ?Sized>(
     rng: &mut R,
 ) -> Result<UpdateStats, WarmupError> {
     let b = replay.sample_dynamics(batch, rng)?;
+    let stats = train_on_sample(trainer, &b)?;
+    write_back_update(replay, &b.sampled, &stats)?;
+    Ok(stats)
+}
+
+/// The update of [`replay_update`] on a batch already drawn from the replay.
+pub fn train_on_sample(
+    trainer: &mut DynamicsTrainer,
+    b: &crate::replay::DynamicsBatch,
+) -> Result<UpdateStats, WarmupError> {
     // Actions are checked against the env's action count on ingest (< 256 for every env).
     let actions: Vec<u8> = b.action.iter().map(|&a| a as u8).collect();
-    let stats = trainer.update(&DynamicsBatch {
+    Ok(trainer.update(&DynamicsBatch {
         obs: &b.obs,
         actions: &actions,
         next_obs: &b.next_obs,
-    })?;
-    replay.write_back_graphs(&b.sampled, &stats.inference.graphs)?;
+    })?)
+}
+
+/// Write an update's re-inferred graphs and NLL priorities back to the slots it was drawn from.
+pub fn write_back_update(
+    replay: &mut LowerReplay,
+    sampled: &SampledSlots,
+    stats: &UpdateStats,
+) -> Result<(), WarmupError> {
+    replay.write_back_graphs(sampled, &stats.inference.graphs)?;
     let v = replay.num_vars();
     let errors: Vec<Vec<f32>> = stats
         .inference
@@ -231,8 +250,8 @@ pub fn replay_update<R: Rng + ?Sized>(
         .chunks_exact(v)
         .map(<[f32]>::to_vec)
         .collect();
-    replay.update_dynamics_priorities(&b.sampled, &errors)?;
-    Ok(stats)
+    replay.update_dynamics_priorities(sampled, &errors)?;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -32,7 +32,7 @@ use skild_core::nets::adam::Adam;
 use skild_core::nets::skill_input::SkillInputLayout;
 use skild_core::nets::skill_network::{SkillNetwork, SkillNetworkConfig};
 use skild_core::nets::{sorted_vars, SeededInit};
-use skild_core::replay::{LowerReplay, PolicyBatch};
+use skild_core::replay::{LowerReplay, PolicyBatch, SampledSlots};
 use skild_envs::EnvSpec;
 
 use super::discriminator::DiscriminatorLearner;
@@ -73,6 +73,30 @@ pub struct LowerLearner {
     adam: Adam,
     calls: u64,
     factor_calls: Vec<u64>,
+}
+
+/// A learn call's replay data ([`LowerLearner::prepare`]), for [`LowerLearner::learn`].
+pub struct PreparedLowerCall {
+    /// Factor nets this call trains.
+    trained: Vec<bool>,
+    /// Per factor (None = skipped): its batch with rewards and windows.
+    factor_batches: Vec<Option<FactorBatch>>,
+}
+
+/// The per-sample CE of a learn call: factor, its sampled slots and their new priorities.
+#[derive(Debug, Default)]
+pub struct LowerPriorities {
+    per_factor: Vec<(usize, SampledSlots, Vec<f32>)>,
+}
+
+impl LowerPriorities {
+    /// Write them into the replay's policy trees (step 5's `update_policy_priorities`).
+    pub fn write_into(self, replay: &mut LowerReplay) -> Result<(), UpdateError> {
+        for (f, sampled, ce) in self.per_factor {
+            replay.update_policy_priorities(f, &sampled, &ce)?;
+        }
+        Ok(())
+    }
 }
 
 /// One factor's sampled batch with its rewards and windows resolved.
@@ -151,7 +175,8 @@ impl LowerLearner {
         })
     }
 
-    /// One learn call of every factor net with enough data (see the module doc).
+    /// One learn call of every factor net with enough data (see the module doc): the three
+    /// parts below, one after the other.
     pub fn update<R: Rng + ?Sized>(
         &mut self,
         replay: &mut LowerReplay,
@@ -159,6 +184,22 @@ impl LowerLearner {
         gate: &AdaptiveDiaynGate,
         rng: &mut R,
     ) -> Result<LowerStats, UpdateError> {
+        let call = self.prepare(replay, disc, gate, rng)?;
+        let (stats, priorities) = self.learn(call)?;
+        priorities.write_into(replay)?;
+        Ok(stats)
+    }
+
+    /// Steps 1–3 of a learn call, everything that reads the replay or draws randomness: the
+    /// noise, the PER + HER batches and their rewards. [`Self::learn`] takes it from there
+    /// without the replay, so it can run beside other work on the replay's data.
+    pub fn prepare<R: Rng + ?Sized>(
+        &mut self,
+        replay: &mut LowerReplay,
+        disc: &DiscriminatorLearner,
+        gate: &AdaptiveDiaynGate,
+        rng: &mut R,
+    ) -> Result<PreparedLowerCall, UpdateError> {
         let n = self.net_cfg.factors;
         if replay.num_factors() != n {
             return Err(UpdateError::Length {
@@ -170,12 +211,9 @@ impl LowerLearner {
         let trained: Vec<bool> = (0..n).map(|i| replay.counts().seen(i).len() > 1).collect();
         self.calls += 1;
         if !trained.iter().any(|t| *t) {
-            return Ok(LowerStats {
-                trained_factors: 0,
-                loss: 0.0,
-                mean_ce: 0.0,
-                mean_q: 0.0,
-                per_factor_loss: vec![None; n],
+            return Ok(PreparedLowerCall {
+                trained,
+                factor_batches: Vec::new(),
             });
         }
 
@@ -199,6 +237,33 @@ impl LowerLearner {
 
         // 3. Rewards and n-step windows.
         let factor_batches = self.resolve_rewards(batches, disc, gate)?;
+        Ok(PreparedLowerCall {
+            trained,
+            factor_batches,
+        })
+    }
+
+    /// Steps 4–6 of a learn call on a [`Self::prepare`]d one: forwards, loss, Adam, target sync.
+    /// The new priorities are returned for the caller to write into the replay.
+    pub fn learn(
+        &mut self,
+        call: PreparedLowerCall,
+    ) -> Result<(LowerStats, LowerPriorities), UpdateError> {
+        let n = self.net_cfg.factors;
+        let PreparedLowerCall {
+            trained,
+            factor_batches,
+        } = call;
+        if !trained.iter().any(|t| *t) {
+            let stats = LowerStats {
+                trained_factors: 0,
+                loss: 0.0,
+                mean_ce: 0.0,
+                mean_q: 0.0,
+                per_factor_loss: vec![None; n],
+            };
+            return Ok((stats, LowerPriorities::default()));
+        }
 
         // 4. Inputs at s and at the bootstrap state, (N, B, W); padding rows have weight 0.
         let b = factor_batches
@@ -285,7 +350,8 @@ impl LowerLearner {
         let q_taken: Vec<f32> = cur.detach().broadcast_mul(&support)?.sum(1)?.to_vec1()?;
         let mut per_factor_loss = vec![None; n];
         let (mut q_sum, mut ce_sum, mut q_rows) = (0f64, 0f64, 0usize);
-        for (f, fb) in factor_batches.iter().enumerate() {
+        let mut priorities = LowerPriorities::default();
+        for (f, fb) in factor_batches.into_iter().enumerate() {
             let Some(fb) = fb else { continue };
             let rows = f * b..f * b + lens[f];
             let l: f64 = rows
@@ -296,7 +362,9 @@ impl LowerLearner {
             q_sum += rows.clone().map(|r| q_taken[r] as f64).sum::<f64>();
             ce_sum += rows.clone().map(|r| ce_v[r] as f64).sum::<f64>();
             q_rows += lens[f];
-            replay.update_policy_priorities(f, &fb.batch.sampled, &ce_v[rows])?;
+            priorities
+                .per_factor
+                .push((f, fb.batch.sampled, ce_v[rows].to_vec()));
         }
         let mut sync = vec![false; n];
         for f in 0..n {
@@ -307,13 +375,14 @@ impl LowerLearner {
         }
         self.copy_weights_to_target(&sync)?;
         let done: Vec<f64> = per_factor_loss.iter().flatten().copied().collect();
-        Ok(LowerStats {
+        let stats = LowerStats {
             trained_factors: done.len(),
             loss: done.iter().sum::<f64>() / done.len() as f64,
             mean_ce: ce_sum / q_rows.max(1) as f64,
             mean_q: q_sum / q_rows.max(1) as f64,
             per_factor_loss,
-        })
+        };
+        Ok((stats, priorities))
     }
 
     /// Step rewards (one discriminator forward over every factor's steps) and n-step windows.
