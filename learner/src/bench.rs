@@ -86,11 +86,6 @@ pub struct PairedTiming {
     pub calls_per_env_step: f64,
 }
 
-/// Item names (the paired timing replaces these two where it applies).
-pub const SKILL_ITEM: &str = "skill networks (Rainbow, all factors)";
-/// See [`SKILL_ITEM`].
-pub const DYNAMICS_ITEM: &str = "dynamics model";
-
 impl LearnerBench {
     /// The reference peak (GFLOP/s of the best measured matmul shape).
     pub fn peak_gflops(&self) -> f64 {
@@ -197,8 +192,9 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         Ok(())
     })?;
     let b = cfg.lower.batch_size;
+    let skill_seconds = s;
     items.push(BenchItem {
-        name: SKILL_ITEM,
+        name: "skill networks (Rainbow, all factors)",
         phases: SKILL_PHASES,
         batch: b,
         calls,
@@ -237,8 +233,9 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         dynamics.update(&data)?;
         Ok(())
     })?;
+    let dynamics_seconds = s;
     items.push(BenchItem {
-        name: DYNAMICS_ITEM,
+        name: "dynamics model",
         phases: DYNAMICS_PHASES,
         batch: dyn_cfg.batch_size,
         calls,
@@ -261,11 +258,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         Some(PairedTiming {
             calls,
             seconds_per_call: s,
-            sequential_seconds: [SKILL_ITEM, DYNAMICS_ITEM]
-                .iter()
-                .filter_map(|name| items.iter().find(|i| i.name == *name))
-                .map(|i| i.seconds_per_call)
-                .sum(),
+            sequential_seconds: skill_seconds + dynamics_seconds,
             calls_per_env_step: t
                 .policy_updates_per_env_step
                 .min(t.dynamics_updates_per_env_step),
@@ -387,8 +380,8 @@ mod tests {
             threads: 1,
             matmul: vec![],
             items: vec![
-                item(SKILL_ITEM, 0.05, 0.2, SKILL_PHASES),
-                item(DYNAMICS_ITEM, 0.03, 0.2, DYNAMICS_PHASES),
+                item("skill networks", 0.05, 0.2, SKILL_PHASES),
+                item("dynamics model", 0.03, 0.2, DYNAMICS_PHASES),
             ],
             replay_bytes_per_transition: 0,
             replay_priority_bytes_per_slot: 0.0,
