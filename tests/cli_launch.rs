@@ -112,6 +112,9 @@ fn env_steps_of(stats_addr: &str) -> Option<u64> {
 /// the actor resends what was never acknowledged), and the run then finishes.
 #[test]
 fn a_killed_learner_resumes_with_every_acknowledged_transition() {
+    // Long enough that the stats polls below (a `skild stats` process each) catch the learner
+    // between two checkpoints on a busy machine: 3000 steps took a fast machine 3 s.
+    const STEPS: &str = "9000";
     let dir = scratch("crash");
     std::fs::create_dir_all(&dir).unwrap();
     let run = dir.join("run");
@@ -140,7 +143,7 @@ fn a_killed_learner_resumes_with_every_acknowledged_transition() {
             "--streams",
             "4",
             "--steps",
-            "3000",
+            STEPS,
         ];
         a.extend(common);
         if resume {
@@ -180,6 +183,13 @@ fn a_killed_learner_resumes_with_every_acknowledged_transition() {
             log("learner-1.log"),
             log("actor.log")
         );
+        if let Some(status) = learner.0.try_wait().unwrap() {
+            panic!(
+                "the learner ended ({status}) before the test could kill it between checkpoints; \
+                 raise STEPS:\n{}",
+                log("learner-1.log")
+            );
+        }
         match env_steps_of(&stats) {
             Some(s) if s > 600 && s % 600 >= 150 => break s,
             _ => std::thread::sleep(std::time::Duration::from_millis(100)),
@@ -224,6 +234,9 @@ fn a_killed_learner_resumes_with_every_acknowledged_transition() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("learner_summary.json")).unwrap())
             .unwrap();
-    assert!(summary["env_steps"].as_u64().unwrap() >= 3000, "{summary}");
+    assert!(
+        summary["env_steps"].as_u64().unwrap() >= STEPS.parse().unwrap(),
+        "{summary}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -1,10 +1,12 @@
 //! One dynamics learner step (`shared/spec/skild.md` §2.1 "Dynamics update", §4A.1): infer the
 //! batch's graphs with the current weights (no mixup, no grad: they overwrite the stored graphs
-//! and give the PER errors), then one Adam step (lr 3e-4) on the masked + mixup loss with the
-//! global gradient norm clipped to 5; a step whose loss or gradient norm is not finite is skipped.
+//! and give the PER errors) while the masked + mixup loss and its gradients are computed from the
+//! same weights, then one Adam step (lr 3e-4) with the global gradient norm clipped to 5; a step
+//! whose loss or gradient norm is not finite is skipped.
 
 use std::path::Path;
 
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use rand::SeedableRng;
@@ -108,30 +110,20 @@ impl DynamicsTrainer {
     }
 
     /// One dynamics learner step on `batch` (see the module doc).
+    ///
+    /// The re-inference and the training pass both read the pre-step weights and nothing else
+    /// the other writes, so they run side by side on two rayon threads (in turn on one); each
+    /// computes what it would alone, so the step's results do not depend on the thread count.
     pub fn update(&mut self, batch: &DynamicsBatch<'_>) -> Result<UpdateStats, DynamicsError> {
-        let inference = self.infer(batch)?;
-        let layout = self.model.layout();
-        let (b, t, v) = (batch.len(), layout.num_tokens(), layout.num_vars());
-        let (mut tok, mut tgt) = (Vec::new(), Vec::new());
-        layout.encode_tokens(batch.obs, batch.actions, &mut tok);
-        layout.encode_targets(batch.next_obs, &mut tgt);
-        if self.cfg.mixup_alpha > 0.0 {
-            let (lambdas, perm) = draw_mixup(b, self.cfg.mixup_alpha, &mut self.rng);
-            mixup_in_place(
-                &mut tok,
-                &mut tgt,
-                t * layout.token_dim,
-                v * layout.var_longest,
-                &lambdas,
-                &perm,
-            );
-        }
-        let dev = Device::Cpu;
-        let tokens = Tensor::from_vec(tok, (b, t, layout.token_dim), &dev)?;
-        let targets = Tensor::from_vec(tgt, (b, v, layout.var_longest), &dev)?;
-        let mask = TokenMask::random_training(layout.num_factors, t, b, &mut self.rng, &dev)?;
-        let loss = prediction_loss(&self.model, &tokens, &targets, &mask)?;
-        let grads = loss.backward()?;
+        // Checked before either side runs, so a bad batch is an error, not a panic mid-pass.
+        self.model.layout().check(batch)?;
+        let thresholds = self.thresholds();
+        let (model, cfg, rng) = (&self.model, &self.cfg, &mut self.rng);
+        let (inference, trained) = rayon::join(
+            || infer_graphs(model, batch, thresholds),
+            || loss_and_grads(model, cfg, batch, rng),
+        );
+        let (inference, (loss, grads)) = (inference?, trained?);
         let mut sq = 0f64;
         for (_, var) in self.adam.vars() {
             if let Some(g) = grads.get(var.as_tensor()) {
@@ -232,5 +224,99 @@ impl DynamicsTrainer {
     /// Load weights saved by [`DynamicsTrainer::save_weights`] (or the reference's, same names).
     pub fn load_weights(&mut self, path: &Path) -> Result<(), DynamicsError> {
         Ok(self.varmap.load(path)?)
+    }
+}
+
+/// The training pass of an update: mixup (when on) and random input masks from `rng`, the
+/// masked prediction loss, and its gradients.
+fn loss_and_grads(
+    model: &DynamicsModel,
+    cfg: &DynamicsConfig,
+    batch: &DynamicsBatch<'_>,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Tensor, GradStore), DynamicsError> {
+    let layout = model.layout();
+    let (b, t, v) = (batch.len(), layout.num_tokens(), layout.num_vars());
+    let (mut tok, mut tgt) = (Vec::new(), Vec::new());
+    layout.encode_tokens(batch.obs, batch.actions, &mut tok);
+    layout.encode_targets(batch.next_obs, &mut tgt);
+    if cfg.mixup_alpha > 0.0 {
+        let (lambdas, perm) = draw_mixup(b, cfg.mixup_alpha, rng);
+        mixup_in_place(
+            &mut tok,
+            &mut tgt,
+            t * layout.token_dim,
+            v * layout.var_longest,
+            &lambdas,
+            &perm,
+        );
+    }
+    let dev = Device::Cpu;
+    let tokens = Tensor::from_vec(tok, (b, t, layout.token_dim), &dev)?;
+    let targets = Tensor::from_vec(tgt, (b, v, layout.var_longest), &dev)?;
+    let mask = TokenMask::random_training(layout.num_factors, t, b, rng, &dev)?;
+    let loss = prediction_loss(model, &tokens, &targets, &mask)?;
+    let grads = loss.backward()?;
+    Ok((loss, grads))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::bench::random_transitions;
+
+    /// What two updates of a fresh tiny trainer give: per update the loss, the gradient norm and
+    /// the inference, then every weight.
+    type Outcome = (Vec<(f32, f32, GraphInference)>, Vec<Vec<f32>>);
+
+    fn two_updates(threads: usize) -> Outcome {
+        let spec = skild_envs::spec_of("thawing").unwrap();
+        let (obs, actions, next_obs) = random_transitions(spec, 32, 9);
+        let cfg = DynamicsConfig {
+            feature_fc_dims: vec![8],
+            attn_dim: 4,
+            num_heads: 2,
+            attn_out_dim: 8,
+            post_fc_dims: vec![8],
+            batch_size: 32,
+            ..DynamicsConfig::default()
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut trainer = DynamicsTrainer::from_spec(spec, cfg, 5).unwrap();
+            let batch = DynamicsBatch {
+                obs: &obs,
+                actions: &actions,
+                next_obs: &next_obs,
+            };
+            let stats = (0..2)
+                .map(|_| {
+                    let s = trainer.update(&batch).unwrap();
+                    (s.loss, s.grad_norm, s.inference)
+                })
+                .collect();
+            let weights = sorted_vars(trainer.varmap())
+                .iter()
+                .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+                .collect();
+            (stats, weights)
+        })
+    }
+
+    /// The re-inference runs beside the training pass; a 1-thread and a 2-thread pool give the
+    /// same bits.
+    #[test]
+    fn updates_give_the_same_bits_for_any_thread_count() {
+        let one = two_updates(1);
+        assert_eq!(one, two_updates(2));
+        let (first, second) = (&one.0[0], &one.0[1]);
+        assert!(!first.2.graphs.is_empty());
+        assert_ne!(
+            first.2.nll_full, second.2.nll_full,
+            "the second update re-infers with the stepped weights"
+        );
     }
 }
