@@ -60,6 +60,20 @@ impl Default for DynamicsConfig {
 }
 
 impl DynamicsConfig {
+    /// A model small enough for unit tests (8-wide layers, 2 heads of 4), batch 16.
+    #[cfg(test)]
+    pub(crate) fn tiny_for_tests() -> Self {
+        DynamicsConfig {
+            feature_fc_dims: vec![8],
+            attn_dim: 4,
+            num_heads: 2,
+            attn_out_dim: 8,
+            post_fc_dims: vec![8],
+            batch_size: 16,
+            ..DynamicsConfig::default()
+        }
+    }
+
     /// Parse a TOML table (unknown keys are an error) and validate it.
     pub fn from_toml(text: &str) -> Result<Self, DynamicsError> {
         let cfg: DynamicsConfig =

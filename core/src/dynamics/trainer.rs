@@ -272,15 +272,7 @@ mod tests {
     fn two_updates(threads: usize) -> Outcome {
         let spec = skild_envs::spec_of("thawing").unwrap();
         let (obs, actions, next_obs) = random_transitions(spec, 32, 9);
-        let cfg = DynamicsConfig {
-            feature_fc_dims: vec![8],
-            attn_dim: 4,
-            num_heads: 2,
-            attn_out_dim: 8,
-            post_fc_dims: vec![8],
-            batch_size: 32,
-            ..DynamicsConfig::default()
-        };
+        let cfg = DynamicsConfig::tiny_for_tests();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()

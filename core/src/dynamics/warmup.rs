@@ -262,16 +262,7 @@ mod tests {
     use rand::SeedableRng;
 
     fn tiny_trainer(spec: &EnvSpec) -> DynamicsTrainer {
-        let cfg = DynamicsConfig {
-            feature_fc_dims: vec![8],
-            attn_dim: 4,
-            num_heads: 2,
-            attn_out_dim: 8,
-            post_fc_dims: vec![8],
-            batch_size: 16,
-            ..DynamicsConfig::default()
-        };
-        DynamicsTrainer::from_spec(spec, cfg, 3).unwrap()
+        DynamicsTrainer::from_spec(spec, DynamicsConfig::tiny_for_tests(), 3).unwrap()
     }
 
     #[test]
