@@ -55,8 +55,17 @@ pub fn infer_graphs(
     batch: &DynamicsBatch<'_>,
     thresholds: GraphThresholds,
 ) -> Result<GraphInference, DynamicsError> {
+    model.layout().check(batch)?;
+    infer_checked_graphs(model, batch, thresholds)
+}
+
+/// [`infer_graphs`] on a batch the caller has already checked against the model's layout.
+pub(super) fn infer_checked_graphs(
+    model: &DynamicsModel,
+    batch: &DynamicsBatch<'_>,
+    thresholds: GraphThresholds,
+) -> Result<GraphInference, DynamicsError> {
     let layout = model.layout();
-    layout.check(batch)?;
     let (n, t, v, b) = (
         layout.num_factors,
         layout.num_tokens(),

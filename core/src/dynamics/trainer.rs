@@ -17,7 +17,7 @@ use super::init::{sorted_vars, SeededInit};
 use super::loss::{draw_mixup, mixup_in_place, prediction_loss};
 use super::mask::TokenMask;
 use super::model::DynamicsModel;
-use super::pcmi::{infer_graphs, GraphInference, GraphThresholds};
+use super::pcmi::{infer_checked_graphs, infer_graphs, GraphInference, GraphThresholds};
 use super::{DynamicsBatch, DynamicsConfig, DynamicsError, TokenLayout};
 use crate::nets::adam::Adam;
 
@@ -115,12 +115,13 @@ impl DynamicsTrainer {
     /// the other writes, so they run side by side on two rayon threads (in turn on one); each
     /// computes what it would alone, so the step's results do not depend on the thread count.
     pub fn update(&mut self, batch: &DynamicsBatch<'_>) -> Result<UpdateStats, DynamicsError> {
-        // Checked before either side runs, so a bad batch is an error, not a panic mid-pass.
+        // Checked once, before either side runs, so a bad batch is an error, not a panic
+        // mid-pass.
         self.model.layout().check(batch)?;
         let thresholds = self.thresholds();
         let (model, cfg, rng) = (&self.model, &self.cfg, &mut self.rng);
         let (inference, trained) = rayon::join(
-            || infer_graphs(model, batch, thresholds),
+            || infer_checked_graphs(model, batch, thresholds),
             || loss_and_grads(model, cfg, batch, rng),
         );
         let (inference, (loss, grads)) = (inference?, trained?);
