@@ -8,7 +8,7 @@ use clap::{Args, Subcommand};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use skild_core::config::SkildConfig;
+use skild_core::config::{GraphSource, SkildConfig};
 use skild_core::dynamics::pcmi::{GraphInference, GraphThresholds};
 use skild_core::dynamics::warmup::{RawTransition, WarmupReplay};
 use skild_core::dynamics::{DynamicsBatch, DynamicsTrainer};
@@ -17,8 +17,9 @@ use skild_core::replay::ReplaySettings;
 use skild_envs::vec_env::AnyVecEnv;
 use skild_envs::{spec_of, EnvSpec, Graph};
 use skild_learner::run_dir::{
-    MetricsWriter, Phase, ProgressSnapshot, ProgressView, ShutdownSignal,
+    load_checkpoint, MetricsWriter, Phase, ProgressSnapshot, ProgressView, ShutdownSignal,
 };
+use skild_learner::skill_learner::DYNAMICS_FILE;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -31,7 +32,9 @@ pub enum DynamicsCommand {
     Train(TrainArgs),
     /// Evaluate a trained model on fresh random episodes: precision/recall table and row confusion.
     Eval {
-        /// Checkpoint folder written by `dynamics train` (`<run-dir>/checkpoints/latest`).
+        /// A `dynamics train` checkpoint (`<run-dir>/checkpoints/latest`, or the run dir), or a
+        /// `train --local` checkpoint on learned graphs (its folder, `checkpoints/latest` or the
+        /// run dir).
         #[arg(long)]
         checkpoint: PathBuf,
         /// Random-policy episodes to evaluate on.
@@ -666,6 +669,82 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The dynamics model of a checkpoint, for `skild dynamics eval`.
+struct EvaluatedModel {
+    env: String,
+    env_steps: u64,
+    updates: u64,
+    trainer: DynamicsTrainer,
+}
+
+impl EvaluatedModel {
+    /// A `dynamics train` checkpoint (or its run dir), or a `train --local` one on learned
+    /// graphs (its folder, `checkpoints/latest` or the run dir), so the graphs a skill run
+    /// learns from can be checked against the ground truth too.
+    fn load(path: &Path) -> Result<Self> {
+        let warmup_run = path.join("checkpoints").join("latest");
+        if path.join("meta.json").is_file() {
+            Self::load_warmup(path)
+        } else if warmup_run.join("meta.json").is_file() {
+            Self::load_warmup(&warmup_run)
+        } else {
+            Self::load_skill_run(path)
+        }
+    }
+
+    /// A checkpoint folder of `skild dynamics train`.
+    fn load_warmup(folder: &Path) -> Result<Self> {
+        let meta_path = folder.join("meta.json");
+        let meta: DynamicsCheckpointMeta = serde_json::from_str(
+            &std::fs::read_to_string(&meta_path)
+                .with_context(|| format!("reading {}", meta_path.display()))?,
+        )
+        .with_context(|| format!("{}: not a dynamics checkpoint", meta_path.display()))?;
+        let spec = spec_of(&meta.env)?;
+        let mut trainer = DynamicsTrainer::from_spec(spec, meta.config.clone(), meta.seed)?;
+        let weights = folder.join("dynamics.safetensors");
+        trainer
+            .load_weights(&weights)
+            .with_context(|| format!("loading {}", weights.display()))?;
+        Ok(EvaluatedModel {
+            env: meta.env,
+            env_steps: meta.env_steps,
+            updates: meta.updates,
+            trainer,
+        })
+    }
+
+    /// A checkpoint of `skild train --local` or `skild launch`: its dynamics state file.
+    fn load_skill_run(path: &Path) -> Result<Self> {
+        let folder = crate::train_cmd::resolve_checkpoint(path).with_context(|| {
+            format!(
+                "{} is neither a `dynamics train` checkpoint (no meta.json) nor a skill run's",
+                path.display()
+            )
+        })?;
+        let cfg = SkildConfig::load(&folder.join("config.toml"))?;
+        let loaded = load_checkpoint(&folder, &cfg, false, &candle_core::Device::Cpu)?;
+        let weights = folder.join(DYNAMICS_FILE);
+        if cfg.train.graphs != GraphSource::Learned || !weights.is_file() {
+            bail!(
+                "{}: this run took the env's ground-truth graphs (train.graphs = ground-truth, as every task phase does), so it has no dynamics model to evaluate",
+                folder.display()
+            );
+        }
+        let spec = spec_of(&cfg.env.id)?;
+        let mut trainer = DynamicsTrainer::from_spec(spec, cfg.dynamics.clone(), cfg.train.seed)?;
+        trainer
+            .load_state(&weights)
+            .with_context(|| format!("loading {}", weights.display()))?;
+        Ok(EvaluatedModel {
+            env: cfg.env.id,
+            env_steps: loaded.state.env_step,
+            updates: trainer.updates(),
+            trainer,
+        })
+    }
+}
+
 fn eval(
     checkpoint: &Path,
     episodes: usize,
@@ -680,18 +759,13 @@ fn eval(
     if let Some(bad) = correct_threshold.filter(|c| !c.is_finite() || *c <= 0.0) {
         bail!("--correct-threshold: {bad} is not a finite threshold > 0");
     }
-    let meta_path = checkpoint.join("meta.json");
-    let meta: DynamicsCheckpointMeta = serde_json::from_str(
-        &std::fs::read_to_string(&meta_path)
-            .with_context(|| format!("reading {}", meta_path.display()))?,
-    )
-    .with_context(|| format!("{}: not a dynamics checkpoint", meta_path.display()))?;
-    let spec = spec_of(&meta.env)?;
-    let mut trainer = DynamicsTrainer::from_spec(spec, meta.config.clone(), meta.seed)?;
-    let weights = checkpoint.join("dynamics.safetensors");
-    trainer
-        .load_weights(&weights)
-        .with_context(|| format!("loading {}", weights.display()))?;
+    let EvaluatedModel {
+        env,
+        env_steps,
+        updates,
+        trainer,
+    } = EvaluatedModel::load(checkpoint)?;
+    let spec = spec_of(&env)?;
     let configured = trainer.thresholds();
     let correct = correct_threshold.unwrap_or(configured.correct);
     let thresholds: Vec<GraphThresholds> = if thresholds.is_empty() {
@@ -702,7 +776,7 @@ fn eval(
     .into_iter()
     .map(|cmi| GraphThresholds { cmi, correct })
     .collect();
-    let data = collect(&meta.env, episodes * spec.horizon as usize, seed)?;
+    let data = collect(&env, episodes * spec.horizon as usize, seed)?;
     let mut dump = dump_csv
         .map(|p| TransitionDump::create(p, spec))
         .transpose()?;
@@ -721,8 +795,7 @@ fn eval(
         println!("wrote {} transitions to {}", data.len(), path.display());
     }
     println!(
-        "{} after {} env steps ({} updates); {episodes} random episodes; correct iff NLL < {correct}",
-        meta.env, meta.env_steps, meta.updates
+        "{env} after {env_steps} env steps ({updates} updates); {episodes} random episodes; correct iff NLL < {correct}"
     );
     for (acc, th) in accs.iter().zip(&thresholds) {
         if thresholds.len() > 1 {

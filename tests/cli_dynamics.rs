@@ -240,3 +240,70 @@ fn ctrl_c_checkpoints_the_warm_up_where_it_stopped() {
     );
     std::fs::remove_dir_all(&run).ok();
 }
+
+/// `dynamics eval` reads the dynamics model of a `train --local` run on learned graphs (its run
+/// dir), and names the reason when a run has none (ground-truth graphs).
+#[test]
+fn a_skill_runs_dynamics_model_evaluates() {
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
+    let train = |run: &std::path::Path, graphs: &str| {
+        common::run_ok(
+            common::skild_cmd()
+                .args(["train", "--local", "--env", "installing_printer"])
+                .args([
+                    "--graphs", graphs, "--steps", "600", "--seed", "3", "--no-bar",
+                ])
+                .arg("--config")
+                .arg(&config)
+                .arg("--run-dir")
+                .arg(run),
+        )
+    };
+    let learned = common::scratch("dyn-eval-learned");
+    train(&learned, "learned");
+    let latest = std::fs::read_to_string(learned.join("checkpoints/latest")).unwrap();
+    let state: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            learned
+                .join("checkpoints")
+                .join(latest.trim())
+                .join("state.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let updates = state["training"]["counters"]["dynamics_updates"]
+        .as_u64()
+        .unwrap();
+    assert!(updates > 0, "{state}");
+    let eval = skild(&[
+        "dynamics",
+        "eval",
+        "--checkpoint",
+        learned.to_str().unwrap(),
+        "--episodes",
+        "1",
+    ]);
+    let s = text(&eval);
+    assert!(eval.status.success(), "{s}");
+    // The update count is the loaded trainer's own: a fresh model would say 0.
+    let head = format!(
+        "installing_printer after {} env steps ({updates} updates)",
+        state["training"]["env_step"]
+    );
+    assert!(s.contains(&head), "wanted `{head}` in:\n{s}");
+    assert!(s.contains("edge precision"), "{s}");
+
+    let truth = common::scratch("dyn-eval-truth");
+    train(&truth, "ground-truth");
+    let eval = skild(&["dynamics", "eval", "--checkpoint", truth.to_str().unwrap()]);
+    assert!(!eval.status.success());
+    assert!(
+        text(&eval).contains("ground-truth graphs") && text(&eval).contains("no dynamics model"),
+        "{}",
+        text(&eval)
+    );
+    for dir in [&learned, &truth] {
+        std::fs::remove_dir_all(dir).ok();
+    }
+}
