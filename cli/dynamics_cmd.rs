@@ -714,7 +714,7 @@ impl EvaluatedModel {
         })
     }
 
-    /// A checkpoint of `skild train --local` or `skild launch`: its dynamics state file.
+    /// A checkpoint of `skild train --local`: its dynamics state file.
     fn load_skill_run(path: &Path) -> Result<Self> {
         let folder = crate::train_cmd::resolve_checkpoint(path).with_context(|| {
             format!(
@@ -725,9 +725,15 @@ impl EvaluatedModel {
         let cfg = SkildConfig::load(&folder.join("config.toml"))?;
         let loaded = load_checkpoint(&folder, &cfg, false, &candle_core::Device::Cpu)?;
         let weights = folder.join(DYNAMICS_FILE);
-        if cfg.train.graphs != GraphSource::Learned || !weights.is_file() {
+        if cfg.train.graphs != GraphSource::Learned {
             bail!(
                 "{}: this run took the env's ground-truth graphs (train.graphs = ground-truth, as every task phase does), so it has no dynamics model to evaluate",
+                folder.display()
+            );
+        }
+        if !weights.is_file() {
+            bail!(
+                "{}: no {DYNAMICS_FILE} in this checkpoint",
                 folder.display()
             );
         }
