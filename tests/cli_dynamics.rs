@@ -245,19 +245,14 @@ fn ctrl_c_checkpoints_the_warm_up_where_it_stopped() {
 /// dir), and names the reason when a run has none (ground-truth graphs).
 #[test]
 fn a_skill_runs_dynamics_model_evaluates() {
-    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
     let train = |run: &std::path::Path, graphs: &str| {
-        common::run_ok(
-            common::skild_cmd()
-                .args(["train", "--local", "--env", "installing_printer"])
-                .args([
-                    "--graphs", graphs, "--steps", "600", "--seed", "3", "--no-bar",
-                ])
-                .arg("--config")
-                .arg(&config)
-                .arg("--run-dir")
-                .arg(run),
-        )
+        common::run_ok(&mut common::train_local_cmd(
+            &common::tiny_config(),
+            run,
+            graphs,
+            600,
+            &[],
+        ))
     };
     let learned = common::scratch("dyn-eval-learned");
     train(&learned, "learned");

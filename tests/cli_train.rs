@@ -3,13 +3,9 @@
 
 mod common;
 
-use common::{run_ok, scratch, skild_cmd as skild};
+use common::{run_ok, scratch, skild_cmd as skild, tiny_config, train_local_cmd as train_cmd};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-
-fn tiny_config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml")
-}
+use std::path::Path;
 
 fn train(run_dir: &Path, graphs: &str, steps: u64, extra: &[&str]) -> String {
     run_ok(&mut train_cmd(
@@ -19,31 +15,6 @@ fn train(run_dir: &Path, graphs: &str, steps: u64, extra: &[&str]) -> String {
         steps,
         extra,
     ))
-}
-
-fn train_cmd(
-    config: &Path,
-    run_dir: &Path,
-    graphs: &str,
-    steps: u64,
-    extra: &[&str],
-) -> std::process::Command {
-    let mut cmd = skild();
-    cmd.args([
-        "train",
-        "--local",
-        "--env",
-        "installing_printer",
-        "--graphs",
-        graphs,
-    ])
-    .args(["--steps", &steps.to_string(), "--seed", "3", "--no-bar"])
-    .arg("--config")
-    .arg(config)
-    .arg("--run-dir")
-    .arg(run_dir)
-    .args(extra);
-    cmd
 }
 
 /// metrics.csv as name → (step → value).

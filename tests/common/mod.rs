@@ -10,6 +10,38 @@ pub fn skild_cmd() -> Command {
     Command::new(env!("CARGO_BIN_EXE_skild"))
 }
 
+/// The tiny SkiLD config of the end-to-end tests (small nets, short phases).
+pub fn tiny_config() -> PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml")
+}
+
+/// `skild train --local` on Installing a Printer with seed 3 and no progress bar, for `steps`
+/// env steps on `graphs` with `config`, into `run_dir`, plus `extra` flags.
+pub fn train_local_cmd(
+    config: &std::path::Path,
+    run_dir: &std::path::Path,
+    graphs: &str,
+    steps: u64,
+    extra: &[&str],
+) -> Command {
+    let mut cmd = skild_cmd();
+    cmd.args([
+        "train",
+        "--local",
+        "--env",
+        "installing_printer",
+        "--graphs",
+        graphs,
+    ])
+    .args(["--steps", &steps.to_string(), "--seed", "3", "--no-bar"])
+    .arg("--config")
+    .arg(config)
+    .arg("--run-dir")
+    .arg(run_dir)
+    .args(extra);
+    cmd
+}
+
 /// Run `skild <args>` to completion.
 pub fn skild(args: &[&str]) -> Output {
     skild_cmd().args(args).output().expect("run skild")
