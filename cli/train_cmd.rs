@@ -353,8 +353,15 @@ fn write_recording(recorder: Option<EpisodeRecorder>, path: &Option<PathBuf>) ->
     Ok(())
 }
 
-/// Load a checkpoint's config and learner, then publish its weights for an evaluation actor.
-fn load_for_eval(checkpoint: &Path) -> Result<(SkildConfig, skild_core::weights::WeightsBundle)> {
+/// A checkpoint loaded for evaluation: its config, its published weights (for an evaluation
+/// actor) and the graph counts of its replay.
+struct EvalCheckpoint {
+    cfg: SkildConfig,
+    bundle: skild_core::weights::WeightsBundle,
+    counts: skild_core::history::GraphCounts,
+}
+
+fn load_for_eval(checkpoint: &Path) -> Result<EvalCheckpoint> {
     let folder = resolve_checkpoint(checkpoint)?;
     let cfg = SkildConfig::load(&folder.join("config.toml"))?;
     load_checkpoint(&folder, &cfg, false, &candle_core::Device::Cpu)?;
@@ -362,14 +369,24 @@ fn load_for_eval(checkpoint: &Path) -> Result<(SkildConfig, skild_core::weights:
     learner
         .load(&folder)
         .with_context(|| format!("loading {}", folder.display()))?;
-    Ok((cfg, learner.publish()?))
+    let counts = learner.replay().counts().clone();
+    let bundle = learner.publish()?;
+    Ok(EvalCheckpoint {
+        cfg,
+        bundle,
+        counts,
+    })
 }
 
 /// `skild eval`.
 pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
     match cmd {
         EvalCommand::Graphs(a) => {
-            let (cfg, bundle) = load_for_eval(&a.checkpoint)?;
+            let EvalCheckpoint {
+                cfg,
+                bundle,
+                counts,
+            } = load_for_eval(&a.checkpoint)?;
             let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
             let random = a.actions == EvalActions::Random;
             let mut recorder = a.recorder(
@@ -395,18 +412,27 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
                 bundle.history.len(),
                 cfg.env.id
             );
+            if cfg.upper.history_min_count > 1 {
+                println!(
+                    "  {} more non-trivial rows seen, held back below upper.history_min_count = {}",
+                    held_back_rows(&counts, &bundle.history),
+                    cfg.upper.history_min_count
+                );
+            }
             print!("{}", vis.report(spec));
             println!(
                 "skills that reached their desired row: {:.1}%",
                 100.0 * result.reached_graph
             );
             let names = spec.factor_names();
+            // The replay count beside each row: rarely inferred rows are often inference errors.
             for (row, (hit, all)) in &result.reached_by_row {
                 println!(
-                    "  {:>5.1}% of {:>5} executions reached {}",
+                    "  {:>5.1}% of {:>5} executions reached {} (replay count {})",
                     100.0 * *hit as f64 / (*all).max(1) as f64,
                     all,
-                    row.to_text(&names)
+                    row.to_text(&names),
+                    counts.count(row.factor as usize, row.parents)
                 );
             }
             write_recording(recorder, &a.record)?;
@@ -418,7 +444,7 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
             if a.checkpoint.join(POLICY_FILE).is_file() {
                 return eval_baseline(&a);
             }
-            let (cfg, bundle) = load_for_eval(&a.checkpoint)?;
+            let EvalCheckpoint { cfg, bundle, .. } = load_for_eval(&a.checkpoint)?;
             let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
             let t = task_index(&cfg);
             let mut recorder = a.recorder(&cfg.env.id, "skild", "chosen by the upper policy")?;
@@ -448,6 +474,27 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Non-trivial rows the replay has seen that are not in the history (only a minimum count
+/// keeps a seen row out).
+fn held_back_rows(
+    counts: &skild_core::history::GraphCounts,
+    history: &[skild_envs::GraphRow],
+) -> usize {
+    let history: std::collections::HashSet<_> = history.iter().collect();
+    (0..counts.num_factors())
+        .flat_map(|i| {
+            counts
+                .seen(i)
+                .iter()
+                .map(move |&parents| skild_envs::GraphRow {
+                    factor: i as u8,
+                    parents,
+                })
+        })
+        .filter(|row| row.is_nontrivial() && !history.contains(row))
+        .count()
 }
 
 /// `skild eval task` on the run dir of `skild train --baseline ppo`: its flat policy over

@@ -95,6 +95,7 @@ fn reach_by_row(eval_out: &str) -> BTreeMap<String, (f64, usize)> {
         .filter_map(|l| {
             let (pct, rest) = l.trim().split_once("% of ")?;
             let (n, row) = rest.trim().split_once(" executions reached ")?;
+            let (row, _count) = row.split_once(" (replay count ")?;
             Some((
                 row.to_string(),
                 (pct.parse::<f64>().ok()? / 100.0, n.parse().ok()?),
@@ -159,6 +160,96 @@ fn skills_learn_to_reach_an_interaction_more_often_than_random_actions() {
         "best row `{row}`: skills {rate:.3} vs random {base:.3}\nskills {skills:?}\nrandom {random:?}"
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// History rows at the end of a `train --local` run, from its summary line.
+fn history_rows(train_out: &str) -> usize {
+    let line = train_out
+        .lines()
+        .find(|l| l.ends_with(" graph-history rows"))
+        .unwrap_or_else(|| panic!("no summary line in:\n{train_out}"));
+    let words: Vec<&str> = line.split_whitespace().collect();
+    words[words.len() - 3].parse().unwrap()
+}
+
+/// `upper.history_min_count` keeps a row out of π_G's history until the replay has counted it
+/// that often: on the same seed the history is smaller than the spec's (every row seen once),
+/// and every row the evaluation draws from it has at least that count. A run saved before the
+/// key existed (its config.toml without it) resumes without `--allow-config-change` (the
+/// checkpoint side of that is `a_checkpoint_from_before_a_key_existed_loads_without_the_override`).
+#[test]
+fn a_history_minimum_count_admits_only_rows_counted_that_often() {
+    const MIN_COUNT: u64 = 200;
+    let spec_dir = scratch("history-spec");
+    let min_dir = scratch("history-min");
+    std::fs::create_dir_all(&min_dir).unwrap();
+    let tiny = std::fs::read_to_string(tiny_config()).unwrap();
+    assert!(tiny.contains("[upper]\n"));
+    let config = min_dir.with_extension("toml");
+    std::fs::write(
+        &config,
+        tiny.replace(
+            "[upper]\n",
+            &format!("[upper]\nhistory_min_count = {MIN_COUNT}\n"),
+        ),
+    )
+    .unwrap();
+    let spec_rows = history_rows(&train(&spec_dir, "ground-truth", 1800, &[]));
+    let min_rows = history_rows(&run_ok(&mut train_cmd(
+        &config,
+        &min_dir,
+        "ground-truth",
+        1800,
+        &[],
+    )));
+    assert!(
+        0 < min_rows && min_rows < spec_rows,
+        "history rows: {min_rows} with a minimum count of {MIN_COUNT}, {spec_rows} without"
+    );
+    let vis = run_ok(
+        skild()
+            .args(["eval", "graphs", "--episodes", "4", "--checkpoint"])
+            .arg(&min_dir),
+    );
+    let counts: Vec<u64> = vis
+        .lines()
+        .filter_map(|l| l.split_once("(replay count ")?.1.strip_suffix(')'))
+        .map(|c| c.parse().unwrap())
+        .collect();
+    assert!(!counts.is_empty(), "{vis}");
+    assert!(counts.iter().all(|&c| c >= MIN_COUNT), "{vis}");
+    // Rows seen fewer times than that were held back (the spec's history has more rows).
+    let held_back: usize = vis
+        .lines()
+        .find_map(|l| {
+            let suffix = format!(
+                " more non-trivial rows seen, held back below upper.history_min_count = {MIN_COUNT}"
+            );
+            l.trim().strip_suffix(suffix.as_str())?.parse().ok()
+        })
+        .unwrap_or_else(|| panic!("no held-back line in:\n{vis}"));
+    assert!(held_back > 0, "{vis}");
+
+    // The spec run as an older build saved it: no `history_min_count` line anywhere.
+    let checkpoints = spec_dir.join("checkpoints");
+    let latest_name = std::fs::read_to_string(checkpoints.join("latest")).unwrap();
+    let latest = checkpoints.join(latest_name.trim());
+    for file in [spec_dir.join("config.toml"), latest.join("config.toml")] {
+        let text = std::fs::read_to_string(&file).unwrap();
+        let old: String = text
+            .lines()
+            .filter(|l| !l.starts_with("history_min_count"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_ne!(old, text, "{} had no history_min_count", file.display());
+        std::fs::write(&file, old).unwrap();
+    }
+    let resumed = train(&spec_dir, "ground-truth", 2400, &["--resume"]);
+    assert!(resumed.contains("finished at 2400 env steps"), "{resumed}");
+    for dir in [&spec_dir, &min_dir] {
+        std::fs::remove_dir_all(dir).ok();
+    }
+    std::fs::remove_file(&config).ok();
 }
 
 #[test]

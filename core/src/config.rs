@@ -251,6 +251,10 @@ pub struct UpperConfig {
     pub graph_count_power: f64,
     /// Paper behaviour: the task policy also picks z (action space K·256). Code default: z random.
     pub task_policy_selects_z: bool,
+    /// A row enters the history once its count reaches this (0 = the spec: once seen, §2.2).
+    /// Our addition: with learned graphs, inference errors are rare rows that no skill can
+    /// reach as written; a minimum count keeps them out of π_G's choices.
+    pub history_min_count: u64,
 }
 
 impl Default for UpperConfig {
@@ -271,6 +275,7 @@ impl Default for UpperConfig {
             action_space_n: 256,
             graph_count_power: -0.5,
             task_policy_selects_z: false,
+            history_min_count: 0,
         }
     }
 }

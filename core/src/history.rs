@@ -233,9 +233,16 @@ impl GraphHistory {
     }
 
     /// Append every non-trivial row seen in `counts` that is not yet in the table (factor order,
-    /// then first-seen order). Returns how many rows were added; a full table is an error (the
-    /// rows added before it stay).
-    pub fn update_from(&mut self, counts: &GraphCounts) -> Result<usize, HistoryError> {
+    /// then first-seen order) and whose count is at least `min_count`. Returns how many rows were
+    /// added; a full table is an error (the rows added before it stay).
+    ///
+    /// `min_count` ≤ 1 is the spec: every row seen once since the count reset enters (§2.2). A
+    /// higher one keeps rarely inferred rows — mostly inference errors — out until they recur.
+    pub fn update_from(
+        &mut self,
+        counts: &GraphCounts,
+        min_count: i64,
+    ) -> Result<usize, HistoryError> {
         let mut added = 0;
         for i in 0..counts.num_factors() {
             for &parents in counts.seen(i) {
@@ -244,6 +251,9 @@ impl GraphHistory {
                     parents,
                 };
                 if !row.is_nontrivial() || self.index.contains_key(&row) {
+                    continue;
+                }
+                if min_count > 1 && counts.count(i, parents) < min_count {
                     continue;
                 }
                 if self.entries.len() == self.capacity {
@@ -383,7 +393,7 @@ mod tests {
         c.add(&graph(&[0b0001, 0b0000, 0b1100])).unwrap(); // self-only, all-zero, (2 + action)
         c.add(&graph(&[0b1001, 0b0011, 0b0100])).unwrap();
         let mut h = GraphHistory::new(3);
-        assert_eq!(h.update_from(&c).unwrap(), 3);
+        assert_eq!(h.update_from(&c, 0).unwrap(), 3);
         let expect = [
             GraphRow {
                 factor: 0,
@@ -401,15 +411,15 @@ mod tests {
         assert_eq!(h.entries(), &expect);
         assert_eq!(h.action_mask(), vec![true, true, true]);
         assert_eq!(
-            h.update_from(&c).unwrap(),
+            h.update_from(&c, 0).unwrap(),
             0,
             "entries are never duplicated"
         );
         c.add(&graph(&[0b0011, 0b0010, 0b0100])).unwrap();
-        let err = h.update_from(&c).unwrap_err();
+        let err = h.update_from(&c, 0).unwrap_err();
         assert!(matches!(err, HistoryError::Full { capacity: 3, .. }));
         let mut big = GraphHistory::default();
-        big.update_from(&c).unwrap();
+        big.update_from(&c, 0).unwrap();
         assert_eq!(big.len(), 4);
         // A fresh table lists factor by factor, each in first-seen order.
         assert_eq!(
@@ -431,13 +441,43 @@ mod tests {
     }
 
     #[test]
+    fn a_minimum_count_holds_rare_rows_back_until_they_recur() {
+        let mut c = GraphCounts::new(2, VALID_COUNT_THRESHOLD);
+        let common = graph(&[0b011, 0b010]); // factor 0 ← {0, 1}
+        let rare = graph(&[0b101, 0b010]); // factor 0 ← {0, action}
+        for _ in 0..3 {
+            c.add(&common).unwrap();
+        }
+        c.add(&rare).unwrap();
+        let row = |parents| GraphRow { factor: 0, parents };
+        let mut spec = GraphHistory::default();
+        assert_eq!(
+            spec.update_from(&c, 1).unwrap(),
+            2,
+            "the spec admits every seen row"
+        );
+        let mut h = GraphHistory::default();
+        assert_eq!(h.update_from(&c, 3).unwrap(), 1);
+        assert_eq!(h.entries(), &[row(0b011)]);
+        c.add(&rare).unwrap();
+        assert_eq!(h.update_from(&c, 3).unwrap(), 0, "count 2 < 3");
+        c.add(&rare).unwrap();
+        assert_eq!(h.update_from(&c, 3).unwrap(), 1);
+        assert_eq!(h.entries(), &[row(0b011), row(0b101)]);
+        // Once in, a row stays even if re-inference lowers its count (entries never leave).
+        c.replace(&rare, &common).unwrap();
+        h.update_from(&c, 3).unwrap();
+        assert_eq!(h.len(), 2);
+    }
+
+    #[test]
     fn counts_and_history_round_trip_through_serde_and_reject_bad_checkpoints() {
         let mut c = GraphCounts::new(3, VALID_COUNT_THRESHOLD);
         for k in 0..40u32 {
             c.add(&graph(&[1 | (k % 3) << 1, 0b0010, 0b1100])).unwrap();
         }
         let mut h = GraphHistory::default();
-        h.update_from(&c).unwrap();
+        h.update_from(&c, 0).unwrap();
         let json = serde_json::to_string(&(&c, &h)).unwrap();
         let (c2, h2): (GraphCounts, GraphHistory) = serde_json::from_str(&json).unwrap();
         assert_eq!((c2, h2), (c.clone(), h.clone()));

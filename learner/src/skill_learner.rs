@@ -388,10 +388,12 @@ impl SkillLearner {
         self.counters.lower_updates += 1;
     }
 
-    /// Append newly seen non-trivial rows to the history (spec §2.2); a full table keeps its rows.
+    /// Append newly seen non-trivial rows to the history (spec §2.2, or once their count reaches
+    /// `upper.history_min_count`); a full table keeps its rows.
     fn update_history(&mut self) -> bool {
         let before = self.history.len();
-        if let Err(e) = self.history.update_from(self.replay.counts()) {
+        let min_count = i64::try_from(self.cfg.upper.history_min_count).unwrap_or(i64::MAX);
+        if let Err(e) = self.history.update_from(self.replay.counts(), min_count) {
             tracing::warn!("graph history: {e}; further new rows are not added");
         }
         self.history.len() > before

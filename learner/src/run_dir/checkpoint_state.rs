@@ -11,6 +11,7 @@ use std::path::Path;
 
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use skild_core::config::SkildConfig;
 
 use super::error::{Result, RunDirError};
 
@@ -105,7 +106,23 @@ pub struct ConfigChange {
 
 /// Every key whose value differs between two TOML configs, sorted by key. `label` names the
 /// saved document in parse errors.
+///
+/// When both documents are valid run configs, both are first completed with this build's
+/// defaults, so a key added since the run was saved is not a change: a new key's default keeps
+/// the old behaviour. Otherwise the texts are compared as written.
 pub fn config_changes(
+    saved_toml: &str,
+    current_toml: &str,
+    label: &Path,
+) -> Result<Vec<ConfigChange>> {
+    let complete = |text: &str| SkildConfig::from_toml_str(text, "").map(|c| c.to_toml());
+    if let (Ok(saved), Ok(current)) = (complete(saved_toml), complete(current_toml)) {
+        return changes_as_written(&saved, &current, label);
+    }
+    changes_as_written(saved_toml, current_toml, label)
+}
+
+fn changes_as_written(
     saved_toml: &str,
     current_toml: &str,
     label: &Path,
@@ -213,6 +230,30 @@ mod tests {
             .unwrap()
             .is_empty());
         assert_ne!(config_hash(saved), config_hash(current));
+    }
+
+    #[test]
+    fn a_key_added_since_the_run_was_saved_is_no_change_at_its_default() {
+        let full = SkildConfig::default().to_toml();
+        let without: String = full
+            .lines()
+            .filter(|l| !l.starts_with("history_min_count"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_ne!(without, full, "the test removes a real key");
+        let label = Path::new("c.toml");
+        assert!(config_changes(&without, &full, label).unwrap().is_empty());
+        let changed = full.replace("history_min_count = 0", "history_min_count = 20");
+        let changes = config_changes(&without, &changed, label).unwrap();
+        assert_eq!(changes.len(), 1);
+        assert_eq!(
+            (
+                changes[0].key.as_str(),
+                changes[0].saved.as_str(),
+                changes[0].current.as_str()
+            ),
+            ("upper.history_min_count", "0", "20")
+        );
     }
 
     #[test]

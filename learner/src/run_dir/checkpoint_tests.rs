@@ -5,8 +5,10 @@ use std::collections::{BTreeMap, HashMap};
 use candle_core::{DType, Device, Tensor, Var};
 use skild_core::config::SkildConfig;
 
-use super::checkpoint::{checkpoint_folder_name, CheckpointStore, Extra, LATEST_FILE, STATE_FILE};
-use super::checkpoint_state::{TrainingState, CHECKPOINT_FORMAT_VERSION};
+use super::checkpoint::{
+    checkpoint_folder_name, CheckpointStore, Extra, CONFIG_FILE, LATEST_FILE, STATE_FILE,
+};
+use super::checkpoint_state::{config_hash, TrainingState, CHECKPOINT_FORMAT_VERSION};
 use super::checkpoint_tensors::{shapes_of, tensors_of_vars};
 use super::test_dir::TestDir;
 
@@ -207,6 +209,43 @@ fn a_different_config_is_named_unless_overridden() {
         .map(|c| c.key.as_str())
         .collect();
     assert_eq!(keys, ["lower.gamma", "train.seed"]);
+}
+
+/// A checkpoint an older build wrote, before `upper.history_min_count` existed, loads without
+/// the override: the key's default keeps the old behaviour, so it is no change.
+#[test]
+fn a_checkpoint_from_before_a_key_existed_loads_without_the_override() {
+    let dir = TestDir::new("ckpt_old_key");
+    let config = SkildConfig::default();
+    let store = CheckpointStore::new(dir.path(), 2);
+    let folder = store
+        .save(&state(10), &HashMap::new(), vec![], &config)
+        .unwrap();
+    // Rewrite it as the older build would have: no such line, and the hash of that text.
+    let old_toml: String = config
+        .to_toml()
+        .lines()
+        .filter(|l| !l.starts_with("history_min_count"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(old_toml, config.to_toml());
+    std::fs::write(folder.join(CONFIG_FILE), &old_toml).unwrap();
+    let state_path = folder.join(STATE_FILE);
+    let mut state_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state_path).unwrap()).unwrap();
+    state_json["config_hash"] = config_hash(&old_toml).into();
+    std::fs::write(&state_path, state_json.to_string()).unwrap();
+
+    let loaded = store.load_latest(&config, false, &Device::Cpu).unwrap();
+    assert!(loaded.unwrap().config_changes.is_empty());
+    // A real change is still refused.
+    let mut changed = config.clone();
+    changed.upper.history_min_count = 20;
+    let err = store
+        .load_latest(&changed, false, &Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("upper.history_min_count"), "{err}");
 }
 
 #[test]
