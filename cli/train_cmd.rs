@@ -354,10 +354,11 @@ fn write_recording(recorder: Option<EpisodeRecorder>, path: &Option<PathBuf>) ->
 }
 
 /// A checkpoint loaded for evaluation: its config, its published weights (for an evaluation
-/// actor) and the graph counts of its replay.
+/// actor), its graph history and the graph counts of its replay.
 struct EvalCheckpoint {
     cfg: SkildConfig,
     bundle: skild_core::weights::WeightsBundle,
+    history: skild_core::history::GraphHistory,
     counts: skild_core::history::GraphCounts,
 }
 
@@ -369,11 +370,13 @@ fn load_for_eval(checkpoint: &Path) -> Result<EvalCheckpoint> {
     learner
         .load(&folder)
         .with_context(|| format!("loading {}", folder.display()))?;
+    let history = learner.history().clone();
     let counts = learner.replay().counts().clone();
     let bundle = learner.publish()?;
     Ok(EvalCheckpoint {
         cfg,
         bundle,
+        history,
         counts,
     })
 }
@@ -385,6 +388,7 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
             let EvalCheckpoint {
                 cfg,
                 bundle,
+                history,
                 counts,
             } = load_for_eval(&a.checkpoint)?;
             let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
@@ -415,7 +419,7 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
             if cfg.upper.history_min_count > 1 {
                 println!(
                     "  {} more non-trivial rows seen, held back below upper.history_min_count = {}",
-                    held_back_rows(&counts, &bundle.history),
+                    history.unlisted_rows(&counts).count(),
                     cfg.upper.history_min_count
                 );
             }
@@ -474,27 +478,6 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Non-trivial rows the replay has seen that are not in the history (only a minimum count
-/// keeps a seen row out).
-fn held_back_rows(
-    counts: &skild_core::history::GraphCounts,
-    history: &[skild_envs::GraphRow],
-) -> usize {
-    let history: std::collections::HashSet<_> = history.iter().collect();
-    (0..counts.num_factors())
-        .flat_map(|i| {
-            counts
-                .seen(i)
-                .iter()
-                .map(move |&parents| skild_envs::GraphRow {
-                    factor: i as u8,
-                    parents,
-                })
-        })
-        .filter(|row| row.is_nontrivial() && !history.contains(row))
-        .count()
 }
 
 /// `skild eval task` on the run dir of `skild train --baseline ppo`: its flat policy over

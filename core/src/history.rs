@@ -232,9 +232,25 @@ impl GraphHistory {
         }
     }
 
-    /// Append every non-trivial row seen in `counts` that is not yet in the table (factor order,
-    /// then first-seen order) and whose count is at least `min_count`. Returns how many rows were
-    /// added; a full table is an error (the rows added before it stay).
+    /// Non-trivial rows seen in `counts` that the table does not hold (factor order, then
+    /// first-seen order): the candidates of [`GraphHistory::update_from`].
+    pub fn unlisted_rows<'a>(
+        &'a self,
+        counts: &'a GraphCounts,
+    ) -> impl Iterator<Item = GraphRow> + 'a {
+        (0..counts.num_factors())
+            .flat_map(move |i| {
+                counts.seen(i).iter().map(move |&parents| GraphRow {
+                    factor: i as u8,
+                    parents,
+                })
+            })
+            .filter(|row| row.is_nontrivial() && !self.index.contains_key(row))
+    }
+
+    /// Append every unlisted row of `counts` whose count is at least `min_count`, in
+    /// [`GraphHistory::unlisted_rows`] order. Returns how many rows were added; a full table is
+    /// an error (the rows added before it stay).
     ///
     /// `min_count` ≤ 1 is the spec: every row seen once since the count reset enters (§2.2). A
     /// higher one keeps rarely inferred rows — mostly inference errors — out until they recur.
@@ -243,31 +259,23 @@ impl GraphHistory {
         counts: &GraphCounts,
         min_count: i64,
     ) -> Result<usize, HistoryError> {
-        let mut added = 0;
-        for i in 0..counts.num_factors() {
-            for &parents in counts.seen(i) {
-                let row = GraphRow {
-                    factor: i as u8,
-                    parents,
-                };
-                if !row.is_nontrivial() || self.index.contains_key(&row) {
-                    continue;
-                }
-                if min_count > 1 && counts.count(i, parents) < min_count {
-                    continue;
-                }
-                if self.entries.len() == self.capacity {
-                    return Err(HistoryError::Full {
-                        capacity: self.capacity,
-                        row,
-                    });
-                }
-                self.index.insert(row, self.entries.len());
-                self.entries.push(row);
-                added += 1;
+        let admitted: Vec<GraphRow> = self
+            .unlisted_rows(counts)
+            .filter(|row| {
+                min_count <= 1 || counts.count(row.factor as usize, row.parents) >= min_count
+            })
+            .collect();
+        for &row in &admitted {
+            if self.entries.len() == self.capacity {
+                return Err(HistoryError::Full {
+                    capacity: self.capacity,
+                    row,
+                });
             }
+            self.index.insert(row, self.entries.len());
+            self.entries.push(row);
         }
-        Ok(added)
+        Ok(admitted.len())
     }
 
     /// Number of entries.
