@@ -259,6 +259,59 @@ struct AdamKernel<'a> {
     lr: f32,
 }
 
+/// One group's Adam step over slices of (param, grad, m, v).
+#[derive(Debug, Clone, Copy)]
+struct ElementStep {
+    scale: f32,
+    lr: f32,
+    /// 1/bias1 and 1/bias2 of the group's step count.
+    inv_b1: f32,
+    inv_b2: f32,
+}
+
+impl ElementStep {
+    /// Update every element. On x86-64 CPUs with AVX-512 the same loop runs compiled for it:
+    /// the same IEEE operations in the same order on 16 lanes instead of SSE's 4 (Rust never
+    /// fuses a multiply and an add on its own), so the bits do not depend on the CPU.
+    fn run(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F, checked on the line above.
+            return unsafe { self.run_avx512(p, g, m, v) };
+        }
+        self.run_portable(p, g, m, v)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn run_avx512(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        self.run_portable(p, g, m, v)
+    }
+
+    /// The element maths is the same f32 sequence as the tensor-op form (affine = x·mul + add).
+    #[inline(always)]
+    fn run_portable(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let (b1, b2) = (Adam::BETA1 as f32, Adam::BETA2 as f32);
+        let (c1, c2) = ((1.0 - Adam::BETA1) as f32, (1.0 - Adam::BETA2) as f32);
+        let eps = Adam::EPS as f32;
+        let ElementStep {
+            scale,
+            lr,
+            inv_b1,
+            inv_b2,
+        } = *self;
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let g = g * scale + 0.0;
+            *m = (*m * b1 + 0.0) + (g * c1 + 0.0);
+            *v = (*v * b2 + 0.0) + ((g * g) * c2 + 0.0);
+            let m_hat = *m * inv_b1 + 0.0;
+            let v_hat = *v * inv_b2 + 0.0;
+            let adjusted = m_hat / (v_hat.sqrt() * 1.0 + eps);
+            *p -= adjusted * lr + 0.0;
+        }
+    }
+}
+
 impl InplaceOp2 for AdamKernel<'_> {
     fn name(&self) -> &'static str {
         "adam-step"
@@ -290,33 +343,19 @@ impl InplaceOp2 for AdamKernel<'_> {
             );
         }
         let chunk = p.len() / self.coefs.len();
-        let (b1, b2) = (Adam::BETA1 as f32, Adam::BETA2 as f32);
-        let (c1, c2) = ((1.0 - Adam::BETA1) as f32, (1.0 - Adam::BETA2) as f32);
-        let eps = Adam::EPS as f32;
-        let (scale, lr) = (self.scale, self.lr);
-        // One element's update: the same f32 sequence as the tensor-op form (affine = x·mul + add).
-        let update =
-            move |p: &mut f32, g: f32, m: &mut f32, v: &mut f32, inv_b1: f32, inv_b2: f32| {
-                let g = g * scale + 0.0;
-                *m = (*m * b1 + 0.0) + (g * c1 + 0.0);
-                *v = (*v * b2 + 0.0) + ((g * g) * c2 + 0.0);
-                let m_hat = *m * inv_b1 + 0.0;
-                let v_hat = *v * inv_b2 + 0.0;
-                let adjusted = m_hat / (v_hat.sqrt() * 1.0 + eps);
-                *p -= adjusted * lr + 0.0;
-            };
         for (grp, coef) in self.coefs.iter().enumerate() {
             let Some((inv_b1, inv_b2)) = *coef else {
                 continue;
             };
+            let step = ElementStep {
+                scale: self.scale,
+                lr: self.lr,
+                inv_b1,
+                inv_b2,
+            };
             let r = grp * chunk..(grp + 1) * chunk;
             let (p, g) = (&mut p[r.clone()], &g[r.clone()]);
             let (m, v) = (&mut m[r.clone()], &mut v[r]);
-            let run = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
-                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                    update(p, g, m, v, inv_b1, inv_b2);
-                }
-            };
             // The step is memory-bound and every element is independent: large variables are
             // cut into blocks shared out between the rayon threads (same bits for any count).
             if p.len() >= PARALLEL_MIN && rayon::current_num_threads() > 1 {
@@ -325,9 +364,9 @@ impl InplaceOp2 for AdamKernel<'_> {
                     .zip(g.par_chunks(PARALLEL_BLOCK))
                     .zip(m.par_chunks_mut(PARALLEL_BLOCK))
                     .zip(v.par_chunks_mut(PARALLEL_BLOCK))
-                    .for_each(|(((p, g), m), v)| run(p, g, m, v));
+                    .for_each(|(((p, g), m), v)| step.run(p, g, m, v));
             } else {
-                run(p, g, m, v);
+                step.run(p, g, m, v);
             }
         }
         Ok(())
@@ -382,6 +421,32 @@ mod tests {
                 x.as_tensor().to_vec1::<f32>().unwrap(),
                 p.to_vec1::<f32>().unwrap()
             );
+        }
+    }
+
+    #[test]
+    fn the_wide_vector_loop_gives_the_portable_loops_bits() {
+        // 1000 elements (vector bodies and a remainder) of many magnitudes and both signs.
+        let n = 1000;
+        let g: Vec<f32> = (0..n)
+            .map(|i| (i as f32 * 0.37).sin() * 10f32.powi(i as i32 % 13 - 6))
+            .collect();
+        let start: Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
+        let (mut p1, mut m1, mut v1) = (start.clone(), vec![0f32; n], vec![0f32; n]);
+        let (mut p2, mut m2, mut v2) = (start, vec![0f32; n], vec![0f32; n]);
+        for t in 1..=4 {
+            let step = ElementStep {
+                scale: 0.7,
+                lr: 1e-3,
+                inv_b1: 1.0 / (1.0 - 0.9f32.powi(t)),
+                inv_b2: 1.0 / (1.0 - 0.999f32.powi(t)),
+            };
+            step.run(&mut p1, &g, &mut m1, &mut v1);
+            step.run_portable(&mut p2, &g, &mut m2, &mut v2);
+            let bits = |x: &[f32]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&p1), bits(&p2), "params after step {t}");
+            assert_eq!(bits(&m1), bits(&m2), "first moments after step {t}");
+            assert_eq!(bits(&v1), bits(&v2), "second moments after step {t}");
         }
     }
 

@@ -224,7 +224,30 @@ impl NoisyCompose {
     /// `out[c, j, k] = a[c, j, k] + b[c, j, k] · (ε_out[c, k] · ε_in[c, j])`, or without `a`
     /// just the product (the σ gradient).
     fn apply(&self, a: Option<&[f32]>, b: &[f32]) -> Result<Vec<f32>> {
-        let (f, i, o) = self.dims(b.len())?;
+        let dims = self.dims(b.len())?;
+        // On x86-64 CPUs with AVX-512 the same loop runs compiled for it: the same IEEE
+        // operations in the same order on wider vectors, so the same bits.
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F, checked on the line above.
+            return Ok(unsafe { self.apply_avx512(dims, a, b) });
+        }
+        Ok(self.apply_portable(dims, a, b))
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn apply_avx512(&self, dims: (usize, usize, usize), a: Option<&[f32]>, b: &[f32]) -> Vec<f32> {
+        self.apply_portable(dims, a, b)
+    }
+
+    #[inline(always)]
+    fn apply_portable(
+        &self,
+        (f, i, o): (usize, usize, usize),
+        a: Option<&[f32]>,
+        b: &[f32],
+    ) -> Vec<f32> {
         let mut out = Vec::with_capacity(b.len());
         for c in 0..f {
             let eo = &self.eps_out[c * o..(c + 1) * o];
@@ -244,7 +267,7 @@ impl NoisyCompose {
                 }
             }
         }
-        Ok(out)
+        out
     }
 }
 
@@ -349,7 +372,8 @@ mod tests {
     #[test]
     fn fused_compose_matches_the_tensor_op_form() {
         let dev = Device::Cpu;
-        let (f, i, o) = (3, 5, 7);
+        // 37 outputs: whole 16-lane vectors and a remainder, where the wide loop runs.
+        let (f, i, o) = (3, 5, 37);
         let cfg = NoisyLinearConfig {
             in_dim: i,
             out_dim: o,
