@@ -6,7 +6,7 @@
 
 use crate::schedule::{phase_at, Phase, UpdateDebt};
 use crate::updates::{DiscriminatorLearner, LowerLearner, UpdateError, UpperBatch, UpperLearner};
-use crate::upper_records::{UpperRecord, UpperRecorder};
+use crate::upper_records::{Stored, UpperRecord, UpperRecorder};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -236,12 +236,24 @@ impl SkillLearner {
         c.dynamics_updates + c.lower_updates + c.discriminator_updates + c.upper_updates
     }
 
-    /// Store an actor batch (collected in the current phase) and count its env steps.
+    /// Take an actor batch (collected in the current phase): store it in the replay (the task
+    /// phase only checks it), follow its skills and count its env steps.
     pub fn ingest<'b>(&mut self, batch: impl Into<BatchView<'b>>) -> Result<(), LearnerError> {
         let batch = batch.into();
         let phase = self.phase();
-        let slots = self.replay.ingest(batch)?;
-        for (row, reached) in self.records.observe(batch, &slots, phase.trains_upper()) {
+        // The frozen skills and the dynamics model learn nothing in the task phase, and π_task's
+        // records sum their task reward themselves: its transitions are checked, not stored.
+        let slots;
+        let stored = if phase == Phase::Task {
+            self.replay.check(batch)?;
+            Stored::NotStored {
+                task: self.task_index,
+            }
+        } else {
+            slots = self.replay.ingest(batch)?;
+            Stored::InReplay(&slots)
+        };
+        for (row, reached) in self.records.observe(batch, stored, phase.trains_upper()) {
             self.gate.record(row, reached);
         }
         let n = batch.len() as u64;
@@ -440,10 +452,13 @@ impl SkillLearner {
                     *id
                 };
                 let reward: f64 = if task_phase {
-                    rec.slots
+                    // Slots: the transitions stored before the task phase (pre-fill).
+                    let stored: f64 = rec
+                        .slots
                         .iter()
                         .map(|&s| self.replay.env_reward(s, self.task_index) as f64)
-                        .sum()
+                        .sum();
+                    stored + rec.task_return
                 } else {
                     rec.slots
                         .iter()

@@ -1,7 +1,8 @@
 //! Skill-level (upper) records rebuilt from the lower stream as it arrives (spec §4.2): a record
 //! starts at a transition flagged `option_resample` and ends at `skill_done`; it keeps the replay
 //! slots it covers so its reward is recomputed at update time from the current graphs and
-//! counts (§3.1). Records are released to the on-policy list when their env episode ends (the
+//! counts (§3.1). In the task phase the frozen skills learn nothing from their transitions, so
+//! these are not stored and a record sums its task reward as it goes instead. Records are released to the on-policy list when their env episode ends (the
 //! reference pushes upper data at episode boundaries) and only while the upper policy trains.
 
 use serde::{Deserialize, Serialize};
@@ -20,14 +21,27 @@ pub struct UpperRecord {
     pub row: GraphRow,
     /// Diversity index.
     pub z: u8,
-    /// Replay slots of the skill's transitions, in order.
+    /// Replay slots of the skill's stored transitions, in order.
     pub slots: Vec<usize>,
+    /// Task reward of the skill's transitions that were not stored (task phase), summed in
+    /// order. Records of older checkpoints lack it: their transitions are all in the replay.
+    #[serde(default)]
+    pub task_return: f64,
     /// Env terminated at skill end.
     pub terminated: bool,
     /// Env truncated at skill end.
     pub truncated: bool,
     /// Sticky reached counter at the end: was the row induced at least once?
     pub reached_once: bool,
+}
+
+/// Where a batch's transitions went.
+#[derive(Debug, Clone, Copy)]
+pub enum Stored<'a> {
+    /// Into the replay, at these slots (batch order).
+    InReplay(&'a [usize]),
+    /// Nowhere (task phase): records sum the reward of this task instead.
+    NotStored { task: usize },
 }
 
 /// Per-stream bookkeeping of records in progress.
@@ -42,13 +56,13 @@ pub struct UpperRecorder {
 }
 
 impl UpperRecorder {
-    /// Follow a batch that the replay stored at `slots`; `on_policy` says whether the upper
-    /// policy was training while it was collected. Returns the skills that ended (for the
-    /// adaptive DIAYN statistics).
+    /// Follow a batch, stored as `stored` says; `on_policy` says whether the upper policy was
+    /// training while it was collected. Returns the skills that ended (for the adaptive DIAYN
+    /// statistics).
     pub fn observe<'b>(
         &mut self,
         batch: impl Into<BatchView<'b>>,
-        slots: &[usize],
+        stored: Stored<'_>,
         on_policy: bool,
     ) -> Vec<(GraphRow, bool)> {
         let batch = batch.into();
@@ -81,6 +95,7 @@ impl UpperRecorder {
                         row,
                         z: rec.skill.z,
                         slots: Vec::new(),
+                        task_return: 0.0,
                         terminated: false,
                         truncated: false,
                         reached_once: false,
@@ -88,7 +103,10 @@ impl UpperRecorder {
                 );
             }
             let open = self.open.get_mut(&key).expect("inserted above");
-            open.slots.push(slots[k]);
+            match stored {
+                Stored::InReplay(slots) => open.slots.push(slots[k]),
+                Stored::NotStored { task } => open.task_return += rec.rewards[task] as f64,
+            }
             if flags.skill_done {
                 let mut done = self.open.remove(&key).expect("open record");
                 done.obs_next = rec.next_obs.to_vec();
@@ -131,7 +149,7 @@ mod tests {
     use skild_envs::{spec_of, Graph, MAX_TASKS};
 
     /// Steps `steps` of env 0 of `actor` as one batch: skills of 2 steps, the episode
-    /// truncated at step `episode_end` (if within the steps).
+    /// truncated at step `episode_end` (if within the steps); the task's reward is `-(step + 1)`.
     fn batch(actor: u32, steps: std::ops::Range<u32>, episode_end: u32) -> TransitionBatch {
         let spec = spec_of("installing_printer").unwrap();
         let obs = vec![0u8; spec.num_vars()];
@@ -151,7 +169,11 @@ mod tests {
                 counter_after: 0,
                 graph: Graph::identity(spec.num_factors()),
                 true_graph: Graph::identity(spec.num_factors()),
-                rewards: [0.0; MAX_TASKS],
+                rewards: {
+                    let mut r = [0.0; MAX_TASKS];
+                    r[0] = -(t as f32 + 1.0);
+                    r
+                },
                 task_success: 0,
                 flags: TransitionFlags {
                     terminated: false,
@@ -170,18 +192,35 @@ mod tests {
     #[test]
     fn finished_episodes_are_released_and_a_cut_episode_is_dropped() {
         let mut rec = UpperRecorder::default();
-        rec.observe(&batch(1, 0..6, 5), &[0, 1, 2, 3, 4, 5], true);
+        rec.observe(
+            &batch(1, 0..6, 5),
+            Stored::InReplay(&[0, 1, 2, 3, 4, 5]),
+            true,
+        );
         let ready = rec.take_ready();
         assert_eq!(ready.len(), 1);
         assert_eq!(ready[0].len(), 3, "three 2-step skills");
         assert_eq!(ready[0][2].slots, vec![4, 5]);
         // The actor dies after 3 steps of its next episode (one skill ended, one open) and,
         // restarted, begins a new episode at step 0 that runs to its end.
-        rec.observe(&batch(1, 0..3, 99), &[6, 7, 8], true);
-        rec.observe(&batch(1, 0..4, 3), &[9, 10, 11, 12], true);
+        rec.observe(&batch(1, 0..3, 99), Stored::InReplay(&[6, 7, 8]), true);
+        rec.observe(&batch(1, 0..4, 3), Stored::InReplay(&[9, 10, 11, 12]), true);
         let ready = rec.take_ready();
         assert_eq!(ready.len(), 1, "only the new episode");
         let slots: Vec<Vec<usize>> = ready[0].iter().map(|r| r.slots.clone()).collect();
         assert_eq!(slots, vec![vec![9, 10], vec![11, 12]]);
+    }
+
+    #[test]
+    fn unstored_transitions_sum_their_task_reward_into_the_record() {
+        let mut rec = UpperRecorder::default();
+        rec.observe(&batch(1, 0..6, 5), Stored::NotStored { task: 0 }, true);
+        let ready = rec.take_ready();
+        let returns: Vec<f64> = ready[0].iter().map(|r| r.task_return).collect();
+        assert_eq!(returns, vec![-3.0, -7.0, -11.0], "steps 1+2, 3+4, 5+6");
+        assert!(ready[0].iter().all(|r| r.slots.is_empty()));
+        // Stored transitions leave the sum to the replay.
+        rec.observe(&batch(1, 0..2, 1), Stored::InReplay(&[0, 1]), true);
+        assert_eq!(rec.take_ready()[0][0].task_return, 0.0);
     }
 }

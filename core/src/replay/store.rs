@@ -392,8 +392,7 @@ impl LowerReplay {
         batch: impl Into<BatchView<'b>>,
     ) -> Result<Vec<usize>, ReplayError> {
         let batch = batch.into();
-        batch.check_spec(self.spec)?;
-        self.check_values(batch)?;
+        self.check(batch)?;
         let actor = batch.header().actor_id;
         // Resolve every stream first so a full stream table rejects the whole batch.
         let envs: Vec<u16> = batch
@@ -465,6 +464,15 @@ impl LowerReplay {
             written.push(slot);
         }
         Ok(written)
+    }
+
+    /// The checks [`Self::ingest`] makes before it writes anything: the batch fits the env
+    /// spec, and its counters and z are in range. For a receiver that reads a batch without
+    /// storing it.
+    pub fn check<'b>(&self, batch: impl Into<BatchView<'b>>) -> Result<(), ReplayError> {
+        let batch = batch.into();
+        batch.check_spec(self.spec)?;
+        self.check_values(batch)
     }
 
     /// Counters must be 0/1 and z < K (the batch format allows any byte).
