@@ -2,8 +2,9 @@
 //! starts at a transition flagged `option_resample` and ends at `skill_done`; it keeps the replay
 //! slots it covers so its reward is recomputed at update time from the current graphs and
 //! counts (§3.1). In the task phase the frozen skills learn nothing from their transitions, so
-//! these are not stored and a record sums its task reward as it goes instead. Records are released to the on-policy list when their env episode ends (the
-//! reference pushes upper data at episode boundaries) and only while the upper policy trains.
+//! these are not stored and a record sums its task reward as it goes instead. Records are
+//! released to the on-policy list when their env episode ends (the reference pushes upper data
+//! at episode boundaries) and only while the upper policy trains.
 
 use serde::{Deserialize, Serialize};
 use skild_core::transition::{BatchView, Column, TransitionFlags};
