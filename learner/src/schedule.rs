@@ -53,6 +53,12 @@ impl Phase {
         matches!(self, Phase::LowerWarmup | Phase::Skills)
     }
 
+    /// Does the replay store this phase's transitions? Not in the task phase: the frozen skills
+    /// and the dynamics model learn nothing from them, and π_task's records sum their reward.
+    pub fn stores_transitions(self) -> bool {
+        self != Phase::Task
+    }
+
     /// Does the upper policy train (and are its records on-policy)?
     pub fn trains_upper(self) -> bool {
         matches!(self, Phase::Skills | Phase::Task)

@@ -241,17 +241,15 @@ impl SkillLearner {
     pub fn ingest<'b>(&mut self, batch: impl Into<BatchView<'b>>) -> Result<(), LearnerError> {
         let batch = batch.into();
         let phase = self.phase();
-        // The frozen skills and the dynamics model learn nothing in the task phase, and π_task's
-        // records sum their task reward themselves: its transitions are checked, not stored.
         let slots;
-        let stored = if phase == Phase::Task {
+        let stored = if phase.stores_transitions() {
+            slots = self.replay.ingest(batch)?;
+            Stored::InReplay(&slots)
+        } else {
             self.replay.check(batch)?;
             Stored::NotStored {
                 task: self.task_index,
             }
-        } else {
-            slots = self.replay.ingest(batch)?;
-            Stored::InReplay(&slots)
         };
         for (row, reached) in self.records.observe(batch, stored, phase.trains_upper()) {
             self.gate.record(row, reached);
