@@ -114,20 +114,28 @@ impl C51Support {
 
     /// Project `next_dist` (atoms,) placed on `shifted` support (atoms,) back onto the support.
     /// Element-wise terms in f32 (as the reference), accumulation in f64.
+    ///
+    /// Each source atom only weighs on the support atoms within one spacing of it, so only
+    /// those are visited. Every m_j still sums its non-zero terms in source order, and the
+    /// terms left out are exact zeros, so this gives the bits of the dense double loop of the
+    /// module doc (`projection_visits_only_neighbours_with_the_dense_bits` checks it).
     pub fn project(&self, shifted: &[f32], next_dist: &[f32]) -> Vec<f32> {
         let dz = self.delta_z() as f32;
-        self.atoms
-            .iter()
-            .map(|&z| {
-                let mut m = 0.0f64;
-                for (&tz, &p) in shifted.iter().zip(next_dist) {
-                    let tz = tz.clamp(self.v_min, self.v_max);
-                    let w = (1.0 - (tz - z).abs() / dz).clamp(0.0, 1.0);
-                    m += (w * p) as f64;
-                }
-                m as f32
-            })
-            .collect()
+        let n = self.atoms.len();
+        let mut m = vec![0.0f64; n];
+        for (&tz, &p) in shifted.iter().zip(next_dist) {
+            let tz = tz.clamp(self.v_min, self.v_max);
+            // Nearest lower atom by arithmetic; two atoms of margin each side cover the
+            // rounding of the support's f32 values.
+            let below = ((tz - self.v_min) / dz).floor().max(0.0) as usize;
+            let hi = (below + 3).min(n);
+            let lo = below.saturating_sub(2).min(hi);
+            for (m_j, &z) in m[lo..hi].iter_mut().zip(&self.atoms[lo..hi]) {
+                let w = (1.0 - (tz - z).abs() / dz).clamp(0.0, 1.0);
+                *m_j += (w * p) as f64;
+            }
+        }
+        m.into_iter().map(|v| v as f32).collect()
     }
 }
 
@@ -168,6 +176,49 @@ mod tests {
         assert!((m[1] - 0.75).abs() < 1e-6 && (m[2] - 0.25).abs() < 1e-6 && m[0] == 0.0);
         let m = s.project(&[0.0, 7.0, 0.0], &p);
         assert_eq!(m, vec![0.0, 0.0, 1.0]);
+    }
+
+    /// The projection as the module doc writes it: every source atom against every atom.
+    fn dense_projection(s: &C51Support, shifted: &[f32], next_dist: &[f32]) -> Vec<f32> {
+        let dz = s.delta_z() as f32;
+        s.atoms
+            .iter()
+            .map(|&z| {
+                let mut m = 0.0f64;
+                for (&tz, &p) in shifted.iter().zip(next_dist) {
+                    let tz = tz.clamp(s.v_min, s.v_max);
+                    let w = (1.0 - (tz - z).abs() / dz).clamp(0.0, 1.0);
+                    m += (w * p) as f64;
+                }
+                m as f32
+            })
+            .collect()
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn projection_visits_only_neighbours_with_the_dense_bits(
+            ret in -30.0f64..30.0,
+            discount in 0.0f64..1.0,
+            logits in proptest::collection::vec(-5.0f32..5.0, 51),
+            atom_on_support in 0usize..51,
+        ) {
+            let s = C51Support::new(-10.0, 10.0, 51);
+            let e: Vec<f32> = logits.iter().map(|l| l.exp()).collect();
+            let total: f32 = e.iter().sum();
+            let dist: Vec<f32> = e.iter().map(|v| v / total).collect();
+            // A shifted support as an n-step window makes it, and one that lands exactly on
+            // the atoms (the boundary case of the neighbour window).
+            let shifted: Vec<f32> = s.atoms.iter().map(|&z| (ret + discount * z as f64) as f32).collect();
+            let on_atoms: Vec<f32> = (0..51).map(|j| s.atoms[(j + atom_on_support) % 51]).collect();
+            for sup in [&shifted, &on_atoms] {
+                let sparse = s.project(sup, &dist);
+                let dense = dense_projection(&s, sup, &dist);
+                let sparse_bits: Vec<u32> = sparse.iter().map(|v| v.to_bits()).collect();
+                let dense_bits: Vec<u32> = dense.iter().map(|v| v.to_bits()).collect();
+                proptest::prop_assert_eq!(sparse_bits, dense_bits);
+            }
+        }
     }
 
     #[test]

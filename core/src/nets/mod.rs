@@ -107,6 +107,64 @@ mod tests {
         assert!(map.all_vars().len() >= 14);
     }
 
+    /// The one-action heads are the all-action head gathered: the same bits forward and the
+    /// same bits in every weight gradient of a loss on the gathered atoms.
+    #[test]
+    fn one_action_heads_give_the_all_action_bits_and_gradients() {
+        use super::skill_network::Head;
+        use crate::algo::c51::taken_action_dist;
+        let map = VarMap::new();
+        let cfg = SkillNetworkConfig {
+            factors: 3,
+            input_dim: 7,
+            num_actions: 4,
+            num_atoms: 5,
+            hidden: 16,
+            sigma0: 0.5,
+        };
+        let net = SkillNetwork::new(vb(&map), &cfg).unwrap();
+        net.resample_noise(&mut ChaCha8Rng::seed_from_u64(2))
+            .unwrap();
+        let dev = Device::Cpu;
+        let x = Tensor::randn(0f32, 1.0, (3, 2, 7), &dev).unwrap();
+        let act = Tensor::new(&[0u32, 3, 1, 1, 2, 0], &dev).unwrap();
+        let weights = Tensor::randn(0f32, 1.0, (6, 5), &dev).unwrap();
+        let bits = |t: &Tensor| -> Vec<u32> {
+            let v: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+            v.iter().map(|x| x.to_bits()).collect()
+        };
+
+        let all = net.forward_per_factor(&x, true).unwrap();
+        let gathered = taken_action_dist(&all.reshape((6, 4, 5)).unwrap(), &act).unwrap();
+        let one = net
+            .forward_heads(&[(&x, Head::Action(&act))], true)
+            .unwrap()
+            .remove(0);
+        assert_eq!(one.dims(), &[6, 5]);
+        assert_eq!(bits(&one), bits(&gathered));
+        let logits = net
+            .forward_heads(&[(&x, Head::Logits)], true)
+            .unwrap()
+            .remove(0);
+        assert_eq!(
+            bits(&SkillNetwork::action_probs(&logits, &act).unwrap()),
+            bits(&gathered)
+        );
+
+        let loss = |p: &Tensor| (p.log().unwrap() * &weights).unwrap().sum_all().unwrap();
+        let g_all = loss(&gathered).backward().unwrap();
+        let g_one = loss(&one).backward().unwrap();
+        let vars = map.all_vars();
+        assert!(vars.len() >= 14);
+        for v in &vars {
+            let (a, b) = (g_all.get(v.as_tensor()), g_one.get(v.as_tensor()));
+            assert_eq!(a.is_some(), b.is_some(), "the same weights get a gradient");
+            if let (Some(a), Some(b)) = (a, b) {
+                assert_eq!(bits(a), bits(b), "gradient of a {:?} weight", v.dims());
+            }
+        }
+    }
+
     #[test]
     fn discriminator_and_actor_critic_shapes() {
         let map = VarMap::new();

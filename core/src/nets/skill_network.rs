@@ -6,6 +6,7 @@
 //! probabilities = softmax over atoms. Input x = [observation, desired goal, reached counter].
 
 use super::noisy_linear::{NoisyLinear, NoisyLinearConfig, StackedLinear};
+use crate::algo::c51::taken_action_dist;
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
 use rand::Rng;
@@ -39,6 +40,25 @@ impl SkillNetworkConfig {
             sigma0: 0.5,
         }
     }
+}
+
+/// What [`SkillNetwork::forward_heads`] returns for one input.
+#[derive(Debug, Clone, Copy)]
+pub enum Head<'a> {
+    /// Probabilities of every action, `(factors, batch, actions, atoms)`.
+    AllActions,
+    /// Logits of every action before the softmax over atoms, `(factors, batch, actions, atoms)`.
+    Logits,
+    /// Probabilities `(factors·batch, atoms)` of one action per row, `act` `(factors·batch,)`
+    /// u32. The softmax (and its backward pass) runs over that action's atoms only; each value
+    /// is computed as in `AllActions`, so both give the same bits for that action.
+    Action(&'a Tensor),
+}
+
+/// Softmax over the atoms (last dim) of a row-wise logit tensor.
+fn atom_softmax(logits: &Tensor) -> Result<Tensor> {
+    // softmax_last_dim has no backward pass in candle 0.11; the composed form does.
+    candle_nn::ops::softmax(logits, D::Minus1)
 }
 
 /// N Rainbow nets (keys `trunk0`, `trunk1`, `adv0`, `adv1`, `val0`, `val1`).
@@ -95,6 +115,13 @@ impl SkillNetwork {
     /// [`SkillNetwork::forward_per_factor`] of several inputs with the noisy weights composed
     /// once (a learn step evaluates s and s' under the same noise).
     pub fn forward_many(&self, xs: &[&Tensor], noisy: bool) -> Result<Vec<Tensor>> {
+        let heads: Vec<_> = xs.iter().map(|x| (*x, Head::AllActions)).collect();
+        self.forward_heads(&heads, noisy)
+    }
+
+    /// Per-factor inputs `(factors, batch, input)`, each with what to return of it, under one
+    /// composition of the noisy weights. See [`Head`].
+    pub fn forward_heads(&self, xs: &[(&Tensor, Head)], noisy: bool) -> Result<Vec<Tensor>> {
         let layers = [
             self.adv[0].weights(noisy)?,
             self.adv[1].weights(noisy)?,
@@ -103,7 +130,7 @@ impl SkillNetwork {
         ];
         let fwd = NoisyLinear::forward_with;
         xs.iter()
-            .map(|x| {
+            .map(|(x, head)| {
                 let (f, b, _) = x.dims3()?;
                 let h = self.trunk[0].forward(x)?.relu()?;
                 let h = self.trunk[1].forward(&h)?.relu()?;
@@ -112,11 +139,32 @@ impl SkillNetwork {
                 let q = q.reshape((f, b, self.cfg.num_actions, self.cfg.num_atoms))?;
                 let v = fwd(&fwd(&h, &v0.0, &v0.1)?.relu()?, &v1.0, &v1.1)?;
                 let v = v.reshape((f, b, 1, self.cfg.num_atoms))?;
-                let logits = q.broadcast_sub(&q.mean_keepdim(2)?)?.broadcast_add(&v)?;
-                // softmax_last_dim has no backward pass in candle 0.11; the composed form does.
-                candle_nn::ops::softmax(&logits, D::Minus1)
+                let mean = q.mean_keepdim(2)?;
+                match head {
+                    Head::AllActions => atom_softmax(&q.broadcast_sub(&mean)?.broadcast_add(&v)?),
+                    Head::Logits => q.broadcast_sub(&mean)?.broadcast_add(&v),
+                    Head::Action(act) => {
+                        let rows = (f * b, self.cfg.num_atoms);
+                        let q_a = taken_action_dist(
+                            &q.reshape((f * b, self.cfg.num_actions, self.cfg.num_atoms))?,
+                            act,
+                        )?;
+                        let logits = ((q_a - mean.reshape(rows)?)? + v.reshape(rows)?)?;
+                        atom_softmax(&logits)
+                    }
+                }
             })
             .collect()
+    }
+
+    /// Probabilities `(factors·batch, atoms)` of one action per row from logits
+    /// `(factors, batch, actions, atoms)` ([`Head::Logits`]); `act` `(factors·batch,)` u32.
+    pub fn action_probs(logits: &Tensor, act: &Tensor) -> Result<Tensor> {
+        let (f, b, a, atoms) = logits.dims4()?;
+        atom_softmax(&taken_action_dist(
+            &logits.reshape((f * b, a, atoms))?,
+            act,
+        )?)
     }
 
     /// The noisy layers with their key prefixes (`adv0`, `adv1`, `val0`, `val1`), for

@@ -22,15 +22,13 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 use rand::Rng;
-use skild_core::algo::c51::{
-    cross_entropy_per_sample, taken_action_dist, BootstrapState, C51Support,
-};
+use skild_core::algo::c51::{cross_entropy_per_sample, BootstrapState, C51Support};
 use skild_core::algo::goal::SkillGoal;
 use skild_core::algo::rewards::{lower_reward, AdaptiveDiaynGate, LowerRewardConfig};
 use skild_core::config::{C51Target, SkildConfig};
 use skild_core::nets::adam::Adam;
 use skild_core::nets::skill_input::SkillInputLayout;
-use skild_core::nets::skill_network::{SkillNetwork, SkillNetworkConfig};
+use skild_core::nets::skill_network::{Head, SkillNetwork, SkillNetworkConfig};
 use skild_core::nets::{sorted_vars, SeededInit};
 use skild_core::replay::{LowerReplay, PolicyBatch, SampledSlots};
 use skild_envs::EnvSpec;
@@ -310,35 +308,48 @@ impl LowerLearner {
 
         // 5. Forwards: online at s and s' under one noise draw, target at s'. The target's
         // pass is independent of the online ones, so it runs beside them on another thread.
+        // Only the taken action's distribution at s enters the loss, and only the greedy
+        // action's at s' the target, so their softmax runs over those atoms alone.
+        let (na, atoms) = (self.net_cfg.num_actions, self.net_cfg.num_atoms);
+        let act_t = Tensor::from_vec(act, n * b, &dev)?;
         let (online_outs, target_out) = rayon::join(
-            || self.online.forward_many(&[&x_cur, &x_next], true),
-            || self.target.forward_per_factor(&x_next, true),
+            || {
+                self.online.forward_heads(
+                    &[(&x_cur, Head::Action(&act_t)), (&x_next, Head::AllActions)],
+                    true,
+                )
+            },
+            || self.target.forward_heads(&[(&x_next, Head::Logits)], true),
         );
         let mut outs = online_outs?;
         let p_next_online: Vec<f32> = outs.pop().expect("two outputs").flatten_all()?.to_vec1()?;
-        let p_cur = outs.pop().expect("two outputs");
-        let p_next_target: Vec<f32> = target_out?.flatten_all()?.to_vec1()?;
+        let cur = outs.pop().expect("two outputs");
+        let target_logits = target_out?.remove(0);
 
-        // C51 target per row.
-        let (na, atoms) = (self.net_cfg.num_actions, self.net_cfg.num_atoms);
+        // C51 target per row: the target net's distribution of the online net's greedy action.
         let table = na * atoms;
+        let a_star: Vec<u32> = (0..n * b)
+            .map(|row| {
+                let online_row = &p_next_online[row * table..(row + 1) * table];
+                self.support.greedy_action(online_row) as u32
+            })
+            .collect();
+        let a_star = Tensor::from_vec(a_star, n * b, &dev)?;
+        let p_next_target: Vec<f32> = SkillNetwork::action_probs(&target_logits, &a_star)?
+            .flatten_all()?
+            .to_vec1()?;
         let mut target = vec![0f32; n * b * atoms];
         for (f, fb) in factor_batches.iter().enumerate() {
             let Some(fb) = fb else { continue };
             for (k, win) in fb.windows.iter().enumerate() {
                 let row = f * b + k;
-                let online_row = &p_next_online[row * table..(row + 1) * table];
-                let a_star = self.support.greedy_action(online_row);
-                let dist = &p_next_target
-                    [row * table + a_star * atoms..row * table + (a_star + 1) * atoms];
+                let dist = &p_next_target[row * atoms..(row + 1) * atoms];
                 let m = self.support.project(&self.support.shifted(win), dist);
                 target[row * atoms..(row + 1) * atoms].copy_from_slice(&m);
             }
         }
         let target = Tensor::from_vec(target, (n * b, atoms), &dev)?;
-        let act_t = Tensor::from_vec(act, n * b, &dev)?;
         let weight_t = Tensor::from_vec(weight.clone(), n * b, &dev)?;
-        let cur = taken_action_dist(&p_cur.reshape((n * b, na, atoms))?, &act_t)?;
         let ce = cross_entropy_per_sample(&target, &cur)?;
         let loss = (&ce * &weight_t)?.sum_all()?;
         let grads = loss.backward()?;
