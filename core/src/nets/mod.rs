@@ -36,8 +36,8 @@ mod tests {
         VarBuilder::from_varmap(map, DType::F32, &Device::Cpu)
     }
 
-    #[test]
-    fn skill_network_shapes_and_distributions() {
+    /// 3 factor nets, input 7, 4 actions × 5 atoms, hidden 16, noise drawn from `seed`.
+    fn tiny_skill_network(seed: u64) -> (VarMap, SkillNetwork) {
         let map = VarMap::new();
         let cfg = SkillNetworkConfig {
             factors: 3,
@@ -48,8 +48,14 @@ mod tests {
             sigma0: 0.5,
         };
         let net = SkillNetwork::new(vb(&map), &cfg).unwrap();
-        net.resample_noise(&mut ChaCha8Rng::seed_from_u64(1))
+        net.resample_noise(&mut ChaCha8Rng::seed_from_u64(seed))
             .unwrap();
+        (map, net)
+    }
+
+    #[test]
+    fn skill_network_shapes_and_distributions() {
+        let (map, net) = tiny_skill_network(1);
         let x = Tensor::randn(0f32, 1.0, (2, 7), &Device::Cpu).unwrap();
         let p = net.forward_shared(&x, true).unwrap();
         assert_eq!(p.dims(), &[2, 3, 4, 5]);
@@ -113,18 +119,7 @@ mod tests {
     fn one_action_heads_give_the_all_action_bits_and_gradients() {
         use super::skill_network::Head;
         use crate::algo::c51::taken_action_dist;
-        let map = VarMap::new();
-        let cfg = SkillNetworkConfig {
-            factors: 3,
-            input_dim: 7,
-            num_actions: 4,
-            num_atoms: 5,
-            hidden: 16,
-            sigma0: 0.5,
-        };
-        let net = SkillNetwork::new(vb(&map), &cfg).unwrap();
-        net.resample_noise(&mut ChaCha8Rng::seed_from_u64(2))
-            .unwrap();
+        let (map, net) = tiny_skill_network(2);
         let dev = Device::Cpu;
         let x = Tensor::randn(0f32, 1.0, (3, 2, 7), &dev).unwrap();
         let act = Tensor::new(&[0u32, 3, 1, 1, 2, 0], &dev).unwrap();
