@@ -137,12 +137,20 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
     println!("matmul, this run: {}", rates.join("; "));
     let peak = b.peak_gflops();
     println!(
-        "{:<42} {:>6} {:>9} {:>9} {:>10} {:>8} {:>6} {:>10}",
-        "learner", "batch", "calls/s", "ms/call", "GFLOP/call", "GFLOP/s", "%peak", "calls/step"
+        "{:<42} {:>6} {:>9} {:>9} {:>10} {:>8} {:>6} {:>10} {:>6}",
+        "learner",
+        "batch",
+        "calls/s",
+        "ms/call",
+        "GFLOP/call",
+        "GFLOP/s",
+        "%peak",
+        "calls/step",
+        "cores"
     );
     for i in &b.items {
         println!(
-            "{:<42} {:>6} {:>9.2} {:>9.2} {:>10.4} {:>8.2} {:>5.0}% {:>10.2e}",
+            "{:<42} {:>6} {:>9.2} {:>9.2} {:>10.4} {:>8.2} {:>5.0}% {:>10.2e} {:>6.2}",
             i.name,
             i.batch,
             1.0 / i.seconds_per_call,
@@ -150,18 +158,21 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
             i.flops_per_call / 1e9,
             i.gflops(),
             100.0 * i.gflops() / peak,
-            i.calls_per_env_step
+            i.calls_per_env_step,
+            i.cores_busy
         );
     }
     if let Some(p) = &b.paired {
         println!(
-            "{:<42} {:>6} {:>9.2} {:>9.2}   ×{:.2} against the two one after the other ({:.2} ms)",
+            "{:<42} {:>6} {:>9.2} {:>9.2}   ×{:.2} against the two one after the other ({:.2} ms), \
+             {:.2} cores busy",
             "dynamics + skill step side by side",
             "",
             1.0 / p.seconds_per_call,
             p.seconds_per_call * 1e3,
             p.sequential_seconds / p.seconds_per_call,
-            p.sequential_seconds * 1e3
+            p.sequential_seconds * 1e3,
+            p.cores_busy
         );
     }
     let skills = Phase::Skills;

@@ -1,26 +1,33 @@
-//! `skild bench dynamics` through the real binary: one env, a short budget, positive figures.
+//! `skild bench dynamics` and `skild bench learner` through the real binary: one env, a short
+//! budget, positive figures.
 
 use std::process::Command;
 
-#[test]
-fn bench_dynamics_prints_positive_update_and_graph_rates() {
+/// Stdout of `skild <args>`, which must succeed.
+fn skild_ok(args: &[&str]) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_skild"))
-        .args([
-            "bench",
-            "dynamics",
-            "--env",
-            "installing_printer",
-            "--seconds",
-            "0.2",
-        ])
+        .args(args)
         .output()
         .expect("run skild");
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
         "{stdout}{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    stdout
+}
+
+#[test]
+fn bench_dynamics_prints_positive_update_and_graph_rates() {
+    let stdout = skild_ok(&[
+        "bench",
+        "dynamics",
+        "--env",
+        "installing_printer",
+        "--seconds",
+        "0.2",
+    ]);
     assert!(
         stdout.contains("updates/s") && stdout.contains("graphs/s"),
         "{stdout}"
@@ -52,4 +59,50 @@ fn bench_dynamics_rejects_an_unknown_env_by_name() {
         .expect("run skild");
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no_such_env"));
+}
+
+/// `skild bench learner` on the tiny test config: a row per learner with a positive rate and
+/// the cores it kept busy, between none and every core of the machine (spinning included).
+#[test]
+fn bench_learner_prints_each_learner_with_the_cores_it_kept_busy() {
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
+    let stdout = skild_ok(&[
+        "bench",
+        "learner",
+        "--env",
+        "installing_printer",
+        "--config",
+        config.to_str().expect("a UTF-8 path"),
+        "--seconds",
+        "0.05",
+        "--e2e-steps",
+        "0",
+    ]);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    for name in [
+        "skill networks (Rainbow, all factors)",
+        "discriminator",
+        "dynamics model",
+        "graph inference (actor, one vector step)",
+        "graph-selection policy (PPO)",
+    ] {
+        let row = stdout
+            .lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_else(|| panic!("no `{name}` row: {stdout}"));
+        // batch, calls/s, ms/call, GFLOP/call, GFLOP/s, %peak, calls/step, cores
+        let cols: Vec<&str> = row[name.len()..].split_whitespace().collect();
+        assert_eq!(cols.len(), 8, "{row}");
+        let calls_per_s: f64 = cols[1].parse().unwrap();
+        let busy: f64 = cols[7].parse().unwrap();
+        assert!(calls_per_s > 0.0, "{row}");
+        assert!(
+            busy > 0.05 && busy <= cores + 0.25,
+            "{row}: {busy} of {cores} cores"
+        );
+    }
+    assert!(
+        stdout.contains("cores busy"),
+        "the paired step's line: {stdout}"
+    );
 }

@@ -35,6 +35,9 @@ pub struct BenchItem {
     pub calls_per_env_step: f64,
     /// Phases in which it runs.
     pub phases: &'static [Phase],
+    /// Cores kept busy while timed: the process's CPU seconds over the wall seconds (spinning
+    /// kernel threads count as busy). Below the core count, a core sat idle part of the time.
+    pub cores_busy: f64,
 }
 
 impl BenchItem {
@@ -84,6 +87,8 @@ pub struct PairedTiming {
     pub sequential_seconds: f64,
     /// Pairs per env step (the smaller of the two update ratios).
     pub calls_per_env_step: f64,
+    /// Cores kept busy while timed (see [`BenchItem::cores_busy`]).
+    pub cores_busy: f64,
 }
 
 impl LearnerBench {
@@ -133,15 +138,38 @@ const SKILL_PHASES: &[Phase] = &[Phase::LowerWarmup, Phase::Skills];
 const DYNAMICS_PHASES: &[Phase] = &[Phase::DynamicsWarmup, Phase::Skills];
 const UPPER_PHASES: &[Phase] = &[Phase::Skills];
 
+/// CPU seconds (user + system) this process has used so far, summed over its threads.
+fn process_cpu_seconds() -> Result<f64> {
+    // SAFETY: getrusage only writes into the struct it is handed.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        anyhow::bail!("getrusage: {}", std::io::Error::last_os_error());
+    }
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    Ok(secs(usage.ru_utime) + secs(usage.ru_stime))
+}
+
+/// What [`time_calls`] measured.
+struct Timed {
+    calls: u64,
+    seconds_per_call: f64,
+    cores_busy: f64,
+}
+
 /// Time `f` for at least `seconds` (and at least 2 calls) after one untimed warm-up call.
-fn time_calls(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<(u64, f64)> {
+fn time_calls(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<Timed> {
     f()?;
-    let (start, mut calls) = (Instant::now(), 0u64);
+    let (start, cpu_start, mut calls) = (Instant::now(), process_cpu_seconds()?, 0u64);
     while calls < 2 || start.elapsed().as_secs_f64() < seconds {
         f()?;
         calls += 1;
     }
-    Ok((calls, start.elapsed().as_secs_f64() / calls as f64))
+    let wall = start.elapsed().as_secs_f64();
+    Ok(Timed {
+        calls,
+        seconds_per_call: wall / calls as f64,
+        cores_busy: (process_cpu_seconds()? - cpu_start) / wall,
+    })
 }
 
 /// GFLOP/s of `batch` (m×k)·(k×n) f32 products on the CPU.
@@ -149,10 +177,11 @@ pub fn matmul_rate(batch: usize, m: usize, k: usize, n: usize, seconds: f64) -> 
     let dev = Device::Cpu;
     let a = Tensor::randn(0f32, 1.0, (batch, m, k), &dev)?;
     let b = Tensor::randn(0f32, 1.0, (batch, k, n), &dev)?;
-    let (_, s) = time_calls(seconds, || {
+    let s = time_calls(seconds, || {
         a.matmul(&b)?;
         Ok(())
-    })?;
+    })?
+    .seconds_per_call;
     Ok(MatmulRate {
         shape: (batch, m, k, n),
         gflops: 2.0 * (batch * m * k * n) as f64 / s / 1e9,
@@ -187,7 +216,11 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     let mut lower = LowerLearner::new(spec, &cfg, 0)?;
     let lower_cfg = *lower.net_config();
     let disc_cfg = disc.net_config();
-    let (calls, s) = time_calls(seconds, || {
+    let Timed {
+        calls,
+        seconds_per_call: s,
+        cores_busy,
+    } = time_calls(seconds, || {
         lower.update(&mut replay, &disc, &gate, &mut rng)?;
         Ok(())
     })?;
@@ -199,12 +232,17 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         batch: b,
         calls,
         seconds_per_call: s,
+        cores_busy,
         // Plus the discriminator's reward forward over every factor's samples.
         flops_per_call: flops::lower_update(&lower_cfg, n, b)
             + flops::discriminator_forward(&disc_cfg) * (n * b) as f64,
         calls_per_env_step: t.policy_updates_per_env_step,
     });
-    let (calls, s) = time_calls(seconds, || {
+    let Timed {
+        calls,
+        seconds_per_call: s,
+        cores_busy,
+    } = time_calls(seconds, || {
         disc.update(&replay, &mut rng)?;
         Ok(())
     })?;
@@ -214,6 +252,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         batch: cfg.diayn.batch_size,
         calls,
         seconds_per_call: s,
+        cores_busy,
         flops_per_call: flops::TRAIN_PASSES
             * flops::discriminator_forward(&disc_cfg)
             * cfg.diayn.batch_size as f64,
@@ -229,7 +268,11 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         actions: &actions,
         next_obs: &next_obs,
     };
-    let (calls, s) = time_calls(seconds, || {
+    let Timed {
+        calls,
+        seconds_per_call: s,
+        cores_busy,
+    } = time_calls(seconds, || {
         dynamics.update(&data)?;
         Ok(())
     })?;
@@ -240,6 +283,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         batch: dyn_cfg.batch_size,
         calls,
         seconds_per_call: s,
+        cores_busy,
         flops_per_call: flops::dynamics_update(&dyn_cfg, &layout, dyn_cfg.batch_size),
         calls_per_env_step: if learned {
             t.dynamics_updates_per_env_step
@@ -248,9 +292,17 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         },
     });
     let paired = if learned && t.parallel_updates {
-        let (calls, s) = time_calls(seconds, || {
-            let call = lower.prepare(&mut replay, &disc, &gate, &mut rng)?;
-            let (d, l) = rayon::join(|| dynamics.update(&data), || lower.learn(call));
+        let Timed {
+            calls,
+            seconds_per_call: s,
+            cores_busy,
+        } = time_calls(seconds, || {
+            let mut call = lower.prepare(&mut replay, &mut rng)?;
+            lower.resolve_returns(&mut call, &disc, &gate)?;
+            let (d, l) = rayon::join(
+                || dynamics.update(&data),
+                || lower.learn(call, &disc, &gate),
+            );
             d?;
             l?.1.write_into(&mut replay)?;
             Ok(())
@@ -258,6 +310,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         Some(PairedTiming {
             calls,
             seconds_per_call: s,
+            cores_busy,
             sequential_seconds: skill_seconds + dynamics_seconds,
             calls_per_env_step: t
                 .policy_updates_per_env_step
@@ -274,7 +327,11 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         actions: &actions,
         next_obs: &next_obs,
     };
-    let (calls, s) = time_calls(seconds, || {
+    let Timed {
+        calls,
+        seconds_per_call: s,
+        cores_busy,
+    } = time_calls(seconds, || {
         dynamics.infer(&step)?;
         Ok(())
     })?;
@@ -284,6 +341,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         batch: e,
         calls,
         seconds_per_call: s,
+        cores_busy,
         flops_per_call: flops::dynamics_inference(&dyn_cfg, &layout) * e as f64,
         calls_per_env_step: if learned { 1.0 / e as f64 } else { 0.0 },
     });
@@ -294,7 +352,11 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         .clamp(1, 20_000) as usize;
     let ub = synthetic_upper_batch(spec.flat_dim(), upper.num_actions(), records);
     let mask = cfg.upper_action_mask(cfg.upper.action_space_n);
-    let (calls, s) = time_calls(seconds, || {
+    let Timed {
+        calls,
+        seconds_per_call: s,
+        cores_busy,
+    } = time_calls(seconds, || {
         upper.update(&ub, &mask, &mut rng)?;
         Ok(())
     })?;
@@ -306,6 +368,7 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         batch: records,
         calls,
         seconds_per_call: s,
+        cores_busy,
         // Every epoch trains on every record; the old log-probs and values are one more pass.
         flops_per_call: (flops::TRAIN_PASSES * repeat + flops::TRAIN_PASSES)
             * flops::actor_critic_forward(&ac)
@@ -370,6 +433,7 @@ mod tests {
             flops_per_call: 1e9,
             calls_per_env_step: per_step,
             phases,
+            cores_busy: 1.0,
         }
     }
 
@@ -394,6 +458,7 @@ mod tests {
             seconds_per_call: 0.06,
             sequential_seconds: 0.08,
             calls_per_env_step: 0.2,
+            cores_busy: 2.0,
         });
         assert!((b.seconds_per_env_step(Phase::Skills) - 0.2 * 0.06).abs() < 1e-12);
         let warmup = b.seconds_per_env_step(Phase::DynamicsWarmup);

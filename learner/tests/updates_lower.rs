@@ -52,6 +52,52 @@ fn same_seed_gives_bit_identical_weights_and_losses() {
     assert_ne!(wa, wc, "another seed gives other weights");
 }
 
+/// The paired step resolves the rewards (the discriminator forward) ahead of `learn`; a lone
+/// skill step resolves them inside it, beside the network forwards. Both give the same bits.
+#[test]
+fn rewards_resolved_ahead_give_the_bits_of_rewards_beside_the_forwards() {
+    let cfg = tiny_config();
+    let spec = cleaning_car();
+    let base = replay(&cfg, 300, DataShape::default(), 1);
+    let disc = DiscriminatorLearner::new(spec, &cfg, 5).unwrap();
+    let gate = gate_on_everything();
+    let run = |ahead: bool| {
+        let mut r = base.clone();
+        let mut l = LowerLearner::new(spec, &cfg, 3).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let losses: Vec<u64> = (0..3)
+            .map(|_| {
+                let mut call = l.prepare(&mut r, &mut rng).unwrap();
+                if ahead {
+                    l.resolve_returns(&mut call, &disc, &gate).unwrap();
+                }
+                let (stats, priorities) = l.learn(call, &disc, &gate).unwrap();
+                priorities.write_into(&mut r).unwrap();
+                stats.loss.to_bits()
+            })
+            .collect();
+        (losses, values(l.online_varmap()))
+    };
+    let beside = run(false);
+    assert_eq!(run(true), beside);
+    let mut lone = base.clone();
+    let mut l = LowerLearner::new(spec, &cfg, 3).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let losses: Vec<u64> = (0..3)
+        .map(|_| {
+            l.update(&mut lone, &disc, &gate, &mut rng)
+                .unwrap()
+                .loss
+                .to_bits()
+        })
+        .collect();
+    assert_eq!(
+        (losses, values(l.online_varmap())),
+        beside,
+        "`update` is prepare + learn"
+    );
+}
+
 #[test]
 fn save_load_then_update_equals_uninterrupted_update() {
     let mut cfg = tiny_config();

@@ -39,6 +39,12 @@ impl NstepWindow {
     }
 }
 
+/// Σ_{k<m} γ^k r_k of a window's m rewards, summed from the last one back; every n-step
+/// return is summed here, so the same rewards give the same bits wherever they are summed.
+pub fn discounted_sum(rewards: impl DoubleEndedIterator<Item = f32>, gamma: f64) -> f64 {
+    rewards.rev().fold(0.0, |sum, r| r as f64 + gamma * sum)
+}
+
 /// The n-step windows of `samples` (global slots), `n ≥ 1`.
 /// `rew` and `terminated` are per global slot.
 pub fn nstep_windows(
@@ -60,10 +66,7 @@ pub fn nstep_windows(
                 .iter()
                 .position(|&g| ends_here(g))
                 .map_or(n, |k| k + 1);
-            let mut reward_sum = 0.0;
-            for &g in chain[..rewards_used].iter().rev() {
-                reward_sum = rew[g] as f64 + gamma * reward_sum;
-            }
+            let reward_sum = discounted_sum(chain[..rewards_used].iter().map(|&g| rew[g]), gamma);
             let last = *chain.last().expect("n ≥ 1");
             let bootstrap_mask = !terminated[last];
             let bootstrap_discount = if bootstrap_mask {

@@ -6,8 +6,8 @@
 //! the ~11 M parameters of the wide skill network the chain costs more than the matmuls.
 //! The element maths is the same f32 sequence as the tensor-op form it replaced:
 //! g ← g·s, m ← β1·m + (1−β1)·g, v ← β2·v + (1−β2)·g², p ← p − lr·(m/b1)/(√(v/b2) + ε).
-//! Large variables update in blocks shared out between the rayon threads (the step is
-//! memory-bound; the bits do not depend on the thread count).
+//! The variables update side by side on the rayon threads, and large ones in blocks shared out
+//! between them (the step is memory-bound; the bits do not depend on the thread count).
 //!
 //! *Stacked* variables (leading dim = F independent networks, e.g. the N factor nets) can keep
 //! one step count per network and update only some networks in a step
@@ -154,21 +154,28 @@ impl Adam {
                 })
             })
             .collect();
-        for (k, (_, var)) in self.vars.iter().enumerate() {
-            let Some(g) = grads.get(var.as_tensor()) else {
-                continue;
-            };
-            let g = g.contiguous()?;
-            let kernel = AdamKernel {
-                m: RefCell::new(&mut self.m[k]),
-                v: RefCell::new(&mut self.v[k]),
-                coefs: &coefs,
-                scale: scale as f32,
-                lr: self.lr as f32,
-            };
-            var.as_tensor().inplace_op2(&g, &kernel)?;
-        }
-        Ok(())
+        // Variables are independent, so they update on all rayon threads at once: a net of
+        // many small variables (none large enough to be cut in blocks) still uses every core.
+        use rayon::prelude::*;
+        let (coefs, lr) = (&coefs, self.lr as f32);
+        self.vars
+            .par_iter()
+            .zip(self.m.par_iter_mut())
+            .zip(self.v.par_iter_mut())
+            .try_for_each(|(((_, var), m), v)| {
+                let Some(g) = grads.get(var.as_tensor()) else {
+                    return Ok(());
+                };
+                let g = g.contiguous()?;
+                let kernel = AdamKernel {
+                    m: RefCell::new(m),
+                    v: RefCell::new(v),
+                    coefs,
+                    scale: scale as f32,
+                    lr,
+                };
+                var.as_tensor().inplace_op2(&g, &kernel)
+            })
     }
 
     /// The state for a checkpoint: `m.<var>`, `v.<var>` (f32, the variable's shape) and
@@ -377,6 +384,15 @@ impl InplaceOp2 for AdamKernel<'_> {
 mod tests {
     use super::*;
 
+    /// `f` run in a rayon pool of `threads` threads.
+    fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(f)
+    }
+
     fn var(vals: &[f32], dims: &[usize]) -> Var {
         Var::from_tensor(&Tensor::from_slice(vals, dims, &Device::Cpu).unwrap()).unwrap()
     }
@@ -481,6 +497,51 @@ mod tests {
         assert!(err.contains("`m.w`") && err.contains("missing"), "{err}");
     }
 
+    /// Several small variables (updated side by side, one of them without a gradient) give the
+    /// same bits in a 1- and in a 3-thread pool, and the one without a gradient stays put.
+    #[test]
+    fn variables_side_by_side_give_the_same_bits_for_any_thread_count() {
+        let sizes = [7usize, 130, 1, 64, 300];
+        let run = |threads: usize| {
+            in_pool(threads, || {
+                let vars: Vec<(String, Var)> = sizes
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &n)| {
+                        let vals: Vec<f32> = (0..n)
+                            .map(|i| ((i * 31 + k * 7) % 53) as f32 / 13.0 - 2.0)
+                            .collect();
+                        (format!("w{k}"), var(&vals, &[n]))
+                    })
+                    .collect();
+                let mut adam = Adam::new(vars.clone(), 1e-2).unwrap();
+                for _ in 0..3 {
+                    // w3 takes no part in the loss, so it has no gradient.
+                    let mut loss = Tensor::new(0f32, &Device::Cpu).unwrap();
+                    for (k, (_, v)) in vars.iter().enumerate().filter(|(k, _)| *k != 3) {
+                        let term = (v.as_tensor().sqr().unwrap() * (k + 1) as f64)
+                            .unwrap()
+                            .sum_all()
+                            .unwrap();
+                        loss = (loss + term).unwrap();
+                    }
+                    let grads = loss.backward().unwrap();
+                    adam.step(&grads, 1.0).unwrap();
+                }
+                vars.iter()
+                    .map(|(_, v)| v.as_tensor().to_vec1::<f32>().unwrap())
+                    .collect::<Vec<_>>()
+            })
+        };
+        let one = run(1);
+        assert_eq!(one, run(3));
+        let w3: Vec<f32> = (0..64)
+            .map(|i| ((i * 31 + 21) % 53) as f32 / 13.0 - 2.0)
+            .collect();
+        assert_eq!(one[3], w3, "no gradient, no step");
+        assert_ne!(one[0][0], -2.0, "the others moved");
+    }
+
     /// A variable large enough for the parallel blocks (two groups, one of them inactive, and a
     /// length that is not a multiple of the block) gives the tensor-op form's bits in a 1- and
     /// in a 3-thread pool.
@@ -491,11 +552,7 @@ mod tests {
             .map(|i| ((i * 37 % 101) as f32 - 50.0) / 25.0)
             .collect();
         let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| {
+            in_pool(threads, || {
                 let x = var(&vals, &[2, n]);
                 let mut adam = Adam::stacked(vec![("x".into(), x.clone())], 1e-2, 2).unwrap();
                 for _ in 0..3 {

@@ -12,7 +12,7 @@ use super::segments::LocalSegments;
 use super::store::{graph_at, make_rings, LowerReplay, SampledSlots};
 use crate::algo::goal::SkillGoal;
 use crate::algo::her::{relabel, HerRelabelling, HerSlots, RelabelledGroup};
-use crate::algo::nstep::{nstep_windows, NstepWindow};
+use crate::algo::nstep::{discounted_sum, nstep_windows, NstepWindow};
 use crate::algo::pser::{graph_count_weight, PserState, TD_MEAN_WINDOW};
 use crate::algo::running_window::RunningWindow;
 use crate::transition::TransitionFlags;
@@ -69,11 +69,6 @@ pub struct PolicyBatch {
     pub windows: Vec<NstepWindow>,
     /// HER's outcome on global slots (groups, overrides, priority raises already applied).
     pub her: HerRelabelling,
-    local: LocalSegments,
-    terminated_local: Vec<bool>,
-    step_local: Vec<usize>,
-    sample_local: Vec<usize>,
-    n_step: usize,
     gamma: f64,
 }
 
@@ -88,31 +83,17 @@ impl PolicyBatch {
                 expected: self.steps.len(),
             });
         }
-        let mut rew = vec![0.0f32; self.local.num_slots()];
-        for (&l, &r) in self.step_local.iter().zip(step_rewards) {
-            rew[l] = r;
-        }
-        let rings = self.local.rings();
-        let mut windows = nstep_windows(
-            &rings,
-            &rew,
-            &self.terminated_local,
-            &self.sample_local,
-            self.n_step,
-            self.gamma,
-        );
-        let step_of: HashMap<usize, usize> = self
-            .step_local
+        Ok(self
+            .windows
             .iter()
-            .enumerate()
-            .map(|(k, &l)| (l, k))
-            .collect();
-        for w in &mut windows {
-            for l in &mut w.chain {
-                *l = step_of[&*l];
-            }
-        }
-        Ok(windows)
+            .map(|w| {
+                let rewards = w.chain[..w.rewards_used].iter().map(|&s| step_rewards[s]);
+                NstepWindow {
+                    reward_sum: discounted_sum(rewards, self.gamma),
+                    ..w.clone()
+                }
+            })
+            .collect())
     }
 }
 
@@ -214,7 +195,6 @@ impl LowerReplay {
         );
 
         let mut step_of: HashMap<usize, usize> = HashMap::new();
-        let mut step_local = Vec::new();
         let mut steps = Vec::new();
         for w in &windows_local {
             for &l in &w.chain {
@@ -223,7 +203,6 @@ impl LowerReplay {
                 }
                 let g = local.global(l).expect("chains stay on copied slots");
                 step_of.insert(l, steps.len());
-                step_local.push(l);
                 let flags: TransitionFlags = self.flags(g);
                 let c_i = self.cols.graph[g * n + i];
                 steps.push(PolicyStep {
@@ -270,11 +249,6 @@ impl LowerReplay {
             steps,
             windows,
             her,
-            local,
-            terminated_local,
-            step_local,
-            sample_local,
-            n_step,
             gamma,
         })
     }

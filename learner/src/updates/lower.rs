@@ -8,7 +8,9 @@
 //! 2. `sample_policy(i, lower.batch_size)` — PER (α 0.4) + HER + n-step windows;
 //! 3. step rewards r = `lower_reward` (§3.2) with a_g of the (relabelled) desired row and the
 //!    DIAYN term of *all* steps of all factors in one discriminator forward (only where it is
-//!    switched on: give = 1 and a_g > 0 — elsewhere it is multiplied by 0);
+//!    switched on: give = 1 and a_g > 0 — elsewhere it is multiplied by 0); this forward
+//!    needs none of step 4's, so it runs beside them, or ahead on both cores when the caller
+//!    runs the call beside other work ([`LowerLearner::resolve_returns`]);
 //! 4. C51 target: greedy action by the online net and distribution by the target net at the
 //!    bootstrap state (s_{t+1} reference form, or s_{t+n} textbook, `lower.c51_target`),
 //!    projected from the n-step shifted support;
@@ -24,6 +26,7 @@ use candle_nn::VarMap;
 use rand::Rng;
 use skild_core::algo::c51::{cross_entropy_per_sample, BootstrapState, C51Support};
 use skild_core::algo::goal::SkillGoal;
+use skild_core::algo::nstep::NstepWindow;
 use skild_core::algo::rewards::{lower_reward, AdaptiveDiaynGate, LowerRewardConfig};
 use skild_core::config::{C51Target, SkildConfig};
 use skild_core::nets::adam::Adam;
@@ -77,9 +80,15 @@ pub struct LowerLearner {
 pub struct PreparedLowerCall {
     /// Factor nets this call trains.
     trained: Vec<bool>,
-    /// Per factor (None = skipped): its batch with rewards and windows.
-    factor_batches: Vec<Option<FactorBatch>>,
+    /// Per factor (None = skipped): its PER + HER batch.
+    batches: Vec<Option<PolicyBatch>>,
+    /// Step 3 done ahead ([`LowerLearner::resolve_returns`]): per factor, the batch's n-step
+    /// windows with their returns.
+    returns: Option<FactorReturns>,
 }
+
+/// Per factor (None = skipped), the n-step windows of its batch with their returns.
+type FactorReturns = Vec<Option<Vec<NstepWindow>>>;
 
 /// The per-sample CE of a learn call: factor, its sampled slots and their new priorities.
 #[derive(Debug, Default)]
@@ -95,12 +104,6 @@ impl LowerPriorities {
         }
         Ok(())
     }
-}
-
-/// One factor's sampled batch with its rewards and windows resolved.
-struct FactorBatch {
-    batch: PolicyBatch,
-    windows: Vec<skild_core::algo::nstep::NstepWindow>,
 }
 
 impl LowerLearner {
@@ -182,20 +185,18 @@ impl LowerLearner {
         gate: &AdaptiveDiaynGate,
         rng: &mut R,
     ) -> Result<LowerStats, UpdateError> {
-        let call = self.prepare(replay, disc, gate, rng)?;
-        let (stats, priorities) = self.learn(call)?;
+        let call = self.prepare(replay, rng)?;
+        let (stats, priorities) = self.learn(call, disc, gate)?;
         priorities.write_into(replay)?;
         Ok(stats)
     }
 
-    /// Steps 1–3 of a learn call, everything that reads the replay or draws randomness: the
-    /// noise, the PER + HER batches and their rewards. [`Self::learn`] takes it from there
-    /// without the replay, so it can run beside other work on the replay's data.
+    /// Steps 1–2 of a learn call, everything that reads the replay or draws randomness: the
+    /// noise and the PER + HER batches. [`Self::learn`] takes it from there without the
+    /// replay, so it can run beside other work on the replay's data.
     pub fn prepare<R: Rng + ?Sized>(
         &mut self,
         replay: &mut LowerReplay,
-        disc: &DiscriminatorLearner,
-        gate: &AdaptiveDiaynGate,
         rng: &mut R,
     ) -> Result<PreparedLowerCall, UpdateError> {
         let n = self.net_cfg.factors;
@@ -211,7 +212,8 @@ impl LowerLearner {
         if !trained.iter().any(|t| *t) {
             return Ok(PreparedLowerCall {
                 trained,
-                factor_batches: Vec::new(),
+                batches: Vec::new(),
+                returns: None,
             });
         }
 
@@ -232,25 +234,40 @@ impl LowerLearner {
                 None
             });
         }
-
-        // 3. Rewards and n-step windows.
-        let factor_batches = self.resolve_rewards(batches, disc, gate)?;
         Ok(PreparedLowerCall {
             trained,
-            factor_batches,
+            batches,
+            returns: None,
         })
     }
 
-    /// Steps 4–6 of a learn call on a [`Self::prepare`]d one: forwards, loss, Adam, target sync.
-    /// The new priorities are returned for the caller to write into the replay.
+    /// Step 3 of a prepared call ahead of [`Self::learn`], for a caller that keeps the other
+    /// core busy with other work during `learn` (then its discriminator forward has both cores
+    /// to itself here, instead of one beside the network forwards there).
+    pub fn resolve_returns(
+        &self,
+        call: &mut PreparedLowerCall,
+        disc: &DiscriminatorLearner,
+        gate: &AdaptiveDiaynGate,
+    ) -> Result<(), UpdateError> {
+        call.returns = Some(self.nstep_returns(&call.batches, disc, gate)?);
+        Ok(())
+    }
+
+    /// Steps 3–6 of a learn call on a [`Self::prepare`]d one: rewards beside the forwards
+    /// (unless [`Self::resolve_returns`] did them), loss, Adam, target sync. The new priorities
+    /// are returned for the caller to write into the replay.
     pub fn learn(
         &mut self,
         call: PreparedLowerCall,
+        disc: &DiscriminatorLearner,
+        gate: &AdaptiveDiaynGate,
     ) -> Result<(LowerStats, LowerPriorities), UpdateError> {
         let n = self.net_cfg.factors;
         let PreparedLowerCall {
             trained,
-            factor_batches,
+            batches,
+            returns,
         } = call;
         if !trained.iter().any(|t| *t) {
             let stats = LowerStats {
@@ -264,10 +281,10 @@ impl LowerLearner {
         }
 
         // 4. Inputs at s and at the bootstrap state, (N, B, W); padding rows have weight 0.
-        let b = factor_batches
+        let b = batches
             .iter()
             .flatten()
-            .map(|fb| fb.batch.sample_steps.len())
+            .map(|pb| pb.sample_steps.len())
             .max()
             .unwrap_or(0)
             .max(1);
@@ -277,11 +294,11 @@ impl LowerLearner {
         let mut act = vec![0u32; n * b];
         let mut weight = vec![0f32; n * b];
         let mut lens = vec![0usize; n];
-        for (f, fb) in factor_batches.iter().enumerate() {
-            let Some(fb) = fb else { continue };
-            let pb = &fb.batch;
+        for (f, pb) in batches.iter().enumerate() {
+            let Some(pb) = pb else { continue };
             lens[f] = pb.sample_steps.len();
-            for (k, (&s, win)) in pb.sample_steps.iter().zip(&fb.windows).enumerate() {
+            // The windows' chains and bootstrap slots; their returns come in step 3 below.
+            for (k, (&s, win)) in pb.sample_steps.iter().zip(&pb.windows).enumerate() {
                 let row = f * b + k;
                 let step = &pb.steps[s];
                 self.layout.encode_into(
@@ -307,20 +324,31 @@ impl LowerLearner {
         let x_next = Tensor::from_vec(x_next, (n, b, w), &dev)?;
 
         // 5. Forwards: online at s and s' under one noise draw, target at s'. The target's
-        // pass is independent of the online ones, so it runs beside them on another thread.
+        // pass is independent of the online ones, and step 3's rewards (the discriminator
+        // forward) of all three, so rayon runs the three jobs on both cores.
         // Only the taken action's distribution at s enters the loss, and only the greedy
         // action's at s' the target, so their softmax runs over those atoms alone.
         let (na, atoms) = (self.net_cfg.num_actions, self.net_cfg.num_atoms);
         let act_t = Tensor::from_vec(act, n * b, &dev)?;
-        let (online_outs, target_out) = rayon::join(
+        let ((online_outs, target_out), returns) = rayon::join(
             || {
-                self.online.forward_heads(
-                    &[(&x_cur, Head::Action(&act_t)), (&x_next, Head::AllActions)],
-                    true,
+                rayon::join(
+                    || {
+                        self.online.forward_heads(
+                            &[(&x_cur, Head::Action(&act_t)), (&x_next, Head::AllActions)],
+                            true,
+                        )
+                    },
+                    || self.target.forward_heads(&[(&x_next, Head::Logits)], true),
                 )
             },
-            || self.target.forward_heads(&[(&x_next, Head::Logits)], true),
+            // 3. Rewards and n-step returns.
+            || match returns {
+                Some(r) => Ok(r),
+                None => self.nstep_returns(&batches, disc, gate),
+            },
         );
+        let returns = returns?;
         let mut outs = online_outs?;
         let p_next_online: Vec<f32> = outs.pop().expect("two outputs").flatten_all()?.to_vec1()?;
         let cur = outs.pop().expect("two outputs");
@@ -339,9 +367,9 @@ impl LowerLearner {
             .flatten_all()?
             .to_vec1()?;
         let mut target = vec![0f32; n * b * atoms];
-        for (f, fb) in factor_batches.iter().enumerate() {
-            let Some(fb) = fb else { continue };
-            for (k, win) in fb.windows.iter().enumerate() {
+        for (f, windows) in returns.iter().enumerate() {
+            let Some(windows) = windows else { continue };
+            for (k, win) in windows.iter().enumerate() {
                 let row = f * b + k;
                 let dist = &p_next_target[row * atoms..(row + 1) * atoms];
                 let m = self.support.project(&self.support.shifted(win), dist);
@@ -362,8 +390,8 @@ impl LowerLearner {
         let mut per_factor_loss = vec![None; n];
         let (mut q_sum, mut ce_sum, mut q_rows) = (0f64, 0f64, 0usize);
         let mut priorities = LowerPriorities::default();
-        for (f, fb) in factor_batches.into_iter().enumerate() {
-            let Some(fb) = fb else { continue };
+        for (f, pb) in batches.into_iter().enumerate() {
+            let Some(pb) = pb else { continue };
             let rows = f * b..f * b + lens[f];
             let l: f64 = rows
                 .clone()
@@ -375,7 +403,7 @@ impl LowerLearner {
             q_rows += lens[f];
             priorities
                 .per_factor
-                .push((f, fb.batch.sampled, ce_v[rows].to_vec()));
+                .push((f, pb.sampled, ce_v[rows].to_vec()));
         }
         let mut sync = vec![false; n];
         for f in 0..n {
@@ -396,13 +424,14 @@ impl LowerLearner {
         Ok((stats, priorities))
     }
 
-    /// Step rewards (one discriminator forward over every factor's steps) and n-step windows.
-    fn resolve_rewards(
+    /// Per factor (None = skipped), the n-step windows of its batch with their returns: step
+    /// rewards with one discriminator forward over every factor's steps.
+    fn nstep_returns(
         &self,
-        batches: Vec<Option<PolicyBatch>>,
+        batches: &[Option<PolicyBatch>],
         disc: &DiscriminatorLearner,
         gate: &AdaptiveDiaynGate,
-    ) -> Result<Vec<Option<FactorBatch>>, UpdateError> {
+    ) -> Result<FactorReturns, UpdateError> {
         let cfg = &self.reward;
         let gives = |counter: f32| counter as f64 * cfg.timeout as f64 >= cfg.reached_threshold;
         // (factor, step) of every step whose DIAYN term is switched on.
@@ -431,7 +460,7 @@ impl LowerLearner {
             diayn[f][s] = q;
         }
         batches
-            .into_iter()
+            .iter()
             .zip(diayn)
             .map(|(b, d)| {
                 let Some(batch) = b else { return Ok(None) };
@@ -443,8 +472,7 @@ impl LowerLearner {
                         lower_reward(step.counter_after, gate.a_g(step.desired.row), q, cfg) as f32
                     })
                     .collect();
-                let windows = batch.nstep_returns(&rewards)?;
-                Ok(Some(FactorBatch { batch, windows }))
+                Ok(Some(batch.nstep_returns(&rewards)?))
             })
             .collect()
     }
