@@ -1,6 +1,6 @@
-//! The three changes of `vendor/candle-core` (see its SKILD-PATCH.md) must not change a result:
-//! sums over non-trailing dims, gradients stored without a zero-filled start, and matmul outputs
-//! written without zero-filling first.
+//! The changes of `vendor/candle-core` (see its SKILD-PATCH.md) must not change a result:
+//! sums over non-trailing dims, gradients stored without a zero-filled start, matmul outputs
+//! written without zero-filling first, and batches of small products one per rayon task.
 
 use candle_core::{Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
@@ -158,6 +158,65 @@ fn matmul_equals_the_triple_loop_including_empty_inner_dims() -> candle_core::Re
                     assert!(
                         (g - want).abs() <= 1e-3 * (1.0 + want.abs()),
                         "({batch},{m},{k},{n}) at {p},{i},{j}: {g} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Change 6: a batch of small products runs one product per rayon task. Each product must give
+/// the bits it gives alone, as a batch of one with the same strides (the path every product
+/// took before: gemm shares it out itself), for plain and transposed operands (the backward
+/// pass multiplies by transposed views), in rayon pools of 1, 2 and 3 threads, and on both
+/// sides of the size limit.
+#[test]
+fn batched_matmul_gives_each_product_its_bits_computed_alone() -> candle_core::Result<()> {
+    let dev = Device::Cpu;
+    let mut values = Values::new(6);
+    for &(b, m, k, n) in &[
+        (6, 64, 128, 128),
+        (6, 64, 128, 510),
+        (3, 17, 33, 65),
+        (4, 1, 7, 3),
+        (2, 64, 512, 512),
+    ] {
+        let a: Vec<f32> = (0..b * m * k).map(|_| values.next()).collect();
+        let c: Vec<f32> = (0..b * k * n).map(|_| values.next()).collect();
+        let lhs = Tensor::from_vec(a, (b, m, k), &dev)?;
+        let rhs = Tensor::from_vec(c, (b, k, n), &dev)?;
+        // The same operands as transposed views: (b, k, m)ᵀ and (b, n, k)ᵀ.
+        let lhs_t = lhs.transpose(1, 2)?.contiguous()?.transpose(1, 2)?;
+        let rhs_t = rhs.transpose(1, 2)?.contiguous()?.transpose(1, 2)?;
+        for (pair, (l, r)) in [(&lhs, &rhs), (&lhs_t, &rhs_t), (&lhs, &rhs_t)]
+            .into_iter()
+            .enumerate()
+        {
+            let alone: Vec<Vec<f32>> = (0..b)
+                // A batch of one (narrow keeps the strides; `get` would copy a strided view).
+                .map(|i| {
+                    l.narrow(0, i, 1)?
+                        .matmul(&r.narrow(0, i, 1)?)?
+                        .flatten_all()?
+                        .to_vec1::<f32>()
+                })
+                .collect::<candle_core::Result<_>>()?;
+            for threads in [1, 2, 3] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .expect("a rayon pool");
+                let batched = pool.install(|| l.matmul(r))?;
+                for (i, want) in alone.iter().enumerate() {
+                    let got = batched.get(i)?.flatten_all()?.to_vec1::<f32>()?;
+                    let same = got
+                        .iter()
+                        .zip(want)
+                        .all(|(x, y)| x.to_bits() == y.to_bits());
+                    assert!(
+                        same,
+                        "product {i} of {b}×({m}×{k})·({k}×{n}), operands {pair}, {threads} threads"
                     );
                 }
             }
