@@ -141,8 +141,9 @@ impl WeightsBundle {
             ("collect_mode".to_string(), self.collect_mode.clone()),
         ]
         .into();
-        safetensors::serialize(tensors.iter().map(|(k, v)| (k.as_str(), v)), Some(meta))
-            .map_err(|e| WeightsError::Format(e.to_string()))
+        let file = safetensors::serialize(tensors.iter().map(|(k, v)| (k.as_str(), v)), Some(meta))
+            .map_err(|e| WeightsError::Format(e.to_string()))?;
+        with_sorted_header(file)
     }
 
     /// Decode [`WeightsBundle::to_safetensors`] output.
@@ -200,6 +201,47 @@ impl WeightsBundle {
     }
 }
 
+/// safetensors writes its metadata map in hash order, which changes from one map to the next
+/// (and so from process to process). The header is written again with every object's keys in
+/// sorted order, so that one bundle always gives the same bytes (checkpoints compare with `cmp`).
+fn with_sorted_header(file: Vec<u8>) -> Result<Vec<u8>, WeightsError> {
+    let bad = |why: String| WeightsError::Format(format!("safetensors output: {why}"));
+    let n = file
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
+        .ok_or_else(|| bad("no header length".into()))?;
+    let header = file
+        .get(8..8usize.saturating_add(n))
+        .ok_or_else(|| bad("the header runs past the end".into()))?;
+    let header: serde_json::Value =
+        serde_json::from_slice(header).map_err(|e| bad(e.to_string()))?;
+    let mut text = serde_json::to_vec(&sort_keys(header)).map_err(|e| bad(e.to_string()))?;
+    // Padded with spaces to a multiple of 8 bytes, as safetensors aligns the data.
+    text.resize(text.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + file.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&file[8 + n..]);
+    Ok(out)
+}
+
+/// `v` with the keys of every object in sorted order.
+fn sort_keys(v: serde_json::Value) -> serde_json::Value {
+    match v {
+        serde_json::Value::Object(map) => {
+            let mut entries: Vec<_> = map.into_iter().collect();
+            entries.sort_by(|a, b| a.0.cmp(&b.0));
+            serde_json::Value::Object(
+                entries
+                    .into_iter()
+                    .map(|(k, v)| (k, sort_keys(v)))
+                    .collect(),
+            )
+        }
+        other => other,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -242,6 +284,32 @@ mod tests {
             .to_vec1::<f32>()
             .unwrap();
         assert_eq!(got, vec![1.5; 6]);
+    }
+
+    /// safetensors alone writes the three metadata keys in a new hash order for every map.
+    #[test]
+    fn one_bundle_always_gives_the_same_bytes_with_its_header_keys_sorted() {
+        let mut b = WeightsBundle::new(3, 700, vec![]);
+        b.collect_mode = "policy".into();
+        b.add_varmap(Role::Lower, &varmap(0.5)).unwrap();
+        b.add_varmap(Role::Upper, &varmap(2.0)).unwrap();
+        let first = b.to_safetensors().unwrap();
+        for _ in 0..20 {
+            assert_eq!(b.to_safetensors().unwrap(), first);
+        }
+        let n = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+        assert_eq!(n % 8, 0, "the data stays 8-byte aligned");
+        let header = std::str::from_utf8(&first[8..8 + n]).unwrap();
+        let at = |key: &str| header.find(&format!("\"{key}\"")).unwrap();
+        assert!(at("collect_mode") < at("env_steps") && at("env_steps") < at("version"));
+        assert!(
+            at("__metadata__") < at("lower.a.weight")
+                && at("lower.a.weight") < at("upper.a.weight")
+        );
+        let back = WeightsBundle::from_safetensors(&first).unwrap();
+        assert_eq!((back.version, back.env_steps), (3, 700));
+        assert_eq!(back.collect_mode, "policy");
+        assert!(back.has_role(Role::Lower) && back.has_role(Role::Upper));
     }
 
     #[test]
