@@ -61,38 +61,40 @@ fn rewards_resolved_ahead_give_the_bits_of_rewards_beside_the_forwards() {
     let base = replay(&cfg, 300, DataShape::default(), 1);
     let disc = DiscriminatorLearner::new(spec, &cfg, 5).unwrap();
     let gate = gate_on_everything();
-    let run = |ahead: bool| {
+    // How a call resolves its rewards: inside `update`, inside `learn`, or ahead of `learn`.
+    #[derive(Clone, Copy)]
+    enum Rewards {
+        InUpdate,
+        Beside,
+        Ahead,
+    }
+    let run = |how: Rewards| {
         let mut r = base.clone();
         let mut l = LowerLearner::new(spec, &cfg, 3).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let losses: Vec<u64> = (0..3)
             .map(|_| {
-                let mut call = l.prepare(&mut r, &mut rng).unwrap();
-                if ahead {
-                    l.resolve_returns(&mut call, &disc, &gate).unwrap();
-                }
-                let (stats, priorities) = l.learn(call, &disc, &gate).unwrap();
-                priorities.write_into(&mut r).unwrap();
+                let stats = match how {
+                    Rewards::InUpdate => l.update(&mut r, &disc, &gate, &mut rng).unwrap(),
+                    Rewards::Beside | Rewards::Ahead => {
+                        let mut call = l.prepare(&mut r, &mut rng).unwrap();
+                        if matches!(how, Rewards::Ahead) {
+                            l.resolve_returns(&mut call, &disc, &gate).unwrap();
+                        }
+                        let (stats, priorities) = l.learn(call, &disc, &gate).unwrap();
+                        priorities.write_into(&mut r).unwrap();
+                        stats
+                    }
+                };
                 stats.loss.to_bits()
             })
             .collect();
         (losses, values(l.online_varmap()))
     };
-    let beside = run(false);
-    assert_eq!(run(true), beside);
-    let mut lone = base.clone();
-    let mut l = LowerLearner::new(spec, &cfg, 3).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(11);
-    let losses: Vec<u64> = (0..3)
-        .map(|_| {
-            l.update(&mut lone, &disc, &gate, &mut rng)
-                .unwrap()
-                .loss
-                .to_bits()
-        })
-        .collect();
+    let beside = run(Rewards::Beside);
+    assert_eq!(run(Rewards::Ahead), beside);
     assert_eq!(
-        (losses, values(l.online_varmap())),
+        run(Rewards::InUpdate),
         beside,
         "`update` is prepare + learn"
     );
