@@ -2,11 +2,11 @@
 //! on this machine (figures for README's speed table).
 
 use anyhow::{bail, Result};
-use clap::{Args, Subcommand};
+use clap::{Args, Subcommand, ValueEnum};
 use skild_core::config::{GraphSource, SkildConfig};
 use skild_core::dynamics::bench::bench_dynamics;
 use skild_envs::spec_of;
-use skild_learner::bench::bench_learner;
+use skild_learner::bench::{bench_learner, BenchPart, LearnerBench};
 use skild_learner::local_run::{run_local, LocalRunOptions, PhaseSpeed};
 use skild_learner::run_dir::ShutdownSignal;
 use skild_learner::schedule::Phase;
@@ -59,6 +59,29 @@ pub struct LearnerBenchArgs {
     /// Worker threads of the tensor kernels (see `skild bench dynamics --threads`).
     #[arg(long)]
     threads: Option<usize>,
+    /// Time only these items (comma-separated), e.g. one under `perf`. The matmul peak is still
+    /// measured; the per-env-step limits need every item and are printed only without it.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    only: Vec<LearnerBenchItem>,
+}
+
+/// The items of `skild bench learner`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum LearnerBenchItem {
+    /// The Rainbow call over every factor network.
+    Skills,
+    /// The discriminator update.
+    Discriminator,
+    /// The dynamics model update.
+    Dynamics,
+    /// A dynamics and a skill step side by side (learned graphs).
+    Paired,
+    /// The actor's graph inference of one vector step.
+    Inference,
+    /// π_G's PPO update.
+    Upper,
+    /// The short `train --local` run of every phase (`--e2e-steps`).
+    E2e,
 }
 
 /// Flags of `skild bench dynamics`.
@@ -118,7 +141,24 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
     }
     .resolve(SkildConfig::default())?;
     let learned = cfg.train.graphs == GraphSource::Learned;
-    let b = bench_learner(&cfg, args.seconds)?;
+    let everything = args.only.is_empty();
+    let parts: Vec<BenchPart> = args
+        .only
+        .iter()
+        .filter_map(|item| match item {
+            LearnerBenchItem::Skills => Some(BenchPart::Skills),
+            LearnerBenchItem::Discriminator => Some(BenchPart::Discriminator),
+            LearnerBenchItem::Dynamics => Some(BenchPart::Dynamics),
+            LearnerBenchItem::Paired => Some(BenchPart::Paired),
+            LearnerBenchItem::Inference => Some(BenchPart::Inference),
+            LearnerBenchItem::Upper => Some(BenchPart::Upper),
+            LearnerBenchItem::E2e => None,
+        })
+        .collect();
+    if args.only.contains(&LearnerBenchItem::Paired) && !learned {
+        bail!("--only paired: the paired step runs only with learned graphs (--graphs learned)");
+    }
+    let b = bench_learner(&cfg, args.seconds, (!everything).then_some(&parts[..]))?;
     println!(
         "skild bench learner: {} ({} graphs), {} kernel thread(s), {:.1} s per item",
         b.env,
@@ -163,17 +203,27 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
         );
     }
     if let Some(p) = &b.paired {
+        let against = p.sequential_seconds.map_or(String::new(), |seq| {
+            format!(
+                "×{:.2} against the two one after the other ({:.2} ms), ",
+                seq / p.seconds_per_call,
+                seq * 1e3
+            )
+        });
         println!(
-            "{:<42} {:>6} {:>9.2} {:>9.2}   ×{:.2} against the two one after the other ({:.2} ms), \
-             {:.2} cores busy",
+            "{:<42} {:>6} {:>9.2} {:>9.2}   {against}{:.2} cores busy",
             "dynamics + skill step side by side",
             "",
             1.0 / p.seconds_per_call,
             p.seconds_per_call * 1e3,
-            p.sequential_seconds / p.seconds_per_call,
-            p.sequential_seconds * 1e3,
             p.cores_busy
         );
+    }
+    if !everything {
+        if args.only.contains(&LearnerBenchItem::E2e) && args.e2e_steps > 0 {
+            print_end_to_end(&b, &cfg, args.e2e_steps, false)?;
+        }
+        return Ok(ExitCode::SUCCESS);
     }
     let skills = Phase::Skills;
     let limit = b.arithmetic_limit(skills);
@@ -192,37 +242,48 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
         b.replay_bytes_per_transition, b.replay_priority_bytes_per_slot
     );
     if args.e2e_steps > 0 {
-        let speeds = end_to_end(&cfg, args.e2e_steps)?;
-        println!(
-            "end to end, `train --local` with {} env steps per phase (tests off):",
-            args.e2e_steps
-        );
-        for s in speeds {
-            let (sps, measured, limit) = (
-                s.env_steps_per_sec(),
-                b.measured_limit(s.phase),
-                b.arithmetic_limit(s.phase),
-            );
-            let vs = if measured.is_finite() {
-                format!(
-                    " = {:.0}% of the measured limit {:.0}, {:.0}% of the arithmetic limit {:.0}",
-                    100.0 * sps / measured,
-                    measured,
-                    100.0 * sps / limit,
-                    limit
-                )
-            } else {
-                " (nothing trains)".to_string()
-            };
-            println!(
-                "  {:<16} {:>9.1} env steps/s{vs}; {:.1} gradient steps/s",
-                s.phase.name(),
-                sps,
-                s.gradient_steps as f64 / s.seconds.max(1e-9)
-            );
-        }
+        print_end_to_end(&b, &cfg, args.e2e_steps, true)?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Run [`end_to_end`] and print each phase's env steps/s; with `against_limits`, also as a share
+/// of the measured and the arithmetic limit (which need every item of `b`).
+fn print_end_to_end(
+    b: &LearnerBench,
+    cfg: &SkildConfig,
+    steps: u64,
+    against_limits: bool,
+) -> Result<()> {
+    let speeds = end_to_end(cfg, steps)?;
+    println!(
+        "end to end, `train --local` with {steps} env steps per phase (tests off; the run ends at \
+         the next episode boundary):"
+    );
+    for s in speeds {
+        let sps = s.env_steps_per_sec();
+        let (measured, limit) = (b.measured_limit(s.phase), b.arithmetic_limit(s.phase));
+        let vs = if !against_limits {
+            String::new()
+        } else if measured.is_finite() {
+            format!(
+                " = {:.0}% of the measured limit {:.0}, {:.0}% of the arithmetic limit {:.0}",
+                100.0 * sps / measured,
+                measured,
+                100.0 * sps / limit,
+                limit
+            )
+        } else {
+            " (nothing trains)".to_string()
+        };
+        println!(
+            "  {:<16} {:>9.1} env steps/s{vs}; {:.1} gradient steps/s",
+            s.phase.name(),
+            sps,
+            s.gradient_steps as f64 / s.seconds.max(1e-9)
+        );
+    }
+    Ok(())
 }
 
 /// A short `train --local` run of `cfg` with `steps` env steps in each phase, in a scratch run

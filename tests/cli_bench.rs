@@ -106,3 +106,56 @@ fn bench_learner_prints_each_learner_with_the_cores_it_kept_busy() {
         "the paired step's line: {stdout}"
     );
 }
+
+/// `skild bench learner --only` times the items it names and no others, and leaves out the
+/// per-env-step limits, which need every item; the paired step alone prints no comparison.
+#[test]
+fn bench_learner_only_times_the_items_it_names() {
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
+    let config = config.to_str().expect("a UTF-8 path");
+    let stdout = skild_ok(&[
+        "bench",
+        "learner",
+        "--env",
+        "installing_printer",
+        "--config",
+        config,
+        "--seconds",
+        "0.05",
+        "--only",
+        "discriminator,paired",
+    ]);
+    let rows = [
+        ("skill networks (Rainbow, all factors)", false),
+        ("discriminator", true),
+        ("dynamics model", false),
+        ("dynamics + skill step side by side", true),
+        ("graph inference (actor, one vector step)", false),
+        ("graph-selection policy (PPO)", false),
+    ];
+    for (name, timed) in rows {
+        let found = stdout.lines().find(|l| l.starts_with(name));
+        assert_eq!(found.is_some(), timed, "`{name}` row: {stdout}");
+    }
+    let paired = stdout
+        .lines()
+        .find(|l| l.starts_with("dynamics + skill step"))
+        .expect("the paired row");
+    assert!(
+        paired.contains("cores busy") && !paired.contains("against"),
+        "{paired}"
+    );
+    assert!(stdout.contains("matmul, this run"), "{stdout}");
+    assert!(!stdout.contains("skills phase, per env step"), "{stdout}");
+    assert!(!stdout.contains("end to end"), "{stdout}");
+
+    let out = Command::new(env!("CARGO_BIN_EXE_skild"))
+        .args(["bench", "learner", "--only", "rainbow"])
+        .output()
+        .expect("run skild");
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("rainbow"),
+        "the error names the bad item"
+    );
+}

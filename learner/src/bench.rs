@@ -83,8 +83,9 @@ pub struct PairedTiming {
     pub calls: u64,
     /// Mean wall time of one pair.
     pub seconds_per_call: f64,
-    /// The same two steps one after the other, from their own items.
-    pub sequential_seconds: f64,
+    /// The same two steps one after the other, from their own items (`None` when a selection
+    /// left either item out).
+    pub sequential_seconds: Option<f64>,
     /// Pairs per env step (the smaller of the two update ratios).
     pub calls_per_env_step: f64,
     /// Cores kept busy while timed (see [`BenchItem::cores_busy`]).
@@ -116,8 +117,13 @@ impl LearnerBench {
             .map(|i| i.seconds_per_call * i.calls_per_env_step)
             .sum();
         match &self.paired {
-            Some(p) if phase == Phase::Skills => {
-                each - p.calls_per_env_step * (p.sequential_seconds - p.seconds_per_call)
+            Some(PairedTiming {
+                sequential_seconds: Some(sequential),
+                seconds_per_call,
+                calls_per_env_step,
+                ..
+            }) if phase == Phase::Skills => {
+                each - calls_per_env_step * (sequential - seconds_per_call)
             }
             _ => each,
         }
@@ -132,6 +138,23 @@ impl LearnerBench {
     pub fn measured_limit(&self, phase: Phase) -> f64 {
         1.0 / self.seconds_per_env_step(phase)
     }
+}
+
+/// The timed items of [`bench_learner`], to run a selection of them (e.g. one, under `perf`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BenchPart {
+    /// The Rainbow call over every factor network.
+    Skills,
+    /// The discriminator's update.
+    Discriminator,
+    /// The dynamics model's update.
+    Dynamics,
+    /// A dynamics step and a skill step side by side (learned graphs, `train.parallel_updates`).
+    Paired,
+    /// The actor's graph inference of one vector step.
+    Inference,
+    /// π_G's PPO update.
+    Upper,
 }
 
 const SKILL_PHASES: &[Phase] = &[Phase::LowerWarmup, Phase::Skills];
@@ -188,8 +211,14 @@ pub fn matmul_rate(batch: usize, m: usize, k: usize, n: usize, seconds: f64) -> 
     })
 }
 
-/// Measure every learner of `cfg` (its env, sizes and ratios), `seconds` per item.
-pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
+/// Measure the learners of `cfg` (its env, sizes and ratios), `seconds` per item: every item, or
+/// only those in `only` when it is given. The matmul rates are measured in either case.
+pub fn bench_learner(
+    cfg: &SkildConfig,
+    seconds: f64,
+    only: Option<&[BenchPart]>,
+) -> Result<LearnerBench> {
+    let wanted = |part: BenchPart| only.is_none_or(|o| o.contains(&part));
     cfg.validate()?;
     let spec = skild_envs::spec_of(&cfg.env.id)?;
     let n = spec.num_factors();
@@ -216,48 +245,45 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     let mut lower = LowerLearner::new(spec, &cfg, 0)?;
     let lower_cfg = *lower.net_config();
     let disc_cfg = disc.net_config();
-    let Timed {
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-    } = time_calls(seconds, || {
-        lower.update(&mut replay, &disc, &gate, &mut rng)?;
-        Ok(())
-    })?;
-    let b = cfg.lower.batch_size;
-    let skill_seconds = s;
-    items.push(BenchItem {
-        name: "skill networks (Rainbow, all factors)",
-        phases: SKILL_PHASES,
-        batch: b,
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-        // Plus the discriminator's reward forward over every factor's samples.
-        flops_per_call: flops::lower_update(&lower_cfg, n, b)
-            + flops::discriminator_forward(&disc_cfg) * (n * b) as f64,
-        calls_per_env_step: t.policy_updates_per_env_step,
-    });
-    let Timed {
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-    } = time_calls(seconds, || {
-        disc.update(&replay, &mut rng)?;
-        Ok(())
-    })?;
-    items.push(BenchItem {
-        name: "discriminator",
-        phases: SKILL_PHASES,
-        batch: cfg.diayn.batch_size,
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-        flops_per_call: flops::TRAIN_PASSES
-            * flops::discriminator_forward(&disc_cfg)
-            * cfg.diayn.batch_size as f64,
-        calls_per_env_step: t.diayn_updates_per_env_step,
-    });
+    let mut skill_seconds = None;
+    if wanted(BenchPart::Skills) {
+        let timed = time_calls(seconds, || {
+            lower.update(&mut replay, &disc, &gate, &mut rng)?;
+            Ok(())
+        })?;
+        let b = cfg.lower.batch_size;
+        skill_seconds = Some(timed.seconds_per_call);
+        items.push(BenchItem {
+            name: "skill networks (Rainbow, all factors)",
+            phases: SKILL_PHASES,
+            batch: b,
+            calls: timed.calls,
+            seconds_per_call: timed.seconds_per_call,
+            cores_busy: timed.cores_busy,
+            // Plus the discriminator's reward forward over every factor's samples.
+            flops_per_call: flops::lower_update(&lower_cfg, n, b)
+                + flops::discriminator_forward(&disc_cfg) * (n * b) as f64,
+            calls_per_env_step: t.policy_updates_per_env_step,
+        });
+    }
+    if wanted(BenchPart::Discriminator) {
+        let timed = time_calls(seconds, || {
+            disc.update(&replay, &mut rng)?;
+            Ok(())
+        })?;
+        items.push(BenchItem {
+            name: "discriminator",
+            phases: SKILL_PHASES,
+            batch: cfg.diayn.batch_size,
+            calls: timed.calls,
+            seconds_per_call: timed.seconds_per_call,
+            cores_busy: timed.cores_busy,
+            flops_per_call: flops::TRAIN_PASSES
+                * flops::discriminator_forward(&disc_cfg)
+                * cfg.diayn.batch_size as f64,
+            calls_per_env_step: t.diayn_updates_per_env_step,
+        });
+    }
 
     let dyn_cfg = cfg.dynamics.clone();
     let layout = TokenLayout::from_spec(spec);
@@ -268,35 +294,30 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
         actions: &actions,
         next_obs: &next_obs,
     };
-    let Timed {
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-    } = time_calls(seconds, || {
-        dynamics.update(&data)?;
-        Ok(())
-    })?;
-    let dynamics_seconds = s;
-    items.push(BenchItem {
-        name: "dynamics model",
-        phases: DYNAMICS_PHASES,
-        batch: dyn_cfg.batch_size,
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-        flops_per_call: flops::dynamics_update(&dyn_cfg, &layout, dyn_cfg.batch_size),
-        calls_per_env_step: if learned {
-            t.dynamics_updates_per_env_step
-        } else {
-            0.0
-        },
-    });
-    let paired = if learned && t.parallel_updates {
-        let Timed {
-            calls,
-            seconds_per_call: s,
-            cores_busy,
-        } = time_calls(seconds, || {
+    let mut dynamics_seconds = None;
+    if wanted(BenchPart::Dynamics) {
+        let timed = time_calls(seconds, || {
+            dynamics.update(&data)?;
+            Ok(())
+        })?;
+        dynamics_seconds = Some(timed.seconds_per_call);
+        items.push(BenchItem {
+            name: "dynamics model",
+            phases: DYNAMICS_PHASES,
+            batch: dyn_cfg.batch_size,
+            calls: timed.calls,
+            seconds_per_call: timed.seconds_per_call,
+            cores_busy: timed.cores_busy,
+            flops_per_call: flops::dynamics_update(&dyn_cfg, &layout, dyn_cfg.batch_size),
+            calls_per_env_step: if learned {
+                t.dynamics_updates_per_env_step
+            } else {
+                0.0
+            },
+        });
+    }
+    let paired = if learned && t.parallel_updates && wanted(BenchPart::Paired) {
+        let timed = time_calls(seconds, || {
             let mut call = lower.prepare(&mut replay, &mut rng)?;
             lower.resolve_returns(&mut call, &disc, &gate)?;
             let (d, l) = rayon::join(
@@ -308,10 +329,10 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
             Ok(())
         })?;
         Some(PairedTiming {
-            calls,
-            seconds_per_call: s,
-            cores_busy,
-            sequential_seconds: skill_seconds + dynamics_seconds,
+            calls: timed.calls,
+            seconds_per_call: timed.seconds_per_call,
+            cores_busy: timed.cores_busy,
+            sequential_seconds: skill_seconds.zip(dynamics_seconds).map(|(a, b)| a + b),
             calls_per_env_step: t
                 .policy_updates_per_env_step
                 .min(t.dynamics_updates_per_env_step),
@@ -319,63 +340,59 @@ pub fn bench_learner(cfg: &SkildConfig, seconds: f64) -> Result<LearnerBench> {
     } else {
         None
     };
-    // The actor infers the graphs of one vector step (num_envs transitions) per call.
-    let e = cfg.env.num_envs;
-    let (obs, actions, next_obs) = random_transitions(spec, e, 2);
-    let step = DynamicsBatch {
-        obs: &obs,
-        actions: &actions,
-        next_obs: &next_obs,
-    };
-    let Timed {
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-    } = time_calls(seconds, || {
-        dynamics.infer(&step)?;
-        Ok(())
-    })?;
-    items.push(BenchItem {
-        name: "graph inference (actor, one vector step)",
-        phases: DYNAMICS_PHASES,
-        batch: e,
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-        flops_per_call: flops::dynamics_inference(&dyn_cfg, &layout) * e as f64,
-        calls_per_env_step: if learned { 1.0 / e as f64 } else { 0.0 },
-    });
+    if wanted(BenchPart::Inference) {
+        // The actor infers the graphs of one vector step (num_envs transitions) per call.
+        let e = cfg.env.num_envs;
+        let (obs, actions, next_obs) = random_transitions(spec, e, 2);
+        let step = DynamicsBatch {
+            obs: &obs,
+            actions: &actions,
+            next_obs: &next_obs,
+        };
+        let timed = time_calls(seconds, || {
+            dynamics.infer(&step)?;
+            Ok(())
+        })?;
+        items.push(BenchItem {
+            name: "graph inference (actor, one vector step)",
+            phases: DYNAMICS_PHASES,
+            batch: e,
+            calls: timed.calls,
+            seconds_per_call: timed.seconds_per_call,
+            cores_busy: timed.cores_busy,
+            flops_per_call: flops::dynamics_inference(&dyn_cfg, &layout) * e as f64,
+            calls_per_env_step: if learned { 1.0 / e as f64 } else { 0.0 },
+        });
+    }
 
-    // π_G's PPO update: the skills of one update interval (each at most `option.timeout` long).
-    let mut upper = UpperLearner::new(spec.flat_dim(), cfg.upper_action_count(), &cfg, false, 0)?;
-    let records = (t.upper_update_every_env_steps / cfg.option.timeout.max(1) as u64)
-        .clamp(1, 20_000) as usize;
-    let ub = synthetic_upper_batch(spec.flat_dim(), upper.num_actions(), records);
-    let mask = cfg.upper_action_mask(cfg.upper.action_space_n);
-    let Timed {
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-    } = time_calls(seconds, || {
-        upper.update(&ub, &mask, &mut rng)?;
-        Ok(())
-    })?;
-    let ac = upper.net_config();
-    let repeat = cfg.upper.repeat_per_collect as f64;
-    items.push(BenchItem {
-        name: "graph-selection policy (PPO)",
-        phases: UPPER_PHASES,
-        batch: records,
-        calls,
-        seconds_per_call: s,
-        cores_busy,
-        // Every epoch trains on every record; the old log-probs and values are one more pass.
-        flops_per_call: (flops::TRAIN_PASSES * repeat + flops::TRAIN_PASSES)
-            * flops::actor_critic_forward(&ac)
-            * records as f64,
-        calls_per_env_step: 1.0 / t.upper_update_every_env_steps as f64,
-    });
-
+    if wanted(BenchPart::Upper) {
+        // π_G's PPO update: the skills of one update interval (each at most `option.timeout` long).
+        let mut upper =
+            UpperLearner::new(spec.flat_dim(), cfg.upper_action_count(), &cfg, false, 0)?;
+        let records = (t.upper_update_every_env_steps / cfg.option.timeout.max(1) as u64)
+            .clamp(1, 20_000) as usize;
+        let ub = synthetic_upper_batch(spec.flat_dim(), upper.num_actions(), records);
+        let mask = cfg.upper_action_mask(cfg.upper.action_space_n);
+        let timed = time_calls(seconds, || {
+            upper.update(&ub, &mask, &mut rng)?;
+            Ok(())
+        })?;
+        let ac = upper.net_config();
+        let repeat = cfg.upper.repeat_per_collect as f64;
+        items.push(BenchItem {
+            name: "graph-selection policy (PPO)",
+            phases: UPPER_PHASES,
+            batch: records,
+            calls: timed.calls,
+            seconds_per_call: timed.seconds_per_call,
+            cores_busy: timed.cores_busy,
+            // Every epoch trains on every record; the old log-probs and values are one more pass.
+            flops_per_call: (flops::TRAIN_PASSES * repeat + flops::TRAIN_PASSES)
+                * flops::actor_critic_forward(&ac)
+                * records as f64,
+            calls_per_env_step: 1.0 / t.upper_update_every_env_steps as f64,
+        });
+    }
     Ok(LearnerBench {
         env: cfg.env.id.clone(),
         threads: candle_core::utils::get_num_threads(),
@@ -456,7 +473,7 @@ mod tests {
         b.paired = Some(PairedTiming {
             calls: 2,
             seconds_per_call: 0.06,
-            sequential_seconds: 0.08,
+            sequential_seconds: Some(0.08),
             calls_per_env_step: 0.2,
             cores_busy: 2.0,
         });
