@@ -2,7 +2,7 @@
 //! on this machine (figures for README's speed table).
 
 use anyhow::{bail, Result};
-use clap::{Args, Subcommand, ValueEnum};
+use clap::{Args, Subcommand};
 use skild_core::config::{GraphSource, SkildConfig};
 use skild_core::dynamics::bench::bench_dynamics;
 use skild_envs::spec_of;
@@ -59,29 +59,33 @@ pub struct LearnerBenchArgs {
     /// Worker threads of the tensor kernels (see `skild bench dynamics --threads`).
     #[arg(long)]
     threads: Option<usize>,
-    /// Time only these items (comma-separated), e.g. one under `perf`. The matmul peak is still
-    /// measured; the per-env-step limits need every item and are printed only without it.
-    #[arg(long, value_enum, value_delimiter = ',')]
+    /// Time only these items (comma-separated: skills, discriminator, dynamics, paired, inference,
+    /// upper, e2e), e.g. one under `perf`. The matmul peak is still measured; the per-env-step
+    /// limits need every item and are printed only without it.
+    #[arg(long, value_delimiter = ',', value_parser = parse_learner_bench_item)]
     only: Vec<LearnerBenchItem>,
 }
 
-/// The items of `skild bench learner`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+/// One item of `skild bench learner --only`: a timed learner, or the end-to-end run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum LearnerBenchItem {
-    /// The Rainbow call over every factor network.
-    Skills,
-    /// The discriminator update.
-    Discriminator,
-    /// The dynamics model update.
-    Dynamics,
-    /// A dynamics and a skill step side by side (learned graphs).
-    Paired,
-    /// The actor's graph inference of one vector step.
-    Inference,
-    /// π_G's PPO update.
-    Upper,
-    /// The short `train --local` run of every phase (`--e2e-steps`).
-    E2e,
+    Part(BenchPart),
+    EndToEnd,
+}
+
+/// Parse an `--only` item by its name.
+fn parse_learner_bench_item(name: &str) -> Result<LearnerBenchItem, String> {
+    if name == "e2e" {
+        return Ok(LearnerBenchItem::EndToEnd);
+    }
+    BenchPart::ALL
+        .into_iter()
+        .find(|p| p.name() == name)
+        .map(LearnerBenchItem::Part)
+        .ok_or_else(|| {
+            let names: Vec<&str> = BenchPart::ALL.iter().map(|p| p.name()).collect();
+            format!("possible items: {}, e2e", names.join(", "))
+        })
 }
 
 /// Flags of `skild bench dynamics`.
@@ -146,16 +150,11 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
         .only
         .iter()
         .filter_map(|item| match item {
-            LearnerBenchItem::Skills => Some(BenchPart::Skills),
-            LearnerBenchItem::Discriminator => Some(BenchPart::Discriminator),
-            LearnerBenchItem::Dynamics => Some(BenchPart::Dynamics),
-            LearnerBenchItem::Paired => Some(BenchPart::Paired),
-            LearnerBenchItem::Inference => Some(BenchPart::Inference),
-            LearnerBenchItem::Upper => Some(BenchPart::Upper),
-            LearnerBenchItem::E2e => None,
+            LearnerBenchItem::Part(p) => Some(*p),
+            LearnerBenchItem::EndToEnd => None,
         })
         .collect();
-    if args.only.contains(&LearnerBenchItem::Paired) && !learned {
+    if parts.contains(&BenchPart::Paired) && !learned {
         bail!("--only paired: the paired step runs only with learned graphs (--graphs learned)");
     }
     let b = bench_learner(&cfg, args.seconds, (!everything).then_some(&parts[..]))?;
@@ -220,7 +219,7 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
         );
     }
     if !everything {
-        if args.only.contains(&LearnerBenchItem::E2e) && args.e2e_steps > 0 {
+        if args.only.contains(&LearnerBenchItem::EndToEnd) && args.e2e_steps > 0 {
             print_end_to_end(&b, &cfg, args.e2e_steps, false)?;
         }
         return Ok(ExitCode::SUCCESS);

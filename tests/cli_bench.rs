@@ -18,6 +18,24 @@ fn skild_ok(args: &[&str]) -> String {
     stdout
 }
 
+/// Stdout of `skild bench learner` on Installing a Printer with the tiny test config, 0.05 s per
+/// item, and `extra` flags.
+fn bench_learner_tiny(extra: &[&str]) -> String {
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
+    let mut args = vec![
+        "bench",
+        "learner",
+        "--env",
+        "installing_printer",
+        "--config",
+        config.to_str().expect("a UTF-8 path"),
+        "--seconds",
+        "0.05",
+    ];
+    args.extend_from_slice(extra);
+    skild_ok(&args)
+}
+
 #[test]
 fn bench_dynamics_prints_positive_update_and_graph_rates() {
     let stdout = skild_ok(&[
@@ -65,19 +83,7 @@ fn bench_dynamics_rejects_an_unknown_env_by_name() {
 /// the cores it kept busy, between none and every core of the machine (spinning included).
 #[test]
 fn bench_learner_prints_each_learner_with_the_cores_it_kept_busy() {
-    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
-    let stdout = skild_ok(&[
-        "bench",
-        "learner",
-        "--env",
-        "installing_printer",
-        "--config",
-        config.to_str().expect("a UTF-8 path"),
-        "--seconds",
-        "0.05",
-        "--e2e-steps",
-        "0",
-    ]);
+    let stdout = bench_learner_tiny(&["--e2e-steps", "0"]);
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     for name in [
         "skill networks (Rainbow, all factors)",
@@ -111,20 +117,7 @@ fn bench_learner_prints_each_learner_with_the_cores_it_kept_busy() {
 /// per-env-step limits, which need every item; the paired step alone prints no comparison.
 #[test]
 fn bench_learner_only_times_the_items_it_names() {
-    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/configs/tiny.toml");
-    let config = config.to_str().expect("a UTF-8 path");
-    let stdout = skild_ok(&[
-        "bench",
-        "learner",
-        "--env",
-        "installing_printer",
-        "--config",
-        config,
-        "--seconds",
-        "0.05",
-        "--only",
-        "discriminator,paired",
-    ]);
+    let stdout = bench_learner_tiny(&["--only", "discriminator,paired"]);
     let rows = [
         ("skill networks (Rainbow, all factors)", false),
         ("discriminator", true),

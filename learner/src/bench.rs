@@ -157,6 +157,30 @@ pub enum BenchPart {
     Upper,
 }
 
+impl BenchPart {
+    /// Every item, in the order they are timed.
+    pub const ALL: [BenchPart; 6] = [
+        BenchPart::Skills,
+        BenchPart::Discriminator,
+        BenchPart::Dynamics,
+        BenchPart::Paired,
+        BenchPart::Inference,
+        BenchPart::Upper,
+    ];
+
+    /// The item's name on the command line (`skild bench learner --only`).
+    pub fn name(self) -> &'static str {
+        match self {
+            BenchPart::Skills => "skills",
+            BenchPart::Discriminator => "discriminator",
+            BenchPart::Dynamics => "dynamics",
+            BenchPart::Paired => "paired",
+            BenchPart::Inference => "inference",
+            BenchPart::Upper => "upper",
+        }
+    }
+}
+
 const SKILL_PHASES: &[Phase] = &[Phase::LowerWarmup, Phase::Skills];
 const DYNAMICS_PHASES: &[Phase] = &[Phase::DynamicsWarmup, Phase::Skills];
 const UPPER_PHASES: &[Phase] = &[Phase::Skills];
