@@ -154,8 +154,11 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
             LearnerBenchItem::EndToEnd => None,
         })
         .collect();
-    if parts.contains(&BenchPart::Paired) && !learned {
-        bail!("--only paired: the paired step runs only with learned graphs (--graphs learned)");
+    if parts.contains(&BenchPart::Paired) && !(learned && cfg.train.parallel_updates) {
+        bail!(
+            "--only paired: the paired step runs only with learned graphs (--graphs learned) and \
+             train.parallel_updates = true"
+        );
     }
     let b = bench_learner(&cfg, args.seconds, (!everything).then_some(&parts[..]))?;
     println!(
