@@ -342,12 +342,8 @@ pub fn bench_learner(
     }
     let paired = if learned && t.parallel_updates && wanted(BenchPart::Paired) {
         let timed = time_calls(seconds, || {
-            let mut call = lower.prepare(&mut replay, &mut rng)?;
-            lower.resolve_returns(&mut call, &disc, &gate)?;
-            let (d, l) = rayon::join(
-                || dynamics.update(&data),
-                || lower.learn(call, &disc, &gate),
-            );
+            let call = lower.prepare(&mut replay, &mut rng)?;
+            let (d, l) = lower.learn_beside(call, &disc, &gate, || dynamics.update(&data))?;
             d?;
             l?.1.write_into(&mut replay)?;
             Ok(())

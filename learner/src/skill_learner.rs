@@ -369,17 +369,11 @@ impl SkillLearner {
         let sample = self
             .replay
             .sample_dynamics(self.cfg.dynamics.batch_size, &mut self.rng)?;
-        let mut call = self.lower.prepare(&mut self.replay, &mut self.rng)?;
-        // The dynamics step takes the other core during `learn`, so the rewards' discriminator
-        // forward runs here on both.
-        self.lower
-            .resolve_returns(&mut call, &self.disc, &self.gate)?;
+        let call = self.lower.prepare(&mut self.replay, &mut self.rng)?;
         let dynamics = self.dynamics.as_mut().expect("checked above");
-        let (lower, disc, gate) = (&mut self.lower, &self.disc, &self.gate);
-        let (dyn_out, lower_out) = rayon::join(
-            || train_on_sample(dynamics, &sample),
-            || lower.learn(call, disc, gate),
-        );
+        let (dyn_out, lower_out) = self.lower.learn_beside(call, &self.disc, &self.gate, || {
+            train_on_sample(dynamics, &sample)
+        })?;
         let dyn_stats = dyn_out?;
         let (lower_stats, priorities) = lower_out?;
         write_back_update(&mut self.replay, &sample.sampled, &dyn_stats)?;

@@ -87,6 +87,9 @@ pub struct PreparedLowerCall {
     returns: Option<FactorReturns>,
 }
 
+/// What [`LowerLearner::learn`] returns: the call's stats and the new priorities.
+pub type LearnOutcome = Result<(LowerStats, LowerPriorities), UpdateError>;
+
 /// Per factor (None = skipped), the n-step windows of its batch with their returns.
 type FactorReturns = Vec<Option<Vec<NstepWindow>>>;
 
@@ -254,6 +257,20 @@ impl LowerLearner {
         Ok(())
     }
 
+    /// A prepared call beside `other` (the paired step, `train.parallel_updates`): step 3
+    /// ahead on both cores ([`Self::resolve_returns`]), then [`Self::learn`] on one core while
+    /// `other` takes the second. Returns what `other` returned and what `learn` returned.
+    pub fn learn_beside<T: Send>(
+        &mut self,
+        mut call: PreparedLowerCall,
+        disc: &DiscriminatorLearner,
+        gate: &AdaptiveDiaynGate,
+        other: impl FnOnce() -> T + Send,
+    ) -> Result<(T, LearnOutcome), UpdateError> {
+        self.resolve_returns(&mut call, disc, gate)?;
+        Ok(rayon::join(other, || self.learn(call, disc, gate)))
+    }
+
     /// Steps 3–6 of a learn call on a [`Self::prepare`]d one: rewards beside the forwards
     /// (unless [`Self::resolve_returns`] did them), loss, Adam, target sync. The new priorities
     /// are returned for the caller to write into the replay.
@@ -262,7 +279,7 @@ impl LowerLearner {
         call: PreparedLowerCall,
         disc: &DiscriminatorLearner,
         gate: &AdaptiveDiaynGate,
-    ) -> Result<(LowerStats, LowerPriorities), UpdateError> {
+    ) -> LearnOutcome {
         let n = self.net_cfg.factors;
         let PreparedLowerCall {
             trained,
