@@ -53,9 +53,19 @@ pub enum DynamicsCommand {
         correct_threshold: Option<f32>,
         /// Also write every evaluated transition to this CSV: its variables before and after,
         /// the action, the ground-truth and inferred graph rows (bit masks over factors, then the
-        /// action) and the factor-level pCMI of every (child, parent) pair.
+        /// action; inferred at the first ε given and the correctness threshold of this
+        /// evaluation), the factor-level pCMI of every (child, parent) pair and the unmasked NLL
+        /// of every variable.
         #[arg(long)]
         dump_csv: Option<PathBuf>,
+    },
+    /// Where the dynamics PER draws: per non-trivial ground-truth row of a `dynamics train`
+    /// checkpoint's replay, its share of the stored transitions and of one dynamics draw.
+    Sampling {
+        /// A `dynamics train` checkpoint folder (`<run-dir>/checkpoints/latest`, a copy of it with
+        /// the run's config.toml beside its files, or the run dir).
+        #[arg(long)]
+        checkpoint: PathBuf,
     },
 }
 
@@ -73,7 +83,8 @@ pub struct TrainArgs {
     run_dir: PathBuf,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// TOML config (`[dynamics]`, `[env] num_envs`, `[train] dynamics_updates_per_env_step`).
+    /// TOML config (`[dynamics]`, `[env] num_envs`, `[train] dynamics_updates_per_env_step`,
+    /// `[replay]` PER keys such as `dynamics_priority`).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Replay slots (split evenly over the env streams; oldest overwritten per stream).
@@ -105,6 +116,16 @@ struct DynamicsCheckpointMeta {
     /// What `--resume` needs beyond the weights (absent in checkpoints of older runs).
     #[serde(default)]
     resume: Option<ResumeState>,
+}
+
+impl DynamicsCheckpointMeta {
+    /// Read a checkpoint's `meta.json`; the error names the file.
+    fn read(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a dynamics checkpoint", path.display()))
+    }
 }
 
 /// Loop state of a warm-up run at its checkpoint.
@@ -282,7 +303,65 @@ pub fn run(cmd: DynamicsCommand) -> Result<ExitCode> {
             correct_threshold,
             dump_csv.as_deref(),
         ),
+        DynamicsCommand::Sampling { checkpoint } => sampling(&checkpoint),
     }
+}
+
+/// `skild dynamics sampling`: the dynamics tree's draw probability by ground-truth row.
+fn sampling(checkpoint: &Path) -> Result<ExitCode> {
+    let folder = if checkpoint.join("meta.json").is_file() {
+        checkpoint.to_path_buf()
+    } else {
+        CheckpointFiles::new(checkpoint).dir
+    };
+    let files = CheckpointFiles { dir: folder };
+    let meta = DynamicsCheckpointMeta::read(&files.meta()).context("reading the checkpoint")?;
+    let Some(resume) = meta.resume else {
+        bail!(
+            "{}: written without the replay's capacity (older format)",
+            files.meta().display()
+        );
+    };
+    // The run's config sits in the run dir (two levels up), or beside the files of a copy.
+    let config = [files.dir.join("config.toml"), files.dir.join("../../config.toml")]
+        .into_iter()
+        .find(|p| p.is_file())
+        .with_context(|| {
+            format!(
+                "no config.toml in {} or its run dir (copy the run's config.toml beside a copied checkpoint)",
+                files.dir.display()
+            )
+        })?;
+    let cfg = SkildConfig::load(&config)?;
+    let spec = spec_of(&meta.env)?;
+    let replay = skild_core::replay::LowerReplay::load(
+        &files.replay(),
+        spec,
+        replay_settings(&cfg, resume.capacity),
+    )
+    .with_context(|| format!("loading {}", files.replay().display()))?;
+    let (stored, rows) = replay.dynamics_sampling_by_true_row();
+    let names = spec.factor_names();
+    println!(
+        "{} at {} env steps ({} updates): {stored} stored transitions, dynamics priority {:?}",
+        meta.env, meta.env_steps, meta.updates, cfg.replay.dynamics_priority
+    );
+    println!(
+        "{:<44} {:>12} {:>8} {:>10} {:>7}",
+        "ground-truth row", "transitions", "data %", "draw %", "ratio"
+    );
+    for r in rows {
+        let data = r.transitions as f64 / stored.max(1) as f64;
+        println!(
+            "{:<44} {:>12} {:>8.3} {:>10.3} {:>7.2}",
+            r.row.to_text(&names),
+            r.transitions,
+            100.0 * data,
+            100.0 * r.draw_share,
+            r.draw_share / data
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Where a run keeps the files of its last checkpoint.
@@ -363,11 +442,7 @@ fn start_run(args: &TrainArgs, cfg: &SkildConfig, spec: &'static EnvSpec) -> Res
 fn resume_run(args: &TrainArgs, spec: &'static EnvSpec) -> Result<(SkildConfig, WarmupState)> {
     recover_interrupted_swap(&args.run_dir)?;
     let files = CheckpointFiles::new(&args.run_dir);
-    let meta: DynamicsCheckpointMeta = serde_json::from_str(
-        &std::fs::read_to_string(files.meta())
-            .with_context(|| format!("--resume: reading {}", files.meta().display()))?,
-    )
-    .with_context(|| format!("{}: not a dynamics checkpoint", files.meta().display()))?;
+    let meta = DynamicsCheckpointMeta::read(&files.meta()).context("--resume")?;
     let Some(resume) = meta.resume.clone() else {
         bail!(
             "--resume: {} was written without resume state (older format)",
@@ -400,12 +475,13 @@ fn resume_run(args: &TrainArgs, spec: &'static EnvSpec) -> Result<(SkildConfig, 
     if let Some(path) = &args.config {
         let given = SkildConfig::load(path)?;
         if given.dynamics != cfg.dynamics
+            || given.replay != cfg.replay
             || given.env.num_envs != cfg.env.num_envs
             || given.train.dynamics_updates_per_env_step != cfg.train.dynamics_updates_per_env_step
         {
             bail!(
-                "--resume: --config {} differs from the run's config.toml (dynamics, env.num_envs \
-                 or train.dynamics_updates_per_env_step)",
+                "--resume: --config {} differs from the run's config.toml (dynamics, replay, \
+                 env.num_envs or train.dynamics_updates_per_env_step)",
                 path.display()
             );
         }
@@ -694,12 +770,7 @@ impl EvaluatedModel {
 
     /// A checkpoint folder of `skild dynamics train`.
     fn load_warmup(folder: &Path) -> Result<Self> {
-        let meta_path = folder.join("meta.json");
-        let meta: DynamicsCheckpointMeta = serde_json::from_str(
-            &std::fs::read_to_string(&meta_path)
-                .with_context(|| format!("reading {}", meta_path.display()))?,
-        )
-        .with_context(|| format!("{}: not a dynamics checkpoint", meta_path.display()))?;
+        let meta = DynamicsCheckpointMeta::read(&folder.join("meta.json"))?;
         let spec = spec_of(&meta.env)?;
         let mut trainer = DynamicsTrainer::from_spec(spec, meta.config.clone(), meta.seed)?;
         let weights = folder.join("dynamics.safetensors");
@@ -792,7 +863,7 @@ fn eval(
         spec,
         &thresholds,
         |k, inf, s| match &mut dump {
-            Some(d) => d.write(&data, k, inf, s),
+            Some(d) => d.write(&data, k, inf, s, thresholds[0]),
             None => Ok(()),
         },
     )?;
@@ -849,6 +920,9 @@ impl TransitionDump {
         for child in &names {
             head.extend(parents.iter().map(|p| format!("cmi_{p}_to_{child}")));
         }
+        for f in spec.factors {
+            head.extend((0..f.nvec.len()).map(|v| format!("nll_{}_{v}", f.name)));
+        }
         writeln!(out, "{}", head.join(","))?;
         Ok(TransitionDump { out, spec })
     }
@@ -859,13 +933,14 @@ impl TransitionDump {
         k: usize,
         inf: &GraphInference,
         s: usize,
+        thresholds: GraphThresholds,
     ) -> Result<()> {
         let (n, v) = (self.spec.num_factors(), self.spec.num_vars());
         let mut row = vec![k.to_string(), data.actions[k].to_string()];
         for vars in [&data.obs, &data.next_obs] {
             row.extend(vars[k * v..(k + 1) * v].iter().map(u8::to_string));
         }
-        for g in [&data.graphs[k], &inf.graphs[s]] {
+        for g in [&data.graphs[k], &inf.graph_at(s, thresholds)] {
             row.extend((0..n).map(|i| g.row(i).to_string()));
         }
         let t = n + 1;
@@ -873,6 +948,11 @@ impl TransitionDump {
             inf.cmi[s * n * t..(s + 1) * n * t]
                 .iter()
                 .map(|c| format!("{c:.5}")),
+        );
+        row.extend(
+            inf.nll_full[s * v..(s + 1) * v]
+                .iter()
+                .map(|e| format!("{e:.5}")),
         );
         writeln!(self.out, "{}", row.join(","))?;
         Ok(())

@@ -69,6 +69,40 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     );
     assert!(s.contains("transitions 150"), "{s}");
 
+    // Where the dynamics PER draws, read from the run's replay (the run dir resolves to latest).
+    let sampling = skild(&["dynamics", "sampling", "--checkpoint", run_s]);
+    let s = text(&sampling);
+    assert!(sampling.status.success(), "{s}");
+    assert!(
+        s.contains("installing_printer at 400 env steps (80 updates): 400 stored transitions, dynamics priority Surprise"),
+        "{s}"
+    );
+    let moves = s
+        .lines()
+        .find(|l| l.starts_with("agent, action -> agent "))
+        .unwrap_or_else(|| panic!("no row of agent moves: {s}"));
+    let cols: Vec<f64> = moves
+        .split_whitespace()
+        .rev()
+        .take(4)
+        .map(|c| c.parse().unwrap())
+        .collect();
+    // ratio = draw % / data %, and random play moves the agent in some of the 400 steps.
+    let (ratio, draw, data) = (cols[0], cols[1], cols[2]);
+    assert!(data > 0.0 && draw > 0.0, "{moves}");
+    assert!((ratio - draw / data).abs() < 0.01, "{moves}");
+    let copy = run.join("copies/of/latest");
+    std::fs::create_dir_all(&copy).unwrap();
+    std::fs::copy(ckpt.join("meta.json"), copy.join("meta.json")).unwrap();
+    let bad = skild(&[
+        "dynamics",
+        "sampling",
+        "--checkpoint",
+        copy.to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    assert!(text(&bad).contains("no config.toml"), "{}", text(&bad));
+
     // A threshold sweep re-thresholds one inference pass; the dump holds every transition.
     let dump = run.join("eval.csv");
     let sweep = skild(&[
@@ -79,7 +113,7 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
         "--episodes",
         "1",
         "--cmi-thresholds",
-        "0.02,1e9",
+        "1e9,0.02",
         "--correct-threshold",
         "0.2",
         "--dump-csv",
@@ -95,19 +129,27 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     assert!(s.contains("correct iff NLL < 0.2"), "{s}");
     let csv = std::fs::read_to_string(&dump).unwrap();
     let rows: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
-    // transition, action, 10 + 10 variables, 3 + 3 graph rows, 3 × 4 pCMI values.
+    // transition, action, 10 + 10 variables, 3 + 3 graph rows, 3 × 4 pCMI values, 10 NLLs.
     assert_eq!(
         rows[0].len(),
-        2 + 20 + 6 + 12,
+        2 + 20 + 6 + 12 + 10,
         "{}",
         csv.lines().next().unwrap()
     );
     assert_eq!(rows.len(), 151, "header + one row per transition");
     assert!(rows.iter().all(|r| r.len() == rows[0].len()));
     assert!(rows[0].contains(&"cmi_printer_to_agent") && rows[0].contains(&"gt_agent"));
+    assert!(rows[0].contains(&"nll_printer_0") && rows[0][40] == "nll_agent_0");
     assert!(rows[1..]
         .iter()
         .all(|r| r[28..].iter().all(|c| c.parse::<f32>().unwrap() >= 0.0)));
+    // The inferred rows are at the first ε given: at ε = 1e9 no row keeps a parent but itself.
+    for r in &rows[1..] {
+        for (i, c) in r[25..28].iter().enumerate() {
+            let bits: u32 = c.parse().unwrap();
+            assert!(bits & !(1 << i) == 0, "row {i} = {bits} at ε 1e9");
+        }
+    }
     for (flag, named) in [
         ("--cmi-thresholds=-1", "--cmi-thresholds: -1"),
         ("--correct-threshold=0", "--correct-threshold: 0"),

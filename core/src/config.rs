@@ -2,6 +2,7 @@
 //! key with the spec's default. Loaded from TOML (unknown keys are errors), validated, and written
 //! resolved beside each checkpoint (`config.toml`).
 
+use crate::algo::dynamics_priority::DynamicsPriority;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -312,6 +313,8 @@ pub struct ReplayConfig {
     /// PER β (fixed).
     pub beta: f64,
     pub dynamics_alpha: f64,
+    /// Dynamics-tree priority: `surprise` (the reference's, default) or `nll` (loss-proportional).
+    pub dynamics_priority: DynamicsPriority,
     pub lower_alpha: f64,
     pub lower_td_error_scale: f64,
     pub lower_graph_count_power: f64,
@@ -334,6 +337,7 @@ impl Default for ReplayConfig {
             count_threshold_for_valid_graph: 20,
             beta: 0.4,
             dynamics_alpha: 0.6,
+            dynamics_priority: DynamicsPriority::Surprise,
             lower_alpha: 0.4,
             lower_td_error_scale: 2.0,
             lower_graph_count_power: -1.0,
@@ -584,6 +588,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("env.id"), "{err}");
+        let err = SkildConfig::from_toml_str("[replay]\ndynamics_priority = \"loss\"\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("dynamics_priority") && err.contains("nll"),
+            "{err}"
+        );
     }
 
     /// Every config the repo ships (README commands, RESULTS runs, tests) loads and validates,

@@ -4,7 +4,34 @@
 //! where μ_v, σ_v are the windowed (20 000, zero-initialised) statistics of the per-batch mean
 //! errors, updated with this batch first (SkiLD `update_weight`, tree `dynamics`, α = 0.6).
 
+use serde::{Deserialize, Serialize};
+
 use super::running_window::RunningWindow;
+
+/// How a dynamics update turns the sample's per-variable errors into replay priorities.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum DynamicsPriority {
+    /// The reference's surprise weight Σ_v 1/(1 − Φ(z_v)) (spec §2.6). Its σ_v is the spread of
+    /// per-batch *means*, so a variable a little above its mean already reaches the cap: the
+    /// weight counts how many variables are surprising more than how badly.
+    #[default]
+    Surprise,
+    /// Plain loss-proportional PER: Σ_v e_v + [`NLL_PRIORITY_FLOOR`], so a transition's
+    /// priority grows with how badly the model predicts it.
+    Nll,
+}
+
+/// Added to the NLL priority so that well-predicted transitions are still drawn now and then.
+pub const NLL_PRIORITY_FLOOR: f64 = 0.01;
+
+/// Loss-proportional priorities: Σ_v |e_v| + floor per row.
+pub fn nll_priorities(pred_error: &[Vec<f32>]) -> Vec<f64> {
+    pred_error
+        .iter()
+        .map(|row| row.iter().map(|e| e.abs() as f64).sum::<f64>() + NLL_PRIORITY_FLOOR)
+        .collect()
+}
 
 /// Window of the running per-variable error statistics (fixed in the reference).
 pub const PRED_ERROR_WINDOW: usize = 20_000;
@@ -88,5 +115,23 @@ mod tests {
         assert!(p[1] > p[0]);
         // Variable 0 of row 1 is far in the tail: its weight is capped at buffer_len / 10 = 10.
         assert!(p[1] >= 10.0 && p[1] <= 20.0 + 1e-9, "priority {}", p[1]);
+    }
+
+    #[test]
+    fn nll_priorities_grow_with_the_error_where_surprise_saturates() {
+        // Batch means of a rarely surprising variable: the window's spread is small.
+        let mut stats = RunningWindow::new(20, 1);
+        for k in 0..19 {
+            stats.add(&[0.01 + 0.01 * (k % 2) as f64]);
+        }
+        // A batch of 100 well-predicted rows, one a little wrong, one badly wrong.
+        let mut rows = vec![vec![0.0f32]; 100];
+        rows.extend([vec![0.5], vec![5.0]]);
+        let surprise = dynamics_priorities(&rows, &mut stats, 100);
+        assert_eq!(surprise[100], 10.0, "capped at buffer_len / 10");
+        assert_eq!(surprise[101], 10.0, "the same cap, ten times the error");
+        let nll = nll_priorities(&rows);
+        assert!((nll[100] - 0.51).abs() < 1e-6 && (nll[101] - 5.01).abs() < 1e-6);
+        assert_eq!(nll[0], NLL_PRIORITY_FLOOR);
     }
 }

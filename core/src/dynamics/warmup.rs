@@ -327,4 +327,53 @@ mod tests {
         assert_eq!(back.len(), 40, "the pending chunk is stored before saving");
         std::fs::remove_dir_all(&dir).unwrap();
     }
+
+    #[test]
+    fn sampling_by_true_row_counts_nontrivial_rows_and_their_draw_share() {
+        let spec = skild_envs::spec_of("installing_printer").unwrap();
+        let trainer = tiny_trainer(spec);
+        let mut replay = WarmupReplay::new(spec, ReplaySettings::reference(400, 2), 16).unwrap();
+        let (obs, actions, next) = random_transitions(spec, 48, 9);
+        let v = spec.num_vars();
+        let names = spec.factor_names();
+        let pickup = Graph::parse(
+            "agent, action -> agent; agent, printer, action -> printer; table -> table",
+            &names,
+        )
+        .unwrap();
+        for k in 0..48 {
+            let true_graph = if k % 3 == 0 {
+                pickup
+            } else {
+                Graph::identity(3)
+            };
+            let t = RawTransition {
+                env: (k % 2) as u16,
+                obs: &obs[k * v..(k + 1) * v],
+                action: actions[k],
+                next_obs: &next[k * v..(k + 1) * v],
+                true_graph,
+                terminated: false,
+                truncated: false,
+                episode: 0,
+                step: (k / 2) as u32,
+            };
+            replay.push(&t, &trainer).unwrap();
+        }
+        replay.flush(&trainer).unwrap();
+        let (stored, rows) = replay.replay().dynamics_sampling_by_true_row();
+        assert_eq!(stored, 48);
+        // Two non-trivial rows on 16 transitions each; new slots share one priority.
+        assert_eq!(rows.len(), 2);
+        let texts: Vec<String> = rows.iter().map(|r| r.row.to_text(&names)).collect();
+        assert!(
+            texts.contains(&"agent, action -> agent".to_string()),
+            "{texts:?}"
+        );
+        assert!(texts.contains(&"agent, printer, action -> printer".to_string()));
+        for r in &rows {
+            assert_eq!(r.transitions, 16);
+            assert!((r.draw_share - 1.0 / 3.0).abs() < 1e-12, "{}", r.draw_share);
+        }
+    }
 }

@@ -3,9 +3,11 @@
 
 use super::error::ReplayError;
 use super::store::{graph_at, LowerReplay, SampledSlots};
-use crate::algo::dynamics_priority::{dynamics_priorities, PRED_ERROR_WINDOW};
+use crate::algo::dynamics_priority::{
+    dynamics_priorities, nll_priorities, DynamicsPriority, PRED_ERROR_WINDOW,
+};
 use rand::Rng;
-use skild_envs::Graph;
+use skild_envs::{Graph, GraphRow};
 
 /// A dynamics batch in compact form.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,7 +26,52 @@ pub struct DynamicsBatch {
     pub graphs: Vec<Graph>,
 }
 
+/// How much of the dynamics tree's sampling probability falls on one kind of ground-truth row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RowSampling {
+    /// The ground-truth row (child factor and its true parents).
+    pub row: GraphRow,
+    /// Stored transitions whose ground truth has this row.
+    pub transitions: usize,
+    /// Their share of the probability of one dynamics draw (Σ p^α over them / Σ p^α).
+    pub draw_share: f64,
+}
+
 impl LowerReplay {
+    /// Per non-trivial ground-truth row (a parent besides the child itself): how many stored
+    /// transitions carry it and their share of a dynamics draw. A transition counts under each
+    /// of its non-trivial rows. Returns (stored transitions, rows by descending count).
+    pub fn dynamics_sampling_by_true_row(&self) -> (usize, Vec<RowSampling>) {
+        let rings = self.rings();
+        let tree = &self.dynamics_tree;
+        let (mut stored, mut total) = (0usize, 0.0f64);
+        let mut by_row: std::collections::HashMap<GraphRow, (usize, f64)> = Default::default();
+        for slot in (0..self.num_slots()).filter(|&s| rings.is_filled(s)) {
+            let p = tree.stored(slot);
+            stored += 1;
+            total += p;
+            let truth = self.true_graph(slot);
+            for i in 0..truth.num_factors() {
+                let row = truth.graph_row(i);
+                if row.is_nontrivial() {
+                    let e = by_row.entry(row).or_default();
+                    e.0 += 1;
+                    e.1 += p;
+                }
+            }
+        }
+        let mut rows: Vec<RowSampling> = by_row
+            .into_iter()
+            .map(|(row, (transitions, mass))| RowSampling {
+                row,
+                transitions,
+                draw_share: if total > 0.0 { mass / total } else { 0.0 },
+            })
+            .collect();
+        rows.sort_by(|a, b| b.transitions.cmp(&a.transitions).then(a.row.cmp(&b.row)));
+        (stored, rows)
+    }
+
     /// Sample `batch` slots with P ∝ dynamics priority^0.6.
     pub fn sample_dynamics<R: Rng + ?Sized>(
         &self,
@@ -138,7 +185,12 @@ impl LowerReplay {
         }
         push_bounded(&mut self.dynamics_stats_log, mean, PRED_ERROR_WINDOW);
         let buffer_len = self.num_slots();
-        let prios = dynamics_priorities(pred_error, &mut self.dynamics_stats, buffer_len);
+        // The statistics are kept in either mode, so a run's replay checkpoint has one layout.
+        let surprise = dynamics_priorities(pred_error, &mut self.dynamics_stats, buffer_len);
+        let prios = match self.settings.dynamics_priority {
+            DynamicsPriority::Surprise => surprise,
+            DynamicsPriority::Nll => nll_priorities(pred_error),
+        };
         let (slots, prios): (Vec<usize>, Vec<f64>) = (0..sampled.len())
             .filter(|&k| self.is_current(sampled, k))
             .map(|k| (sampled.slots[k], prios[k]))

@@ -1,6 +1,7 @@
 //! Settings of the lower replay (spec §2.6, §3.3, §3.4, §5.1), taken from the run config.
 
 use super::error::ReplayError;
+use crate::algo::dynamics_priority::DynamicsPriority;
 use crate::algo::her::HerConfig;
 use crate::algo::pser::PserConfig;
 use crate::config::SkildConfig;
@@ -21,6 +22,8 @@ pub struct ReplaySettings {
     pub beta: f64,
     /// Exponent α of the dynamics tree (0.6).
     pub dynamics_alpha: f64,
+    /// How a dynamics update sets the priorities of its sample.
+    pub dynamics_priority: DynamicsPriority,
     /// PSER + graph-count weights of the policy trees (α 0.4).
     pub pser: PserConfig,
     /// HER of the policy batches (horizon T, future_k 8 → p 0.875).
@@ -48,6 +51,7 @@ impl ReplaySettings {
             count_threshold: r.count_threshold_for_valid_graph as i64,
             beta: r.beta,
             dynamics_alpha: r.dynamics_alpha,
+            dynamics_priority: r.dynamics_priority,
             pser: PserConfig {
                 alpha: r.lower_alpha,
                 decay_window: r.pser_decay_window,
