@@ -309,12 +309,10 @@ pub fn run(cmd: DynamicsCommand) -> Result<ExitCode> {
 
 /// `skild dynamics sampling`: the dynamics tree's draw probability by ground-truth row.
 fn sampling(checkpoint: &Path) -> Result<ExitCode> {
-    let folder = if checkpoint.join("meta.json").is_file() {
-        checkpoint.to_path_buf()
-    } else {
-        CheckpointFiles::new(checkpoint).dir
-    };
-    let files = CheckpointFiles { dir: folder };
+    // Without a checkpoint, reading latest's meta.json fails with an error naming it.
+    let dir = warmup_checkpoint_folder(checkpoint)
+        .unwrap_or_else(|| CheckpointFiles::new(checkpoint).dir);
+    let files = CheckpointFiles { dir };
     let meta = DynamicsCheckpointMeta::read(&files.meta()).context("reading the checkpoint")?;
     let Some(resume) = meta.resume else {
         bail!(
@@ -367,6 +365,14 @@ fn sampling(checkpoint: &Path) -> Result<ExitCode> {
 /// Where a run keeps the files of its last checkpoint.
 struct CheckpointFiles {
     dir: PathBuf,
+}
+
+/// The `dynamics train` checkpoint `path` names: the folder itself or a run dir's
+/// `checkpoints/latest` (`None` when neither holds a meta.json).
+fn warmup_checkpoint_folder(path: &Path) -> Option<PathBuf> {
+    [path.to_path_buf(), CheckpointFiles::new(path).dir]
+        .into_iter()
+        .find(|dir| dir.join("meta.json").is_file())
 }
 
 impl CheckpointFiles {
@@ -758,13 +764,9 @@ impl EvaluatedModel {
     /// graphs (its folder, `checkpoints/latest` or the run dir), so the graphs a skill run
     /// learns from can be checked against the ground truth too.
     fn load(path: &Path) -> Result<Self> {
-        let warmup_run = path.join("checkpoints").join("latest");
-        if path.join("meta.json").is_file() {
-            Self::load_warmup(path)
-        } else if warmup_run.join("meta.json").is_file() {
-            Self::load_warmup(&warmup_run)
-        } else {
-            Self::load_skill_run(path)
+        match warmup_checkpoint_folder(path) {
+            Some(folder) => Self::load_warmup(&folder),
+            None => Self::load_skill_run(path),
         }
     }
 
