@@ -41,6 +41,27 @@ pub struct BenchItem {
 }
 
 impl BenchItem {
+    /// An item from its timing and what one call costs and counts for.
+    fn measured(
+        name: &'static str,
+        phases: &'static [Phase],
+        batch: usize,
+        timed: Timed,
+        flops_per_call: f64,
+        calls_per_env_step: f64,
+    ) -> Self {
+        BenchItem {
+            name,
+            batch,
+            calls: timed.calls,
+            seconds_per_call: timed.seconds_per_call,
+            flops_per_call,
+            calls_per_env_step,
+            phases,
+            cores_busy: timed.cores_busy,
+        }
+    }
+
     /// Achieved matmul GFLOP/s.
     pub fn gflops(&self) -> f64 {
         self.flops_per_call / self.seconds_per_call / 1e9
@@ -277,36 +298,32 @@ pub fn bench_learner(
         })?;
         let b = cfg.lower.batch_size;
         skill_seconds = Some(timed.seconds_per_call);
-        items.push(BenchItem {
-            name: "skill networks (Rainbow, all factors)",
-            phases: SKILL_PHASES,
-            batch: b,
-            calls: timed.calls,
-            seconds_per_call: timed.seconds_per_call,
-            cores_busy: timed.cores_busy,
+        items.push(BenchItem::measured(
+            "skill networks (Rainbow, all factors)",
+            SKILL_PHASES,
+            b,
+            timed,
             // Plus the discriminator's reward forward over every factor's samples.
-            flops_per_call: flops::lower_update(&lower_cfg, n, b)
+            flops::lower_update(&lower_cfg, n, b)
                 + flops::discriminator_forward(&disc_cfg) * (n * b) as f64,
-            calls_per_env_step: t.policy_updates_per_env_step,
-        });
+            t.policy_updates_per_env_step,
+        ));
     }
     if wanted(BenchPart::Discriminator) {
         let timed = time_calls(seconds, || {
             disc.update(&replay, &mut rng)?;
             Ok(())
         })?;
-        items.push(BenchItem {
-            name: "discriminator",
-            phases: SKILL_PHASES,
-            batch: cfg.diayn.batch_size,
-            calls: timed.calls,
-            seconds_per_call: timed.seconds_per_call,
-            cores_busy: timed.cores_busy,
-            flops_per_call: flops::TRAIN_PASSES
+        items.push(BenchItem::measured(
+            "discriminator",
+            SKILL_PHASES,
+            cfg.diayn.batch_size,
+            timed,
+            flops::TRAIN_PASSES
                 * flops::discriminator_forward(&disc_cfg)
                 * cfg.diayn.batch_size as f64,
-            calls_per_env_step: t.diayn_updates_per_env_step,
-        });
+            t.diayn_updates_per_env_step,
+        ));
     }
 
     let dyn_cfg = cfg.dynamics.clone();
@@ -325,20 +342,18 @@ pub fn bench_learner(
             Ok(())
         })?;
         dynamics_seconds = Some(timed.seconds_per_call);
-        items.push(BenchItem {
-            name: "dynamics model",
-            phases: DYNAMICS_PHASES,
-            batch: dyn_cfg.batch_size,
-            calls: timed.calls,
-            seconds_per_call: timed.seconds_per_call,
-            cores_busy: timed.cores_busy,
-            flops_per_call: flops::dynamics_update(&dyn_cfg, &layout, dyn_cfg.batch_size),
-            calls_per_env_step: if learned {
+        items.push(BenchItem::measured(
+            "dynamics model",
+            DYNAMICS_PHASES,
+            dyn_cfg.batch_size,
+            timed,
+            flops::dynamics_update(&dyn_cfg, &layout, dyn_cfg.batch_size),
+            if learned {
                 t.dynamics_updates_per_env_step
             } else {
                 0.0
             },
-        });
+        ));
     }
     let paired = if learned && t.parallel_updates && wanted(BenchPart::Paired) {
         let timed = time_calls(seconds, || {
@@ -373,16 +388,14 @@ pub fn bench_learner(
             dynamics.infer(&step)?;
             Ok(())
         })?;
-        items.push(BenchItem {
-            name: "graph inference (actor, one vector step)",
-            phases: DYNAMICS_PHASES,
-            batch: e,
-            calls: timed.calls,
-            seconds_per_call: timed.seconds_per_call,
-            cores_busy: timed.cores_busy,
-            flops_per_call: flops::dynamics_inference(&dyn_cfg, &layout) * e as f64,
-            calls_per_env_step: if learned { 1.0 / e as f64 } else { 0.0 },
-        });
+        items.push(BenchItem::measured(
+            "graph inference (actor, one vector step)",
+            DYNAMICS_PHASES,
+            e,
+            timed,
+            flops::dynamics_inference(&dyn_cfg, &layout) * e as f64,
+            if learned { 1.0 / e as f64 } else { 0.0 },
+        ));
     }
 
     if wanted(BenchPart::Upper) {
@@ -399,19 +412,17 @@ pub fn bench_learner(
         })?;
         let ac = upper.net_config();
         let repeat = cfg.upper.repeat_per_collect as f64;
-        items.push(BenchItem {
-            name: "graph-selection policy (PPO)",
-            phases: UPPER_PHASES,
-            batch: records,
-            calls: timed.calls,
-            seconds_per_call: timed.seconds_per_call,
-            cores_busy: timed.cores_busy,
+        items.push(BenchItem::measured(
+            "graph-selection policy (PPO)",
+            UPPER_PHASES,
+            records,
+            timed,
             // Every epoch trains on every record; the old log-probs and values are one more pass.
-            flops_per_call: (flops::TRAIN_PASSES * repeat + flops::TRAIN_PASSES)
+            (flops::TRAIN_PASSES * repeat + flops::TRAIN_PASSES)
                 * flops::actor_critic_forward(&ac)
                 * records as f64,
-            calls_per_env_step: 1.0 / t.upper_update_every_env_steps as f64,
-        });
+            1.0 / t.upper_update_every_env_steps as f64,
+        ));
     }
     Ok(LearnerBench {
         env: cfg.env.id.clone(),
