@@ -179,7 +179,7 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
     println!("matmul, this run: {}", rates.join("; "));
     let peak = b.peak_gflops();
     println!(
-        "{:<42} {:>6} {:>9} {:>9} {:>10} {:>8} {:>6} {:>10} {:>6}",
+        "{:<42} {:>6} {:>9} {:>9} {:>10} {:>8} {:>6} {:>10} {:>6} {:>9} {:>7} {:>7}",
         "learner",
         "batch",
         "calls/s",
@@ -188,11 +188,15 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
         "GFLOP/s",
         "%peak",
         "calls/step",
-        "cores"
+        "cores",
+        "mm alone",
+        "%peak",
+        "mm/call"
     );
     for i in &b.items {
+        let mm = &i.matmuls;
         println!(
-            "{:<42} {:>6} {:>9.2} {:>9.2} {:>10.4} {:>8.2} {:>5.0}% {:>10.2e} {:>6.2}",
+            "{:<42} {:>6} {:>9.2} {:>9.2} {:>10.4} {:>8.2} {:>5.0}% {:>10.2e} {:>6.2} {:>6.2} ms {:>6.0}% {:>6.0}%",
             i.name,
             i.batch,
             1.0 / i.seconds_per_call,
@@ -201,7 +205,23 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
             i.gflops(),
             100.0 * i.gflops() / peak,
             i.calls_per_env_step,
-            i.cores_busy
+            i.cores_busy,
+            mm.seconds_alone * 1e3,
+            100.0 * mm.gflops_alone() / peak,
+            100.0 * mm.seconds_alone / i.seconds_per_call
+        );
+    }
+    println!(
+        "mm alone: one call's matmuls, each timed alone at its shape and layout (best of 3); \
+         %peak: their GFLOP/s then; mm/call: their share of the call's time. The matmuls of one call:"
+    );
+    for i in &b.items {
+        println!(
+            "  {:<40} {:>4} gemm calls of {:>3} shapes, {:.4} GFLOP",
+            i.name,
+            i.matmuls.gemm_calls,
+            i.matmuls.shapes,
+            i.matmuls.flops / 1e9
         );
     }
     if let Some(p) = &b.paired {
@@ -239,6 +259,15 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
         100.0 * measured / limit,
         b.flops_per_env_step(skills) / b.seconds_per_env_step(skills) / 1e9
     );
+    let matmul_limit = b.matmul_limit(skills);
+    println!(
+        "skills phase, matmuls only, each at its own shape's speed: {:.0} env steps/s ({:.0}% of \
+         the arithmetic limit: what these shapes allow, one after the other); the measured \
+         update speeds reach {:.0}% of it",
+        matmul_limit,
+        100.0 * matmul_limit / limit,
+        100.0 * measured / matmul_limit
+    );
     println!(
         "replay: {} bytes per stored transition (factored discrete values) + {:.1} bytes of priorities per slot",
         b.replay_bytes_per_transition, b.replay_priority_bytes_per_slot
@@ -268,10 +297,14 @@ fn print_end_to_end(
         let vs = if !against_limits {
             String::new()
         } else if measured.is_finite() {
+            let matmuls = b.matmul_limit(s.phase);
             format!(
-                " = {:.0}% of the measured limit {:.0}, {:.0}% of the arithmetic limit {:.0}",
+                " = {:.0}% of the measured limit {:.0}, {:.0}% of the matmul-only limit {:.0}, \
+                 {:.0}% of the arithmetic limit {:.0}",
                 100.0 * sps / measured,
                 measured,
+                100.0 * sps / matmuls,
+                matmuls,
                 100.0 * sps / limit,
                 limit
             )

@@ -96,17 +96,36 @@ fn bench_learner_prints_each_learner_with_the_cores_it_kept_busy() {
             .lines()
             .find(|l| l.starts_with(name))
             .unwrap_or_else(|| panic!("no `{name}` row: {stdout}"));
-        // batch, calls/s, ms/call, GFLOP/call, GFLOP/s, %peak, calls/step, cores
+        // batch, calls/s, ms/call, GFLOP/call, GFLOP/s, %peak, calls/step, cores, then the
+        // matmuls alone: ms ("x ms"), %peak, share of the call
         let cols: Vec<&str> = row[name.len()..].split_whitespace().collect();
-        assert_eq!(cols.len(), 8, "{row}");
+        assert_eq!(cols.len(), 12, "{row}");
         let calls_per_s: f64 = cols[1].parse().unwrap();
         let busy: f64 = cols[7].parse().unwrap();
+        let matmuls_ms: f64 = cols[8].parse().unwrap();
         assert!(calls_per_s > 0.0, "{row}");
         assert!(
             busy > 0.05 && busy <= cores + 0.25,
             "{row}: {busy} of {cores} cores"
         );
+        assert!(matmuls_ms > 0.0 && cols[9] == "ms", "{row}");
+
+        // Its census found its matmuls.
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(&format!("  {name}")) && l.contains("gemm calls"))
+            .unwrap_or_else(|| panic!("no census of `{name}`: {stdout}"));
+        let calls: usize = line[2 + name.len()..]
+            .split_whitespace()
+            .next()
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no gemm count: {line}"));
+        assert!(calls > 0, "{line}");
     }
+    assert!(
+        stdout.contains("skills phase, matmuls only"),
+        "the matmul-only limit: {stdout}"
+    );
     assert!(
         stdout.contains("cores busy"),
         "the paired step's line: {stdout}"

@@ -3,9 +3,11 @@
 //! GFLOP/s come to this machine's matmul peak, measured in the same run (so the ratios hold on a
 //! noisy machine). The replay is synthetic (`crate::synthetic`) but full size.
 
+use std::collections::HashMap;
 use std::time::Instant;
 
 use anyhow::Result;
+use candle_core::cpu_backend::matmul_census::{self, MatmulShape};
 use candle_core::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -38,6 +40,34 @@ pub struct BenchItem {
     /// Cores kept busy while timed: the process's CPU seconds over the wall seconds (spinning
     /// kernel threads count as busy). Below the core count, a core sat idle part of the time.
     pub cores_busy: f64,
+    /// The matmuls one call runs, each product timed alone at its own shape.
+    pub matmuls: MatmulCensus,
+}
+
+/// The matmuls of one call as the CPU backend ran them (a census of one call), and what they
+/// cost when each runs alone at its shape: the call's time if nothing but its matmuls cost
+/// anything, at the speed gemm reaches on those shapes on this machine.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MatmulCensus {
+    /// gemm calls of one call (a batched product counts once).
+    pub gemm_calls: usize,
+    /// Distinct shapes among them.
+    pub shapes: usize,
+    /// Their FLOPs (2 per multiply-add), counted from the shapes the backend ran.
+    pub flops: f64,
+    /// Seconds of one call's matmuls, each shape timed alone.
+    pub seconds_alone: f64,
+}
+
+impl MatmulCensus {
+    /// GFLOP/s of the call's matmuls when each runs alone (0 for a call that ran none).
+    pub fn gflops_alone(&self) -> f64 {
+        if self.seconds_alone > 0.0 {
+            self.flops / self.seconds_alone / 1e9
+        } else {
+            0.0
+        }
+    }
 }
 
 impl BenchItem {
@@ -49,6 +79,7 @@ impl BenchItem {
         timed: Timed,
         flops_per_call: f64,
         calls_per_env_step: f64,
+        matmuls: MatmulCensus,
     ) -> Self {
         BenchItem {
             name,
@@ -59,6 +90,7 @@ impl BenchItem {
             calls_per_env_step,
             phases,
             cores_busy: timed.cores_busy,
+            matmuls,
         }
     }
 
@@ -159,6 +191,91 @@ impl LearnerBench {
     pub fn measured_limit(&self, phase: Phase) -> f64 {
         1.0 / self.seconds_per_env_step(phase)
     }
+
+    /// Env steps/s in `phase` if the updates cost their matmuls only, each at the speed its shape
+    /// runs alone (no element-wise work, no overlap of two updates): what gemm at these shapes
+    /// allows, against [`Self::arithmetic_limit`]'s single square peak.
+    pub fn matmul_limit(&self, phase: Phase) -> f64 {
+        let seconds: f64 = self
+            .in_phase(phase)
+            .map(|i| i.matmuls.seconds_alone * i.calls_per_env_step)
+            .sum();
+        1.0 / seconds
+    }
+}
+
+/// The matmuls `call` runs once: a census of one call.
+fn census_of(call: &mut impl FnMut() -> Result<()>) -> Result<Vec<MatmulShape>> {
+    matmul_census::open();
+    let done = call();
+    let shapes = matmul_census::close();
+    done.map(|()| shapes)
+}
+
+/// Times each matmul shape alone, once per run, for every item's census.
+struct ShapeTimer {
+    seconds_per_shape: f64,
+    seconds_per_product: HashMap<MatmulShape, f64>,
+}
+
+impl ShapeTimer {
+    fn new(seconds_per_shape: f64) -> Self {
+        ShapeTimer {
+            seconds_per_shape,
+            seconds_per_product: HashMap::new(),
+        }
+    }
+
+    /// The census of `shapes` (one call's matmuls), timing the shapes not yet timed.
+    fn census(&mut self, shapes: &[MatmulShape]) -> Result<MatmulCensus> {
+        let mut counts: HashMap<MatmulShape, usize> = HashMap::new();
+        for s in shapes {
+            *counts.entry(*s).or_default() += 1;
+        }
+        let mut seconds_alone = 0.0;
+        for (shape, count) in &counts {
+            let each = match self.seconds_per_product.get(shape) {
+                Some(s) => *s,
+                None => {
+                    let s = time_shape(shape, self.seconds_per_shape)?;
+                    self.seconds_per_product.insert(*shape, s);
+                    s
+                }
+            };
+            seconds_alone += each * *count as f64;
+        }
+        Ok(MatmulCensus {
+            gemm_calls: shapes.len(),
+            shapes: counts.len(),
+            flops: shapes.iter().map(MatmulShape::flops).sum(),
+            seconds_alone,
+        })
+    }
+}
+
+/// Seconds of one matmul of `shape`, its operands laid out as the census saw them: the best of
+/// three timings of `seconds` each, since this is a ceiling and a noisy machine only slows it.
+fn time_shape(shape: &MatmulShape, seconds: f64) -> Result<f64> {
+    let dev = Device::Cpu;
+    let b = shape.batch;
+    let operand = |rows: usize, cols: usize, transposed: bool| -> Result<Tensor> {
+        Ok(if transposed {
+            Tensor::randn(0f32, 1.0, (b, cols, rows), &dev)?.transpose(1, 2)?
+        } else {
+            Tensor::randn(0f32, 1.0, (b, rows, cols), &dev)?
+        })
+    };
+    let lhs = operand(shape.m, shape.k, shape.lhs_transposed)?;
+    let rhs = operand(shape.k, shape.n, shape.rhs_transposed)?;
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let timed = time_calls(seconds, || {
+            lhs.matmul(&rhs)?;
+            Ok(())
+        })?;
+        best = best.min(timed.seconds_per_call);
+    }
+    Ok(best)
 }
 
 /// The timed items of [`bench_learner`], to run a selection of them (e.g. one, under `perf`).
@@ -285,6 +402,7 @@ pub fn bench_learner(
     let gate = synthetic::all_rows_gate(spec);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut items = Vec::new();
+    let mut shape_timer = ShapeTimer::new((seconds / 60.0).clamp(0.01, 0.1));
 
     let mut disc = DiscriminatorLearner::new(spec, &cfg, 0)?;
     let mut lower = LowerLearner::new(spec, &cfg, 0)?;
@@ -292,10 +410,12 @@ pub fn bench_learner(
     let disc_cfg = disc.net_config();
     let mut skill_seconds = None;
     if wanted(BenchPart::Skills) {
-        let timed = time_calls(seconds, || {
+        let mut call = || {
             lower.update(&mut replay, &disc, &gate, &mut rng)?;
             Ok(())
-        })?;
+        };
+        let timed = time_calls(seconds, &mut call)?;
+        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
         let b = cfg.lower.batch_size;
         skill_seconds = Some(timed.seconds_per_call);
         items.push(BenchItem::measured(
@@ -307,13 +427,16 @@ pub fn bench_learner(
             flops::lower_update(&lower_cfg, n, b)
                 + flops::discriminator_forward(&disc_cfg) * (n * b) as f64,
             t.policy_updates_per_env_step,
+            matmuls,
         ));
     }
     if wanted(BenchPart::Discriminator) {
-        let timed = time_calls(seconds, || {
+        let mut call = || {
             disc.update(&replay, &mut rng)?;
             Ok(())
-        })?;
+        };
+        let timed = time_calls(seconds, &mut call)?;
+        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
         items.push(BenchItem::measured(
             "discriminator",
             SKILL_PHASES,
@@ -323,6 +446,7 @@ pub fn bench_learner(
                 * flops::discriminator_forward(&disc_cfg)
                 * cfg.diayn.batch_size as f64,
             t.diayn_updates_per_env_step,
+            matmuls,
         ));
     }
 
@@ -337,10 +461,12 @@ pub fn bench_learner(
     };
     let mut dynamics_seconds = None;
     if wanted(BenchPart::Dynamics) {
-        let timed = time_calls(seconds, || {
+        let mut call = || {
             dynamics.update(&data)?;
             Ok(())
-        })?;
+        };
+        let timed = time_calls(seconds, &mut call)?;
+        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
         dynamics_seconds = Some(timed.seconds_per_call);
         items.push(BenchItem::measured(
             "dynamics model",
@@ -353,6 +479,7 @@ pub fn bench_learner(
             } else {
                 0.0
             },
+            matmuls,
         ));
     }
     let paired = if learned && t.parallel_updates && wanted(BenchPart::Paired) {
@@ -384,10 +511,12 @@ pub fn bench_learner(
             actions: &actions,
             next_obs: &next_obs,
         };
-        let timed = time_calls(seconds, || {
+        let mut call = || {
             dynamics.infer(&step)?;
             Ok(())
-        })?;
+        };
+        let timed = time_calls(seconds, &mut call)?;
+        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
         items.push(BenchItem::measured(
             "graph inference (actor, one vector step)",
             DYNAMICS_PHASES,
@@ -395,6 +524,7 @@ pub fn bench_learner(
             timed,
             flops::dynamics_inference(&dyn_cfg, &layout) * e as f64,
             if learned { 1.0 / e as f64 } else { 0.0 },
+            matmuls,
         ));
     }
 
@@ -406,10 +536,12 @@ pub fn bench_learner(
             .clamp(1, 20_000) as usize;
         let ub = synthetic_upper_batch(spec.flat_dim(), upper.num_actions(), records);
         let mask = cfg.upper_action_mask(cfg.upper.action_space_n);
-        let timed = time_calls(seconds, || {
+        let mut call = || {
             upper.update(&ub, &mask, &mut rng)?;
             Ok(())
-        })?;
+        };
+        let timed = time_calls(seconds, &mut call)?;
+        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
         let ac = upper.net_config();
         let repeat = cfg.upper.repeat_per_collect as f64;
         items.push(BenchItem::measured(
@@ -422,6 +554,7 @@ pub fn bench_learner(
                 * flops::actor_critic_forward(&ac)
                 * records as f64,
             1.0 / t.upper_update_every_env_steps as f64,
+            matmuls,
         ));
     }
     Ok(LearnerBench {
@@ -482,23 +615,36 @@ mod tests {
             calls_per_env_step: per_step,
             phases,
             cores_busy: 1.0,
+            matmuls: MatmulCensus {
+                gemm_calls: 4,
+                shapes: 2,
+                flops: 1e9,
+                // The matmuls alone take half the call.
+                seconds_alone: seconds / 2.0,
+            },
+        }
+    }
+
+    /// A bench of a skill item (0.05 s a call) and a dynamics item (0.03 s a call) at these
+    /// calls per env step.
+    fn two_items(skills_per_step: f64, dynamics_per_step: f64) -> LearnerBench {
+        LearnerBench {
+            env: "installing_printer".into(),
+            threads: 1,
+            matmul: vec![],
+            items: vec![
+                item("skill networks", 0.05, skills_per_step, SKILL_PHASES),
+                item("dynamics model", 0.03, dynamics_per_step, DYNAMICS_PHASES),
+            ],
+            replay_bytes_per_transition: 0,
+            replay_priority_bytes_per_slot: 0.0,
+            paired: None,
         }
     }
 
     #[test]
     fn paired_steps_replace_their_two_items_in_the_skills_phase_only() {
-        let mut b = LearnerBench {
-            env: "installing_printer".into(),
-            threads: 1,
-            matmul: vec![],
-            items: vec![
-                item("skill networks", 0.05, 0.2, SKILL_PHASES),
-                item("dynamics model", 0.03, 0.2, DYNAMICS_PHASES),
-            ],
-            replay_bytes_per_transition: 0,
-            replay_priority_bytes_per_slot: 0.0,
-            paired: None,
-        };
+        let mut b = two_items(0.2, 0.2);
         let each = 0.2 * 0.05 + 0.2 * 0.03;
         assert!((b.seconds_per_env_step(Phase::Skills) - each).abs() < 1e-12);
         b.paired = Some(PairedTiming {
@@ -511,5 +657,18 @@ mod tests {
         assert!((b.seconds_per_env_step(Phase::Skills) - 0.2 * 0.06).abs() < 1e-12);
         let warmup = b.seconds_per_env_step(Phase::DynamicsWarmup);
         assert!((warmup - 0.2 * 0.03).abs() < 1e-12, "{warmup}");
+    }
+
+    #[test]
+    fn the_matmul_only_limit_adds_up_each_items_matmuls_alone() {
+        let b = two_items(0.2, 0.1);
+        let skills = 1.0 / (0.2 * 0.025 + 0.1 * 0.015);
+        assert!((b.matmul_limit(Phase::Skills) - skills).abs() < 1e-9);
+        let warmup = 1.0 / (0.1 * 0.015);
+        assert!((b.matmul_limit(Phase::DynamicsWarmup) - warmup).abs() < 1e-9);
+        // Half of each call is matmuls, so the matmul-only limit is twice the measured one.
+        let ratio = b.matmul_limit(Phase::Skills) / b.measured_limit(Phase::Skills);
+        assert!((ratio - 2.0).abs() < 1e-9, "{ratio}");
+        assert!((b.items[0].matmuls.gflops_alone() - 1e9 / 0.025 / 1e9).abs() < 1e-9);
     }
 }

@@ -277,14 +277,17 @@ struct ElementStep {
 }
 
 impl ElementStep {
-    /// Update every element. On x86-64 CPUs with AVX-512 the same loop runs compiled for it:
-    /// the same IEEE operations in the same order on 16 lanes instead of SSE's 4 (Rust never
-    /// fuses a multiply and an add on its own), so the bits do not depend on the CPU.
+    /// Update every element. On x86-64 CPUs with AVX-512 (or AVX2) the same loop runs compiled
+    /// for it: the same IEEE operations in the same order on 16 (or 8) lanes instead of SSE's 4
+    /// (Rust never fuses a multiply and an add on its own), so the bits do not depend on the CPU.
     fn run(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F, checked on the line above.
             return unsafe { self.run_avx512(p, g, m, v) };
+        } else if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked on the line above.
+            return unsafe { self.run_avx2(p, g, m, v) };
         }
         self.run_portable(p, g, m, v)
     }
@@ -292,6 +295,12 @@ impl ElementStep {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     fn run_avx512(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        self.run_portable(p, g, m, v)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         self.run_portable(p, g, m, v)
     }
 

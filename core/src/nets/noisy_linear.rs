@@ -225,12 +225,15 @@ impl NoisyCompose {
     /// just the product (the σ gradient).
     fn apply(&self, a: Option<&[f32]>, b: &[f32]) -> Result<Vec<f32>> {
         let dims = self.dims(b.len())?;
-        // On x86-64 CPUs with AVX-512 the same loop runs compiled for it: the same IEEE
-        // operations in the same order on wider vectors, so the same bits.
+        // On x86-64 CPUs with AVX-512 (or AVX2) the same loop runs compiled for it: the same
+        // IEEE operations in the same order on wider vectors, so the same bits.
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F, checked on the line above.
             return Ok(unsafe { self.apply_avx512(dims, a, b) });
+        } else if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked on the line above.
+            return Ok(unsafe { self.apply_avx2(dims, a, b) });
         }
         Ok(self.apply_portable(dims, a, b))
     }
@@ -238,6 +241,12 @@ impl NoisyCompose {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     fn apply_avx512(&self, dims: (usize, usize, usize), a: Option<&[f32]>, b: &[f32]) -> Vec<f32> {
+        self.apply_portable(dims, a, b)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn apply_avx2(&self, dims: (usize, usize, usize), a: Option<&[f32]>, b: &[f32]) -> Vec<f32> {
         self.apply_portable(dims, a, b)
     }
 
