@@ -226,6 +226,17 @@ impl ShapeTimer {
         }
     }
 
+    /// Time `call` for `seconds` ([`time_calls`]), then take the census of one more call.
+    fn time_and_census(
+        &mut self,
+        seconds: f64,
+        mut call: impl FnMut() -> Result<()>,
+    ) -> Result<(Timed, MatmulCensus)> {
+        let timed = time_calls(seconds, &mut call)?;
+        let census = self.census(&census_of(&mut call)?)?;
+        Ok((timed, census))
+    }
+
     /// The census of `shapes` (one call's matmuls), timing the shapes not yet timed.
     fn census(&mut self, shapes: &[MatmulShape]) -> Result<MatmulCensus> {
         let mut counts: HashMap<MatmulShape, usize> = HashMap::new();
@@ -253,9 +264,9 @@ impl ShapeTimer {
     }
 }
 
-/// Seconds of one matmul of `shape`, its operands laid out as the census saw them: the best of
-/// three timings of `seconds` each, since this is a ceiling and a noisy machine only slows it.
-fn time_shape(shape: &MatmulShape, seconds: f64) -> Result<f64> {
+/// Random f32 operands of `shape`, laid out as the census saw them (a transposed operand is a
+/// transposed view of a contiguous tensor).
+fn shape_operands(shape: &MatmulShape) -> Result<(Tensor, Tensor)> {
     let dev = Device::Cpu;
     let b = shape.batch;
     let operand = |rows: usize, cols: usize, transposed: bool| -> Result<Tensor> {
@@ -265,15 +276,28 @@ fn time_shape(shape: &MatmulShape, seconds: f64) -> Result<f64> {
             Tensor::randn(0f32, 1.0, (b, rows, cols), &dev)?
         })
     };
-    let lhs = operand(shape.m, shape.k, shape.lhs_transposed)?;
-    let rhs = operand(shape.k, shape.n, shape.rhs_transposed)?;
+    Ok((
+        operand(shape.m, shape.k, shape.lhs_transposed)?,
+        operand(shape.k, shape.n, shape.rhs_transposed)?,
+    ))
+}
+
+/// Mean seconds of `lhs · rhs` over at least `seconds` ([`time_calls`]).
+fn seconds_per_matmul(lhs: &Tensor, rhs: &Tensor, seconds: f64) -> Result<f64> {
+    Ok(time_calls(seconds, || {
+        lhs.matmul(rhs)?;
+        Ok(())
+    })?
+    .seconds_per_call)
+}
+
+/// Seconds of one matmul of `shape`, its operands laid out as the census saw them: the best of
+/// three timings of `seconds` each, since this is a ceiling and a noisy machine only slows it.
+fn time_shape(shape: &MatmulShape, seconds: f64) -> Result<f64> {
+    let (lhs, rhs) = shape_operands(shape)?;
     let mut best = f64::INFINITY;
     for _ in 0..3 {
-        let timed = time_calls(seconds, || {
-            lhs.matmul(&rhs)?;
-            Ok(())
-        })?;
-        best = best.min(timed.seconds_per_call);
+        best = best.min(seconds_per_matmul(&lhs, &rhs, seconds)?);
     }
     Ok(best)
 }
@@ -359,17 +383,19 @@ fn time_calls(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<Timed> 
 
 /// GFLOP/s of `batch` (m×k)·(k×n) f32 products on the CPU.
 pub fn matmul_rate(batch: usize, m: usize, k: usize, n: usize, seconds: f64) -> Result<MatmulRate> {
-    let dev = Device::Cpu;
-    let a = Tensor::randn(0f32, 1.0, (batch, m, k), &dev)?;
-    let b = Tensor::randn(0f32, 1.0, (batch, k, n), &dev)?;
-    let s = time_calls(seconds, || {
-        a.matmul(&b)?;
-        Ok(())
-    })?
-    .seconds_per_call;
+    let shape = MatmulShape {
+        batch,
+        m,
+        k,
+        n,
+        lhs_transposed: false,
+        rhs_transposed: false,
+    };
+    let (lhs, rhs) = shape_operands(&shape)?;
+    let s = seconds_per_matmul(&lhs, &rhs, seconds)?;
     Ok(MatmulRate {
         shape: (batch, m, k, n),
-        gflops: 2.0 * (batch * m * k * n) as f64 / s / 1e9,
+        gflops: shape.flops() / s / 1e9,
     })
 }
 
@@ -410,12 +436,10 @@ pub fn bench_learner(
     let disc_cfg = disc.net_config();
     let mut skill_seconds = None;
     if wanted(BenchPart::Skills) {
-        let mut call = || {
+        let (timed, matmuls) = shape_timer.time_and_census(seconds, || {
             lower.update(&mut replay, &disc, &gate, &mut rng)?;
             Ok(())
-        };
-        let timed = time_calls(seconds, &mut call)?;
-        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
+        })?;
         let b = cfg.lower.batch_size;
         skill_seconds = Some(timed.seconds_per_call);
         items.push(BenchItem::measured(
@@ -431,12 +455,10 @@ pub fn bench_learner(
         ));
     }
     if wanted(BenchPart::Discriminator) {
-        let mut call = || {
+        let (timed, matmuls) = shape_timer.time_and_census(seconds, || {
             disc.update(&replay, &mut rng)?;
             Ok(())
-        };
-        let timed = time_calls(seconds, &mut call)?;
-        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
+        })?;
         items.push(BenchItem::measured(
             "discriminator",
             SKILL_PHASES,
@@ -461,12 +483,10 @@ pub fn bench_learner(
     };
     let mut dynamics_seconds = None;
     if wanted(BenchPart::Dynamics) {
-        let mut call = || {
+        let (timed, matmuls) = shape_timer.time_and_census(seconds, || {
             dynamics.update(&data)?;
             Ok(())
-        };
-        let timed = time_calls(seconds, &mut call)?;
-        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
+        })?;
         dynamics_seconds = Some(timed.seconds_per_call);
         items.push(BenchItem::measured(
             "dynamics model",
@@ -511,12 +531,10 @@ pub fn bench_learner(
             actions: &actions,
             next_obs: &next_obs,
         };
-        let mut call = || {
+        let (timed, matmuls) = shape_timer.time_and_census(seconds, || {
             dynamics.infer(&step)?;
             Ok(())
-        };
-        let timed = time_calls(seconds, &mut call)?;
-        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
+        })?;
         items.push(BenchItem::measured(
             "graph inference (actor, one vector step)",
             DYNAMICS_PHASES,
@@ -536,12 +554,10 @@ pub fn bench_learner(
             .clamp(1, 20_000) as usize;
         let ub = synthetic_upper_batch(spec.flat_dim(), upper.num_actions(), records);
         let mask = cfg.upper_action_mask(cfg.upper.action_space_n);
-        let mut call = || {
+        let (timed, matmuls) = shape_timer.time_and_census(seconds, || {
             upper.update(&ub, &mask, &mut rng)?;
             Ok(())
-        };
-        let timed = time_calls(seconds, &mut call)?;
-        let matmuls = shape_timer.census(&census_of(&mut call)?)?;
+        })?;
         let ac = upper.net_config();
         let repeat = cfg.upper.repeat_per_collect as f64;
         items.push(BenchItem::measured(
