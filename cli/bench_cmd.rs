@@ -343,6 +343,7 @@ fn end_to_end(cfg: &SkildConfig, steps: u64) -> Result<Vec<PhaseSpeed>> {
             skills: None,
             command_line: std::env::args().collect(),
             progress_bar: Some(false),
+            graph_eval: None,
         },
         &shutdown,
     );

@@ -203,6 +203,7 @@ pub fn train(a: TrainArgs) -> Result<ExitCode> {
             skills,
             command_line: std::env::args().collect(),
             progress_bar: if a.no_bar { Some(false) } else { None },
+            graph_eval: None,
         },
         &shutdown,
     )?;
@@ -365,7 +366,7 @@ struct EvalCheckpoint {
 fn load_for_eval(checkpoint: &Path) -> Result<EvalCheckpoint> {
     let folder = resolve_checkpoint(checkpoint)?;
     let cfg = SkildConfig::load(&folder.join("config.toml"))?;
-    load_checkpoint(&folder, &cfg, false, &candle_core::Device::Cpu)?;
+    load_checkpoint(&folder, &cfg, false)?;
     let mut learner = SkillLearner::new(&cfg, cfg.env.num_envs)?;
     learner
         .load(&folder)

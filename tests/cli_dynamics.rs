@@ -1,30 +1,45 @@
-//! `skild dynamics train/eval` through the real binary on a tiny budget: the run directory is
-//! written, held-out graph metrics are logged, a run directory is never clobbered, the
-//! checkpoint evaluates, and `--resume` continues the run from it.
+//! `skild dynamics train/eval/sampling` through the real binary on a tiny budget: the run
+//! directory is an ordinary one (the same checkpoint store and `latest` pointer as every run),
+//! held-out graph metrics are logged, a run directory is never clobbered, the checkpoint
+//! evaluates, and `--resume` continues the run from it.
 
 mod common;
 
 use common::{skild, text};
 
-#[test]
-fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
-    let run = std::env::temp_dir().join(format!("skild-dyn-test-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&run);
-    let run_s = run.to_str().unwrap();
-    let args = [
+/// The tiny config's printer: 4 envs × 150 steps = 600 env steps between episode boundaries.
+fn dynamics_args<'a>(run: &'a str, config: &'a str, steps: &'a str) -> Vec<&'a str> {
+    vec![
         "dynamics",
         "train",
         "--env",
         "installing_printer",
         "--steps",
-        "400",
+        steps,
         "--eval-every",
-        "200",
+        "600",
         "--eval-transitions",
         "64",
+        "--config",
+        config,
         "--run-dir",
-        run_s,
-    ];
+        run,
+    ]
+}
+
+/// The newest checkpoint folder of a run.
+fn latest(run: &std::path::Path) -> std::path::PathBuf {
+    let name = std::fs::read_to_string(run.join("checkpoints/latest")).unwrap();
+    run.join("checkpoints").join(name.trim())
+}
+
+#[test]
+fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
+    let run = common::scratch("dyn-test");
+    let run_s = run.to_str().unwrap();
+    let config = common::tiny_config();
+    let config_s = config.to_str().unwrap();
+    let args = dynamics_args(run_s, config_s, "1200");
     let out = skild(&args);
     let s = text(&out);
     assert!(out.status.success(), "{s}");
@@ -32,6 +47,8 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
         s.contains("edge precision") && s.contains("row confusion"),
         "{s}"
     );
+    // 0.2 dynamics updates per env step (the spec's warm-up ratio), nothing else trains.
+    assert!(s.contains("(1200 env steps, 240 updates"), "{s}");
     let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
     assert!(
         metrics.starts_with("step,wall_time,name,value\n"),
@@ -43,28 +60,33 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
         .count();
     assert_eq!(
         recall_rows, 2,
-        "one held-out evaluation per 200 steps: {metrics}"
+        "one held-out evaluation per 600 steps: {metrics}"
     );
     assert!(run.join("config.toml").is_file() && run.join("graph_eval.txt").is_file());
-    let ckpt = run.join("checkpoints/latest");
-    assert!(ckpt.join("dynamics.safetensors").is_file() && ckpt.join("meta.json").is_file());
+    // The one checkpoint layout: numbered folders, a `latest` pointer, no placeholder files.
+    let ckpt = latest(&run);
+    assert!(ckpt.ends_with("000000001200"), "{}", ckpt.display());
+    for f in ["dynamics.safetensors", "replay.bin", "state.json", "config.toml"] {
+        assert!(ckpt.join(f).is_file(), "missing {f}");
+    }
+    assert!(!ckpt.join("weights.safetensors").exists());
 
     let again = skild(&args);
     assert!(!again.status.success());
-    assert!(text(&again).contains("already exists"), "{}", text(&again));
+    assert!(text(&again).contains("already holds a run"), "{}", text(&again));
 
     let eval = skild(&[
         "dynamics",
         "eval",
         "--checkpoint",
-        ckpt.to_str().unwrap(),
+        run_s,
         "--episodes",
         "1",
     ]);
     let s = text(&eval);
     assert!(eval.status.success(), "{s}");
     assert!(
-        s.contains("installing_printer after 400 env steps (80 updates)"),
+        s.contains("installing_printer after 1200 env steps (240 updates)"),
         "{s}"
     );
     assert!(s.contains("transitions 150"), "{s}");
@@ -74,7 +96,7 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     let s = text(&sampling);
     assert!(sampling.status.success(), "{s}");
     assert!(
-        s.contains("installing_printer at 400 env steps (80 updates): 400 stored transitions, dynamics priority Surprise"),
+        s.contains("installing_printer at 1200 env steps (240 updates): 1200 stored transitions, dynamics priority Surprise"),
         "{s}"
     );
     let moves = s
@@ -87,13 +109,13 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
         .take(4)
         .map(|c| c.parse().unwrap())
         .collect();
-    // ratio = draw % / data %, and random play moves the agent in some of the 400 steps.
+    // ratio = draw % / data %, and random play moves the agent in some of the 1200 steps.
     let (ratio, draw, data) = (cols[0], cols[1], cols[2]);
     assert!(data > 0.0 && draw > 0.0, "{moves}");
     assert!((ratio - draw / data).abs() < 0.01, "{moves}");
-    let copy = run.join("copies/of/latest");
+    let copy = run.join("copies/of/checkpoint");
     std::fs::create_dir_all(&copy).unwrap();
-    std::fs::copy(ckpt.join("meta.json"), copy.join("meta.json")).unwrap();
+    std::fs::copy(ckpt.join("state.json"), copy.join("state.json")).unwrap();
     let bad = skild(&[
         "dynamics",
         "sampling",
@@ -101,7 +123,7 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
         copy.to_str().unwrap(),
     ]);
     assert!(!bad.status.success());
-    assert!(text(&bad).contains("no config.toml"), "{}", text(&bad));
+    assert!(text(&bad).contains("config.toml"), "{}", text(&bad));
 
     // A threshold sweep re-thresholds one inference pass; the dump holds every transition.
     let dump = run.join("eval.csv");
@@ -166,15 +188,12 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     }
 
     // --resume continues from the checkpoint up to the new total, appending to metrics.csv.
-    let mut resume = args.to_vec();
-    resume[5] = "800";
+    let mut resume = dynamics_args(run_s, config_s, "2400");
     resume.push("--resume");
-    // As if the process had died mid-swap in save_checkpoint: only `latest.old` is left.
-    std::fs::rename(&ckpt, run.join("checkpoints/latest.old")).unwrap();
     let out = skild(&resume);
     assert!(out.status.success(), "{}", text(&out));
     assert!(
-        text(&out).contains("(800 env steps, 160 updates"),
+        text(&out).contains("(2400 env steps, 480 updates"),
         "{}",
         text(&out)
     );
@@ -184,18 +203,11 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
         .filter(|l| l.contains(",graphs/recall,"))
         .map(|l| l.split(',').next().unwrap())
         .collect();
-    assert_eq!(steps, ["200", "400", "600", "800"], "{metrics}");
+    assert_eq!(steps, ["600", "1200", "1800", "2400"], "{metrics}");
     assert_eq!(metrics.matches("step,wall_time").count(), 1, "{metrics}");
-    let eval = skild(&[
-        "dynamics",
-        "eval",
-        "--checkpoint",
-        ckpt.to_str().unwrap(),
-        "--episodes",
-        "1",
-    ]);
+    let eval = skild(&["dynamics", "eval", "--checkpoint", run_s, "--episodes", "1"]);
     assert!(
-        text(&eval).contains("after 800 env steps (160 updates)"),
+        text(&eval).contains("after 2400 env steps (480 updates)"),
         "{}",
         text(&eval)
     );
@@ -206,13 +218,12 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     let out = skild(&wrong);
     assert!(!out.status.success());
     assert!(text(&out).contains("--env thawing"), "{}", text(&out));
-    std::fs::remove_dir_all(&run).unwrap();
+    std::fs::remove_dir_all(&run).ok();
 }
 
 #[test]
-fn resume_without_a_checkpoint_names_the_missing_file() {
-    let run = std::env::temp_dir().join(format!("skild-dyn-noresume-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&run);
+fn resume_without_a_run_names_the_missing_file() {
+    let run = common::scratch("dyn-noresume");
     let out = skild(&[
         "dynamics",
         "train",
@@ -225,18 +236,22 @@ fn resume_without_a_checkpoint_names_the_missing_file() {
         "--resume",
     ]);
     assert!(!out.status.success());
-    assert!(text(&out).contains("meta.json"), "{}", text(&out));
+    assert!(text(&out).contains("config.toml"), "{}", text(&out));
 }
 
 /// Ctrl-C (SIGINT) between eval points writes a checkpoint at the current step and exits with
-/// 130; `--resume` continues from that step, not from the last eval point.
+/// 130; `--resume` continues from that step (the interrupted episodes start again), not from
+/// the last eval point.
 #[test]
 fn ctrl_c_checkpoints_the_warm_up_where_it_stopped() {
     let run = common::scratch("dyn-ctrl-c");
+    let config = common::tiny_config();
     let mut cmd = common::skild_cmd();
     cmd.args(["dynamics", "train", "--env", "installing_printer"])
         .args(["--steps", "1000000", "--eval-every", "1000000"])
-        .args(["--eval-transitions", "64", "--run-dir"])
+        .args(["--eval-transitions", "64", "--config"])
+        .arg(&config)
+        .arg("--run-dir")
         .arg(&run)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null());
@@ -251,12 +266,11 @@ fn ctrl_c_checkpoints_the_warm_up_where_it_stopped() {
     assert_eq!(unsafe { libc::kill(child.0.id() as i32, libc::SIGINT) }, 0);
     let status = child.0.wait().unwrap();
     assert_eq!(status.code(), Some(130), "exit status {status}");
-    let meta: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(run.join("checkpoints/latest/meta.json")).unwrap(),
-    )
-    .unwrap();
-    let stopped_at = meta["env_steps"].as_u64().unwrap();
-    assert!(stopped_at > 0 && stopped_at < 1_000_000, "{meta}");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(latest(&run).join("state.json")).unwrap())
+            .unwrap();
+    let stopped_at = state["training"]["env_step"].as_u64().unwrap();
+    assert!(stopped_at > 0 && stopped_at < 1_000_000, "{state}");
 
     let total = (stopped_at + 100).to_string();
     let out = common::skild(&[
@@ -270,13 +284,17 @@ fn ctrl_c_checkpoints_the_warm_up_where_it_stopped() {
         "1000000",
         "--eval-transitions",
         "64",
+        "--config",
+        config.to_str().unwrap(),
         "--run-dir",
         run.to_str().unwrap(),
         "--resume",
     ]);
     assert!(out.status.success(), "{}", text(&out));
+    // The restarted episodes end together 600 env steps later: the first boundary past --steps.
+    let end = stopped_at + 600;
     assert!(
-        text(&out).contains(&format!("({total} env steps")),
+        text(&out).contains(&format!("({end} env steps")),
         "{}",
         text(&out)
     );

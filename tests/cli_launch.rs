@@ -79,9 +79,25 @@ fn launch_runs_model_server_learner_and_two_actors_over_both_transports() {
         assert!(versions.len() >= 2, "{name}: {line}");
         assert!(versions.windows(2).all(|w| w[0] < w[1]), "{name}: {line}");
     }
-    // Learning metrics moved.
+    // Learning metrics moved, and the learner process logs the same set as `train --local`:
+    // test episodes every 600 env steps (tiny.toml) with their task success, and the training
+    // episodes it counted from the batches it stored.
     let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
-    assert!(metrics.contains("losses/rainbow"), "{metrics}");
+    for name in [
+        "losses/rainbow",
+        "test/episode/success",
+        "test/episode/return",
+        "train/success",
+        "charts/episodic_return",
+        "charts/SPS",
+    ] {
+        assert!(metrics.contains(&format!(",{name},")), "{name} missing:\n{metrics}");
+    }
+    let tests = metrics
+        .lines()
+        .filter(|l| l.contains(",test/episode/success,"))
+        .count();
+    assert!(tests >= 2, "{tests} test rows in 2400 env steps:\n{metrics}");
     std::fs::remove_dir_all(&run).ok();
 }
 

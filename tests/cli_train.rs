@@ -61,7 +61,7 @@ fn ground_truth_run_trains_every_learner_checkpoints_and_evaluates() {
     let coverage = m["charts/graph_coverage"].values().last().copied().unwrap();
     assert!(coverage >= 1.0, "no graph-history rows after training");
     assert!(m.contains_key("losses/ppo_value"), "π_G never updated");
-    assert!(m.contains_key("test/success"));
+    assert!(m.contains_key("test/episode/success"));
     // Evaluation and plotting of the finished run.
     let recording = dir.join("eval-graphs.jsonl");
     let vis = run_ok(
@@ -492,7 +492,7 @@ fn ppo_baseline_trains_tests_and_saves_its_policy() {
         entropy.windows(2).any(|w| w[0] != w[1]),
         "the policy never changed: {entropy:?}"
     );
-    assert!(m.contains_key("test/success") && m.contains_key("train/success"));
+    assert!(m.contains_key("test/episode/success") && m.contains_key("train/success"));
 
     // `eval task` on the run dir plays the saved policy. With --episodes = test_episodes (2)
     // and the default seed it meets the training's last test episodes with the same sampling
@@ -510,8 +510,8 @@ fn ppo_baseline_trains_tests_and_saves_its_policy() {
     let last = |name: &str| *m[name].values().last().unwrap();
     let expected = format!(
         "task install_printer (baseline ppo): success rate {:.3} over 2 episodes (mean return {:.3})",
-        last("test/success"),
-        last("test/episodic_return")
+        last("test/episode/success"),
+        last("test/episode/return")
     );
     assert!(stdout.contains(&expected), "{stdout}\nexpected: {expected}");
     assert!(stdout.contains("recorded 2 episodes"), "{stdout}");

@@ -14,6 +14,8 @@
 //! - [`rng_state`]: RNG streams as words for checkpoints.
 //! - [`transition`]: the compact transition batch actors ship and the learner stores.
 //! - [`transport`]: the one trait transitions are shipped through.
+//! - [`updates`]: the four learner update steps (dynamics, per-factor Rainbow, discriminator,
+//!   graph-selection PPO) over replay batches, with their checkpoints.
 //! - [`weights`]: the versioned acting-weights bundle the learner publishes to actors.
 
 pub mod algo;
@@ -28,6 +30,7 @@ pub mod rng_state;
 pub mod serde_pairs;
 pub mod transition;
 pub mod transport;
+pub mod updates;
 pub mod weights;
 
 pub use skild_envs::{Graph, GraphRow};

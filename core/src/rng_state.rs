@@ -38,3 +38,24 @@ pub fn rng_from_words(words: &[u64]) -> Result<ChaCha8Rng, RngStateError> {
     rng.set_word_pos(u128::from(pos_lo) | (u128::from(pos_hi) << 64));
     Ok(rng)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngCore, SeedableRng};
+
+    #[test]
+    fn rng_words_resume_the_same_sequence() {
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        rng.set_stream(3);
+        for _ in 0..37 {
+            rng.next_u32();
+        }
+        let words = rng_words(&rng);
+        let mut back = rng_from_words(&words).unwrap();
+        let expected: Vec<u64> = (0..5).map(|_| rng.next_u64()).collect();
+        let got: Vec<u64> = (0..5).map(|_| back.next_u64()).collect();
+        assert_eq!(got, expected);
+        assert_eq!(rng_from_words(&words[..3]).unwrap_err().found, 3);
+    }
+}

@@ -10,7 +10,7 @@ use skild_core::algo::c51::{
     cross_entropy_per_sample, taken_action_dist, weighted_loss, BootstrapState, C51Support,
 };
 use skild_core::algo::nstep::{index_chain_table, nstep_windows};
-use skild_core::algo::ring::{RingFill, Rings};
+use skild_core::replay::ring::{RingFill, Rings};
 use std::collections::HashMap;
 
 /// id → flattened (actions, atoms) probability table.

@@ -5,7 +5,7 @@ mod algo_fixture;
 use algo_fixture::*;
 use serde_json::Value;
 use skild_core::algo::nstep::{index_chain_table, nstep_windows};
-use skild_core::algo::ring::{RingFill, Rings};
+use skild_core::replay::ring::{RingFill, Rings};
 
 /// Per-slot arrays of a fixture buffer, padded to maxsize.
 pub struct FixtureBuffer {

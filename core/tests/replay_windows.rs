@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use replay_support::*;
 use skild_core::algo::goal::SkillGoal;
 use skild_core::algo::her::{relabel, HerSlots};
-use skild_core::algo::ring::{RingFill, Rings};
+use skild_core::replay::ring::{RingFill, Rings};
 use skild_core::replay::LowerReplay;
 use skild_core::transition::TransitionFlags;
 use skild_envs::{Graph, GraphRow};

@@ -1,7 +1,7 @@
 //! `skild bench learner`: how fast each learner updates at the configured sizes, what that costs
 //! in matmul FLOPs per env step at the configured update ratios, and how close the achieved
 //! GFLOP/s come to this machine's matmul peak, measured in the same run (so the ratios hold on a
-//! noisy machine). The replay is synthetic (`crate::synthetic`) but full size.
+//! noisy machine). The replay is synthetic (`skild_core::replay::synthetic`) but full size.
 
 use std::collections::HashMap;
 use std::time::Instant;
@@ -17,8 +17,8 @@ use skild_core::dynamics::{DynamicsBatch, DynamicsTrainer, TokenLayout};
 use skild_core::flops;
 
 use crate::schedule::Phase;
-use crate::synthetic::{self, DataShape};
-use crate::updates::{DiscriminatorLearner, LowerLearner, UpperBatch, UpperLearner};
+use skild_core::replay::synthetic::{self, DataShape};
+use skild_core::updates::{DiscriminatorLearner, LowerLearner, UpperBatch, UpperLearner};
 
 /// One timed operation.
 #[derive(Debug, Clone, PartialEq)]

@@ -4,20 +4,20 @@
 //! - [`run_dir`]: the run directory around a training run — config.toml and run.json, metrics
 //!   (metrics.csv + TensorBoard event files) under one metric namespace, atomic checkpoints with a
 //!   `latest` pointer, learning-curve plots, the progress view and the Ctrl-C shutdown flag.
-//! - [`local_run`]: `skild train --local` — actor, in-process transport and learner in one loop.
+//! - [`round`]: one learner round, the same in every placement — store what the transports
+//!   deliver, the owed updates, publication, checkpoints, test episodes, the metric set.
+//! - [`local_run`]: `skild train --local` — the round plus one in-process actor.
 //! - [`ppo_baseline`]: flat PPO over primitive actions on the task reward (the comparison run).
 //! - [`evaluation`]: test episodes (§6.1) and the graph-visitation table (§6.3).
-//! - [`service`]: `skild learner` — the learner process (gRPC + iceoryx2 ingest, weights to the
-//!   model server, Stats).
+//! - [`service`]: `skild learner` — the round plus the process's servers (gRPC + iceoryx2
+//!   ingest, Stats, weights to the model server) and its ingest log.
+//! - [`error`]: the error of a run in any placement.
 //! - [`ingest_log`]: the learner process's log of batches stored since its last checkpoint
 //!   (a batch is acknowledged once logged; a resumed learner stores them again).
-//! - [`run_checkpoint`]: writing a run's checkpoint (learner files + role files).
 //! - [`skill_learner`]: the learner of a run — ingest into replay, the update schedule at the
 //!   spec's ratios, history/gate refresh, upper updates, weight publication, checkpoints.
 //! - [`schedule`]: phases (pre-fill, warm-ups, skills, task) and the update debt per learner.
 //! - [`upper_records`]: skill-level records rebuilt from the lower stream (spec §4.2).
-//! - [`updates`]: the three SkiLD learner steps as plain structs — discriminator (§4A.3), the N
-//!   factor Rainbow nets (§4A.2) and the masked PPO of π_G / π_task (§4A.4), with checkpoints.
 
 // Errors carry the failing file/tensor/config names; they are cold paths, so their size does
 // not matter and boxing every variant would only obscure them.
@@ -25,15 +25,14 @@
 
 pub mod bench;
 pub mod episode_recorder;
+pub mod error;
 pub mod evaluation;
 pub mod ingest_log;
 pub mod local_run;
 pub mod ppo_baseline;
-pub mod run_checkpoint;
 pub mod run_dir;
+pub mod round;
 pub mod schedule;
 pub mod service;
 pub mod skill_learner;
-pub mod synthetic;
-pub mod updates;
 pub mod upper_records;

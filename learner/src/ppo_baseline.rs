@@ -8,7 +8,7 @@ use crate::run_dir::metrics;
 use crate::run_dir::{
     MetricsWriter, OpenMode, Phase, ProgressSnapshot, ProgressView, RunDir, ShutdownSignal,
 };
-use crate::updates::{UpperBatch, UpperLearner};
+use skild_core::updates::{UpperBatch, UpperLearner};
 use anyhow::{Context, Result};
 use candle_core::{Device, Tensor};
 use rand::SeedableRng;

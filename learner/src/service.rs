@@ -1,17 +1,19 @@
-//! `skild learner`: the learner as its own process. It ingests from both transports at once
-//! (gRPC for any host, iceoryx2 for actors on this host) into the same [`SkillLearner`] that
-//! `train --local` uses, runs the owed updates, publishes weights to the model server, serves
-//! Stats (+ health, reflection, `/metrics`) and checkpoints. Updates are paid per ingested env
-//! step, so when the learner is the bottleneck the transports' windows push back on the actors
-//! and the spec's ratios hold.
+//! `skild learner`: the learner [`Round`] as its own process. This file adds only what the
+//! process needs around the round: its inboxes (gRPC for any host, iceoryx2 for actors on this
+//! host), its servers (Stats + health, reflection, `/metrics`), the link that sends new weights
+//! to the model server, and its ingest log (a batch is acknowledged once logged; a restarted
+//! learner stores the log again). Updates are paid per ingested env step, so when the learner
+//! is the bottleneck the transports' windows push back on the actors and the spec's ratios
+//! hold.
 
-use crate::run_checkpoint::save_run_checkpoint;
-use crate::run_dir::{OpenMode, RunDir, ShutdownSignal};
-use crate::skill_learner::SkillLearner;
-use anyhow::{Context, Result};
+use crate::error::RunError;
+use crate::round::{Inbox, Placement, Round, RoundOptions};
+use crate::run_dir::ShutdownSignal;
+use crate::skill_learner::{LearnerError, SkillLearner};
 use skild_core::config::SkildConfig;
 use skild_core::transition::{BatchView, TransitionBatch};
-use skild_core::transport::{BatchId, TransitionReceiver};
+use skild_core::transport::BatchId;
+use skild_core::weights::WeightsBundle;
 use skild_model_server::client::WeightsPublisher;
 use skild_model_server::weights::Weights;
 use skild_proto::v1::{ActorStats, StatsSnapshot};
@@ -64,79 +66,163 @@ pub struct LearnerSummary {
     pub interrupted: bool,
 }
 
+/// The learner process's side of a round: stored batches go into the ingest log before their
+/// ack, what each actor delivered into the stats, and new weights wait in `pending` for the
+/// process to send them to the model server.
+struct ServiceLedger {
+    ingest_log: IngestLog,
+    actors: BTreeMap<u32, ActorIngest>,
+    pending: Option<Weights>,
+}
+
+impl Placement for ServiceLedger {
+    fn hand_over(&mut self, bundle: &WeightsBundle, learner: &SkillLearner) -> Result<(), RunError> {
+        self.pending = Some(Weights::new(
+            bundle.version,
+            learner.gradient_steps(),
+            bundle.env_steps,
+            bundle.to_safetensors()?.into(),
+        ));
+        Ok(())
+    }
+
+    fn checkpointed(&mut self, env_steps: u64) -> Result<(), RunError> {
+        self.ingest_log
+            .rotate(env_steps)
+            .map_err(|e| RunError::IngestLog(e.to_string()))
+    }
+
+    /// Acknowledged only once logged: a crash of this process loses nothing the actor dropped
+    /// (the next start stores the log again).
+    fn stored(&mut self, batch: BatchView<'_>) -> Result<(), RunError> {
+        self.ingest_log
+            .append(batch)
+            .map_err(|e| RunError::IngestLog(e.to_string()))
+    }
+
+    fn acknowledged(&mut self, actor_id: u32, transitions: u64) {
+        let actor = self.actors.entry(actor_id).or_default();
+        actor.stored(transitions);
+        actor.last_batch = Some(Instant::now());
+    }
+
+    /// A batch this learner cannot store (another env's shape, values out of range; the replay
+    /// then writes nothing) is refused, not fatal: one misconfigured actor must not stop the
+    /// training of the others. The log names the actor.
+    fn refused(&mut self, actor_id: u32, error: LearnerError) -> Result<(), RunError> {
+        tracing::warn!(actor = actor_id, error = %error, "refused a batch");
+        self.actors.entry(actor_id).or_default().refused += 1;
+        Ok(())
+    }
+}
+
+/// Sends the ledger's pending weights to the model server.
+struct ModelServerLink<'a> {
+    runtime: &'a tokio::runtime::Runtime,
+    publisher: WeightsPublisher,
+    addr: String,
+}
+
+impl ModelServerLink<'_> {
+    fn send_pending(&mut self, ledger: &mut ServiceLedger) -> Result<(), RunError> {
+        let Some(w) = ledger.pending.take() else {
+            return Ok(());
+        };
+        self.runtime
+            .block_on(self.publisher.publish(&w))
+            .map_err(|e| RunError::ModelServer {
+                addr: self.addr.clone(),
+                msg: format!("publishing weights v{}: {e}", w.version),
+            })?;
+        Ok(())
+    }
+}
+
 /// Run the learner process until `cfg.train.env_steps` env steps are consumed or a stop.
 pub fn run_learner_service(
     cfg: &SkildConfig,
     opts: &LearnerServiceOptions,
     stop: &ShutdownSignal,
-) -> Result<LearnerSummary> {
-    cfg.validate()?;
+) -> Result<LearnerSummary, RunError> {
+    let service_err = |what: &'static str| move |e: std::io::Error| RunError::Service {
+        what,
+        msg: e.to_string(),
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .thread_name("learner-io")
         .enable_all()
-        .build()?;
-    let run = RunDir::open(
-        &opts.run_dir,
+        .build()
+        .map_err(service_err("tokio runtime"))?;
+    let mut round = Round::open(
         cfg,
-        OpenMode {
+        &RoundOptions {
+            run_dir: opts.run_dir.clone(),
             resume: opts.resume,
+            // A learner restarted before its first checkpoint starts its run again.
+            resume_may_start_fresh: true,
             allow_config_change: false,
+            skills: None,
+            command_line: opts.command_line.clone(),
+            max_streams: opts.max_streams,
+            progress_bar: Some(false),
+            publish_on_mode_change: true,
+            graph_eval: None,
         },
-        opts.command_line.clone(),
     )?;
-    let mut learner = SkillLearner::new(cfg, opts.max_streams)?;
-    let store = run.checkpoints();
-    if opts.resume {
-        if let Some(loaded) = store.load_latest(cfg, false, &candle_core::Device::Cpu)? {
-            learner.load(&loaded.folder)?;
-            tracing::info!(env_steps = learner.counters().env_steps, "resumed");
-        }
-    }
     // Batches acknowledged after that checkpoint, before a crash: store them again.
-    let (mut ingest_log, logged) = IngestLog::open(run.root(), learner.counters().env_steps)?;
+    let env_steps = round.learner().counters().env_steps;
+    let (ingest_log, logged) = IngestLog::open(round.run_dir().root(), env_steps)
+        .map_err(|e| RunError::IngestLog(e.to_string()))?;
     let mut actors: BTreeMap<u32, ActorIngest> = BTreeMap::new();
     // Newest logged batch of each actor: what the receive ledgers start from (below).
     let mut newest_logged: BTreeMap<u32, BatchId> = BTreeMap::new();
     if !logged.is_empty() {
         let transitions: usize = logged.iter().map(TransitionBatch::len).sum();
         for b in &logged {
-            learner.ingest(b)?;
-            let actor = actors.entry(b.header().actor_id).or_default();
-            actor.stored(b.len() as u64);
+            round.store(b.as_view())?;
+            actors.entry(b.header().actor_id).or_default().stored(b.len() as u64);
             newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
         }
         tracing::info!(
             batches = logged.len(),
             transitions,
-            env_steps = learner.counters().env_steps,
+            env_steps = round.learner().counters().env_steps,
             "stored again the batches acknowledged after the checkpoint"
         );
     }
-    let mut grpc = GrpcIngest::bind(opts.ingest_addr, IngestConfig::default())?;
-    let mut shm = match &opts.shm_run {
-        Some(name) => Some(ShmReceiver::bind(&ShmConfig::new(name))?),
-        None => None,
-    };
+    let grpc = GrpcIngest::bind(opts.ingest_addr, IngestConfig::default())?;
+    let mut inboxes = vec![Inbox::Grpc(grpc)];
+    if let Some(name) = &opts.shm_run {
+        inboxes.push(Inbox::Shm(ShmReceiver::bind(&ShmConfig::new(name))?));
+    }
     // What the log holds counts as delivered: resends of it are dropped as duplicates, and a
     // reconnecting actor learns they were acknowledged (exactly once across a restart).
     for &id in newest_logged.values() {
-        grpc.restore_delivered(id);
-        if let Some(rx) = shm.as_mut() {
-            rx.restore_delivered(id);
+        for inbox in &mut inboxes {
+            match inbox {
+                Inbox::Grpc(rx) => rx.restore_delivered(id),
+                Inbox::Shm(rx) => rx.restore_delivered(id),
+                Inbox::InProcess(_) => {}
+            }
         }
     }
     let hub = StatsHub::new();
     let server_stop = Shutdown::new();
-    let server = runtime.block_on(serve(
-        &ServeConfig::new(opts.stats_addr, opts.metrics_addr),
-        ServiceSet::new(),
-        hub.clone(),
-        server_stop.clone(),
-    ))?;
+    let server = runtime
+        .block_on(serve(
+            &ServeConfig::new(opts.stats_addr, opts.metrics_addr),
+            ServiceSet::new(),
+            hub.clone(),
+            server_stop.clone(),
+        ))
+        .map_err(|e| RunError::Service {
+            what: "stats server",
+            msg: e.to_string(),
+        })?;
     println!(
         "learner: ingest {} (gRPC){}, stats {}{}",
-        grpc.local_addr(),
+        grpc_of(&inboxes).local_addr(),
         opts.shm_run
             .as_ref()
             .map(|r| format!(", iceoryx2 run `{r}`"))
@@ -147,182 +233,77 @@ pub fn run_learner_service(
             .map(|a| format!(", metrics http://{a}/metrics"))
             .unwrap_or_default()
     );
-    let mut publisher = runtime.block_on(async { WeightsPublisher::new(&opts.model_server) })?;
-    let newest = runtime.block_on(newest_served_version(&mut publisher, &opts.model_server))?;
-    learner.continue_weight_versions_after(newest);
-    let mut publish = |learner: &mut SkillLearner| -> Result<u64> {
-        let bundle = learner.publish()?;
-        let w = Weights::new(
-            bundle.version,
-            learner.gradient_steps(),
-            bundle.env_steps,
-            bundle.to_safetensors()?.into(),
-        );
-        runtime.block_on(publisher.publish(&w)).with_context(|| {
-            format!("publishing weights v{} to {}", w.version, opts.model_server)
-        })?;
-        Ok(bundle.version)
+    let model_err = |e: &dyn std::fmt::Display| RunError::ModelServer {
+        addr: opts.model_server.clone(),
+        msg: e.to_string(),
     };
-    publish(&mut learner)?;
-    let mut last_publish = learner.counters().env_steps;
-    let mut last_mode = learner.phase().collect_mode();
-    let mut next_checkpoint = cfg.train.checkpoint_every_env_steps.max(1);
+    let mut publisher = runtime
+        .block_on(async { WeightsPublisher::new(&opts.model_server) })
+        .map_err(|e| model_err(&e))?;
+    let newest = runtime
+        .block_on(newest_served_version(&mut publisher))
+        .map_err(|e| model_err(&e))?;
+    round.learner_mut().continue_weight_versions_after(newest);
+    let mut link = ModelServerLink {
+        runtime: &runtime,
+        publisher,
+        addr: opts.model_server.clone(),
+    };
+    let mut placement = ServiceLedger {
+        ingest_log,
+        actors,
+        pending: None,
+    };
+    round.start(&mut placement, true)?;
+    link.send_pending(&mut placement)?;
     let started = Instant::now();
     let mut last_stats = Instant::now() - Duration::from_secs(1);
-    let mut metrics = run.metrics_writer()?;
-    let interrupted = loop {
-        if stop.is_requested() {
-            break true;
+    let summary = loop {
+        if let Some(summary) = round.begin(&mut placement, stop)? {
+            break summary;
         }
-        if learner.counters().env_steps >= cfg.train.env_steps {
-            break false;
-        }
-        // Drain what both transports hold, but only until a few gradient steps are owed: the
-        // updates then follow the data closely (short rounds, fresh stats, steady backpressure
-        // on the actors) instead of paying a long debt after a burst.
-        let mut got = 0usize;
-        for _ in 0..64 {
-            if learner.updates_owed() >= MAX_UPDATES_OWED_PER_ROUND {
-                break;
-            }
-            let mut any = ingest_next(&mut grpc, &mut learner, &mut ingest_log, &mut actors)?;
-            if let Some(rx) = shm.as_mut() {
-                // Stored straight from the shared-memory sample, then acked.
-                any |= ingest_next(rx, &mut learner, &mut ingest_log, &mut actors)?;
-            }
-            if !any {
-                break;
-            }
-            got += 1;
-        }
-        let report = learner.train()?;
-        let steps = learner.counters().env_steps;
-        let mode = learner.phase().collect_mode();
-        if report.upper_updated
-            || report.history_grew
-            || mode != last_mode
-            || steps >= last_publish + cfg.train.publish_weights_every_env_steps
-        {
-            publish(&mut learner)?;
-            last_publish = steps;
-            last_mode = mode;
-        }
-        if steps >= next_checkpoint {
-            save_run_checkpoint(&run, &learner, &[], cfg)?;
-            ingest_log.rotate(steps)?;
-            next_checkpoint = (steps / cfg.train.checkpoint_every_env_steps.max(1) + 1)
-                * cfg.train.checkpoint_every_env_steps.max(1);
-        }
+        let got = round.drain(&mut inboxes, &mut placement)?;
+        let gradient_steps = round.learn(&mut placement)?;
+        link.send_pending(&mut placement)?;
         if last_stats.elapsed() >= Duration::from_millis(500) {
             last_stats = Instant::now();
-            hub.publish(snapshot(&learner, &grpc, shm.as_ref(), &actors, started));
-            let l = learner.losses();
-            let mut scalars: Vec<(&str, f64)> = vec![
-                ("charts/graph_coverage", learner.history().len() as f64),
-                ("charts/replay_size", learner.replay().len() as f64),
-            ];
-            for (k, v) in [
-                ("losses/dynamics", l.dynamics),
-                ("losses/rainbow", l.lower),
-                ("losses/diayn", l.discriminator),
-                ("losses/ppo_value", l.ppo_value),
-            ] {
-                if let Some(v) = v {
-                    scalars.push((k, v));
-                }
-            }
-            metrics.scalars(steps, &scalars)?;
+            hub.publish(snapshot(&round, &inboxes, &placement.actors, started));
         }
-        if got == 0 && report.gradient_steps == 0 {
+        if got == 0 && gradient_steps == 0 {
             std::thread::sleep(Duration::from_millis(2));
         }
     };
-    hub.publish(snapshot(&learner, &grpc, shm.as_ref(), &actors, started));
-    save_run_checkpoint(&run, &learner, &[], cfg)?;
-    ingest_log.rotate(learner.counters().env_steps)?;
-    let summary = LearnerSummary {
-        env_steps: learner.counters().env_steps,
-        transitions_per_actor: actors.iter().map(|(&id, a)| (id, a.transitions)).collect(),
-        gradient_steps: learner.gradient_steps(),
-        weights_version: learner.counters().weights_version,
-        interrupted,
+    hub.publish(snapshot(&round, &inboxes, &placement.actors, started));
+    let learner_summary = LearnerSummary {
+        env_steps: summary.env_steps,
+        transitions_per_actor: placement
+            .actors
+            .iter()
+            .map(|(&id, a)| (id, a.transitions))
+            .collect(),
+        gradient_steps: summary.gradient_steps,
+        weights_version: summary.weights_version,
+        interrupted: summary.interrupted,
     };
-    std::fs::write(
-        run.root().join("learner_summary.json"),
-        serde_json::to_vec_pretty(&summary)?,
-    )?;
+    let path = round.run_dir().root().join("learner_summary.json");
+    let json = serde_json::to_vec_pretty(&learner_summary).expect("summary serialises");
+    std::fs::write(&path, json).map_err(|e| RunError::file(&path, e))?;
     server_stop.trigger();
     runtime.block_on(server.stopped()).ok();
-    grpc.shutdown();
-    Ok(summary)
-}
-
-/// Store, log and ack the next batch `rx` holds; `false` when it held none. The batch is read
-/// where the transport keeps it ([`TransitionReceiver::try_recv_with`]).
-fn ingest_next<R: TransitionReceiver>(
-    rx: &mut R,
-    learner: &mut SkillLearner,
-    log: &mut IngestLog,
-    actors: &mut BTreeMap<u32, ActorIngest>,
-) -> Result<bool> {
-    let Some(ingested) = rx.try_recv_with(|b| ingest(learner, log, b))? else {
-        return Ok(false);
-    };
-    match ingested? {
-        Ingested::Stored(stored) => acknowledge(rx, stored, actors)?,
-        Ingested::Refused { actor_id } => actors.entry(actor_id).or_default().refused += 1,
+    for inbox in inboxes {
+        if let Inbox::Grpc(rx) = inbox {
+            rx.shutdown();
+        }
     }
-    Ok(true)
+    Ok(learner_summary)
 }
 
-/// What [`acknowledge`] needs of a stored batch.
-struct Stored {
-    id: BatchId,
-    transitions: u64,
-}
-
-/// What [`ingest`] did with a batch.
-enum Ingested {
-    Stored(Stored),
-    Refused { actor_id: u32 },
-}
-
-/// Store and log `batch`. A batch this learner cannot store (another env's shape, values out of
-/// range; the replay then writes nothing) is refused, not fatal: one misconfigured actor must not
-/// stop the training of the others. The log names the actor. It is not acked here, but the
-/// transport counted it as delivered, so the actor's next ack covers it (acks are cumulative):
-/// the batch is dropped rather than resent forever.
-fn ingest(
-    learner: &mut SkillLearner,
-    log: &mut IngestLog,
-    batch: BatchView<'_>,
-) -> Result<Ingested> {
-    let h = batch.header();
-    if let Err(e) = learner.ingest(batch) {
-        tracing::warn!(actor = h.actor_id, seq = h.seq, error = %e, "refused a batch");
-        return Ok(Ingested::Refused {
-            actor_id: h.actor_id,
-        });
+/// The gRPC inbox (always the first).
+fn grpc_of(inboxes: &[Inbox]) -> &GrpcIngest {
+    match &inboxes[0] {
+        Inbox::Grpc(rx) => rx,
+        _ => unreachable!("the learner process's first inbox is its gRPC ingest"),
     }
-    log.append(batch)?;
-    Ok(Ingested::Stored(Stored {
-        id: BatchId::of(h),
-        transitions: batch.len() as u64,
-    }))
-}
-
-/// Acknowledged only once stored and logged: a crash of this process loses nothing the actor
-/// dropped (the next start stores the log again).
-fn acknowledge(
-    rx: &mut dyn TransitionReceiver,
-    stored: Stored,
-    actors: &mut BTreeMap<u32, ActorIngest>,
-) -> Result<()> {
-    rx.ack(stored.id)?;
-    let actor = actors.entry(stored.id.actor_id).or_default();
-    actor.stored(stored.transitions);
-    actor.last_batch = Some(Instant::now());
-    Ok(())
 }
 
 /// What the learner has stored from one actor (for stats and the summary).
@@ -347,7 +328,9 @@ impl ActorIngest {
 
 /// The newest weight version the model server holds (0 = none), waiting up to 30 s for it to
 /// come up.
-async fn newest_served_version(publisher: &mut WeightsPublisher, addr: &str) -> Result<u64> {
+async fn newest_served_version(
+    publisher: &mut WeightsPublisher,
+) -> Result<u64, skild_transport::grpc::ClientError> {
     let started = Instant::now();
     loop {
         match publisher.get(0).await {
@@ -362,30 +345,31 @@ async fn newest_served_version(publisher: &mut WeightsPublisher, addr: &str) -> 
                 tracing::debug!(error = %e, "model server not answering yet");
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
-            Err(e) => {
-                return Err(e).with_context(|| format!("asking {addr} for its newest weights"))
-            }
+            Err(e) => return Err(e),
         }
     }
 }
-
-/// Ingestion pauses for training once this many gradient steps are owed (≈1 s of updates at
-/// the spec's network sizes).
-const MAX_UPDATES_OWED_PER_ROUND: f64 = 8.0;
 
 /// An actor counts as connected while its last batch is this recent (iceoryx2 has no
 /// connection to watch; actors ship a batch every few env steps).
 const ACTOR_ACTIVE_WINDOW: Duration = Duration::from_secs(3);
 
 fn snapshot(
-    learner: &SkillLearner,
-    grpc: &GrpcIngest,
-    shm: Option<&ShmReceiver>,
+    round: &Round,
+    inboxes: &[Inbox],
     per_actor: &BTreeMap<u32, ActorIngest>,
     started: Instant,
 ) -> StatsSnapshot {
+    let learner = round.learner();
     let c = learner.counters();
-    let grpc_counters = grpc.counters();
+    let grpc_counters = grpc_of(inboxes).counters();
+    let shm_refused: u64 = inboxes
+        .iter()
+        .map(|i| match i {
+            Inbox::Shm(rx) => rx.refused(),
+            _ => 0,
+        })
+        .sum();
     let actors: Vec<ActorStats> = per_actor
         .iter()
         .map(|(&id, a)| {
@@ -431,48 +415,65 @@ fn snapshot(
         losses,
         weight_version: c.weights_version,
         uptime_s: started.elapsed().as_secs_f64(),
-        malformed_samples_refused: shm.map_or(0, ShmReceiver::refused),
+        malformed_samples_refused: shm_refused,
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::run_dir::test_dir::TestDir;
     use skild_core::transition::{synthetic_batch, BatchDims};
     use skild_core::transport::{in_process, SenderConfig, TransitionSender};
     use skild_envs::spec_of;
 
     #[test]
     fn a_batch_the_learner_cannot_store_is_refused_and_not_logged() {
+        let dir = TestDir::new("service-refuse");
         let cfg = SkildConfig::default();
-        let mut learner = SkillLearner::new(&cfg, 64).unwrap();
-        let dir = std::env::temp_dir().join(format!("skild-service-refuse-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let (mut log, _) = IngestLog::open(&dir, 0).unwrap();
+        let mut round = Round::open(
+            &cfg,
+            &RoundOptions {
+                run_dir: dir.path().join("run"),
+                resume: false,
+                resume_may_start_fresh: false,
+                allow_config_change: false,
+                skills: None,
+                command_line: vec![],
+                max_streams: 64,
+                progress_bar: Some(false),
+                publish_on_mode_change: true,
+                graph_eval: None,
+            },
+        )
+        .unwrap();
+        let (log, _) = IngestLog::open(dir.path(), 0).unwrap();
+        let mut ledger = ServiceLedger {
+            ingest_log: log,
+            actors: BTreeMap::new(),
+            pending: None,
+        };
         let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
         let other = BatchDims {
             num_factors: dims.num_factors + 1,
             ..dims
         };
-        let (connector, mut rx) = in_process(8);
+        let (connector, rx) = in_process(8);
         let mut tx = connector.sender(1, SenderConfig::default());
         tx.send(synthetic_batch(1, other, 5, 1)).unwrap();
         tx.send(synthetic_batch(1, dims, 5, 2)).unwrap();
-        let mut actors = BTreeMap::new();
-        for _ in 0..2 {
-            assert!(ingest_next(&mut rx, &mut learner, &mut log, &mut actors).unwrap());
-        }
-        assert!(!ingest_next(&mut rx, &mut learner, &mut log, &mut actors).unwrap());
-        let a = &actors[&1];
+        let mut inboxes = [Inbox::InProcess(rx)];
+        assert_eq!(round.drain(&mut inboxes, &mut ledger).unwrap(), 2);
+        assert_eq!(round.drain(&mut inboxes, &mut ledger).unwrap(), 0);
+        let a = &ledger.actors[&1];
         assert_eq!((a.transitions, a.batches, a.refused), (5, 1, 1));
-        assert_eq!(learner.replay().len(), 5);
+        assert_eq!(round.learner().replay().len(), 5);
         // The stored batch's ack covers the refused one before it: nothing is left to resend.
         tx.poll_acks().unwrap();
         assert_eq!(tx.in_flight(), 0);
-        drop(log);
-        let (_, logged) = IngestLog::open(&dir, 0).unwrap();
+        drop(ledger);
+        let (_, logged) = IngestLog::open(dir.path(), 0).unwrap();
         assert_eq!(logged.len(), 1, "only the stored batch was logged");
         assert_eq!(logged[0].header().seq, 2);
-        std::fs::remove_dir_all(&dir).ok();
     }
 }

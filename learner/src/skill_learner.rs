@@ -5,16 +5,14 @@
 //! The same struct serves `train --local` (in-process actors) and the learner process.
 
 use crate::schedule::{phase_at, Phase, UpdateDebt};
-use crate::updates::{DiscriminatorLearner, LowerLearner, UpdateError, UpperBatch, UpperLearner};
+use skild_core::updates::{DiscriminatorLearner, LowerLearner, UpdateError, UpperBatch, UpperLearner};
 use crate::upper_records::{Stored, UpperRecord, UpperRecorder};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use skild_core::algo::rewards::{step_novelty, AdaptiveDiaynGate};
+use skild_core::algo::rewards::{upper_novelty_reward, upper_task_reward, AdaptiveDiaynGate};
 use skild_core::config::{GraphSource, Mode, SkildConfig};
-use skild_core::dynamics::warmup::{
-    replay_update, train_on_sample, write_back_update, WarmupError,
-};
+use skild_core::updates::dynamics::{replay_update, train_on_sample, write_back_update};
 use skild_core::dynamics::DynamicsTrainer;
 use skild_core::history::GraphHistory;
 use skild_core::replay::{LowerReplay, ReplayError, ReplaySettings};
@@ -33,8 +31,6 @@ pub enum LearnerError {
     Update(#[from] UpdateError),
     #[error("dynamics: {0}")]
     Dynamics(#[from] skild_core::dynamics::DynamicsError),
-    #[error("dynamics step: {0}")]
-    DynamicsStep(#[from] WarmupError),
     #[error(transparent)]
     Weights(#[from] skild_core::weights::WeightsError),
     #[error("unknown env `{0}`")]
@@ -61,6 +57,9 @@ pub struct LastLosses {
     pub ppo_value: Option<f64>,
     pub ppo_entropy: Option<f64>,
     pub upper_reward: Option<f64>,
+    /// Per factor, its C51 loss in the last learn call that trained it.
+    #[serde(default)]
+    pub lower_per_factor: Vec<Option<f64>>,
 }
 
 /// Counters and schedule positions (all checkpointed).
@@ -82,6 +81,15 @@ pub struct LearnerCounters {
     pub lower_updates: u64,
     pub discriminator_updates: u64,
     pub upper_updates: u64,
+}
+
+/// The skill executions that ended in an ingested batch.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SkillsEnded {
+    /// Executions that ended.
+    pub executions: u64,
+    /// Of those, the ones that reached their desired row at least once.
+    pub reached: u64,
 }
 
 /// What one call of [`SkillLearner::train`] did.
@@ -225,6 +233,11 @@ impl SkillLearner {
         &self.replay
     }
 
+    /// The dynamics model (learned graphs in the skill phase only).
+    pub fn dynamics(&self) -> Option<&DynamicsTrainer> {
+        self.dynamics.as_ref()
+    }
+
     /// The adaptive DIAYN gates.
     pub fn gate(&self) -> &AdaptiveDiaynGate {
         &self.gate
@@ -238,7 +251,10 @@ impl SkillLearner {
 
     /// Take an actor batch (collected in the current phase): store it in the replay (the task
     /// phase only checks it), follow its skills and count its env steps.
-    pub fn ingest<'b>(&mut self, batch: impl Into<BatchView<'b>>) -> Result<(), LearnerError> {
+    pub fn ingest<'b>(
+        &mut self,
+        batch: impl Into<BatchView<'b>>,
+    ) -> Result<SkillsEnded, LearnerError> {
         let batch = batch.into();
         let phase = self.phase();
         let slots;
@@ -251,8 +267,11 @@ impl SkillLearner {
                 task: self.task_index,
             }
         };
+        let mut ended = SkillsEnded::default();
         for (row, reached) in self.records.observe(batch, stored, phase.trains_upper()) {
             self.gate.record(row, reached);
+            ended.executions += 1;
+            ended.reached += u64::from(reached);
         }
         let n = batch.len() as u64;
         if phase == Phase::PreFill {
@@ -270,7 +289,7 @@ impl SkillLearner {
             self.replay.reset_graph_counts();
             self.counters.counts_reset = true;
         }
-        Ok(())
+        Ok(ended)
     }
 
     /// Gradient steps owed by the env steps ingested so far (what the next [`Self::train`] runs).
@@ -388,10 +407,15 @@ impl SkillLearner {
         self.counters.dynamics_updates += 1;
     }
 
-    fn lower_done(&mut self, stats: &crate::updates::LowerStats) {
+    fn lower_done(&mut self, stats: &skild_core::updates::LowerStats) {
         if stats.trained_factors > 0 {
             self.losses.lower = Some(stats.loss);
             self.losses.lower_q = Some(stats.mean_q);
+            let per_factor = &mut self.losses.lower_per_factor;
+            per_factor.resize(stats.per_factor_loss.len(), None);
+            for (last, now) in per_factor.iter_mut().zip(&stats.per_factor_loss) {
+                *last = now.or(*last);
+            }
         }
         self.counters.lower_updates += 1;
     }
@@ -447,19 +471,16 @@ impl SkillLearner {
                 } else {
                     *id
                 };
-                let reward: f64 = if task_phase {
+                let reward = if task_phase {
                     // Slots: the transitions stored before the task phase (pre-fill).
-                    let stored: f64 = rec
+                    let stored = rec
                         .slots
                         .iter()
-                        .map(|&s| self.replay.env_reward(s, self.task_index) as f64)
-                        .sum();
-                    stored + rec.task_return
+                        .map(|&s| self.replay.env_reward(s, self.task_index));
+                    upper_task_reward(stored, rec.task_return)
                 } else {
-                    rec.slots
-                        .iter()
-                        .map(|&s| step_novelty(&valid, &self.replay.graph(s), power))
-                        .sum()
+                    let graphs = rec.slots.iter().map(|&s| self.replay.graph(s));
+                    upper_novelty_reward(&valid, graphs, power)
                 };
                 self.spec.one_hot_into(&rec.obs, &mut flat);
                 batch.obs.extend_from_slice(&flat);

@@ -1,12 +1,12 @@
 //! `lower.explore_in_task_phase`: in the task phase the frozen skills act with NoisyNet noise
 //! in training rollouts (the default), or with the mean weights as at test (`false`).
 
-mod updates_support;
+mod support;
 
 use skild_actor::{ActorSettings, CollectMode, SkillActor};
 use skild_core::config::{Mode, SkildConfig};
 use skild_learner::skill_learner::SkillLearner;
-use updates_support::tiny_config;
+use support::tiny_config;
 
 /// The primitive actions of 40 vector steps of fresh skills, acting as training (`eval` false)
 /// or test (`eval` true) rollouts do.

@@ -3,14 +3,14 @@
 //! themselves. So the replay (and every checkpoint of a long task phase) stays at its
 //! pre-fill size.
 
-mod updates_support;
+mod support;
 
 use skild_actor::{ActorSettings, SkillActor};
 use skild_core::config::Mode;
 use skild_core::transition::{BatchDims, TransitionBatch, TransitionRecord};
 use skild_learner::schedule::Phase;
 use skild_learner::skill_learner::SkillLearner;
-use updates_support::tiny_config;
+use support::tiny_config;
 
 #[test]
 fn task_phase_transitions_are_checked_not_stored() {

@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::running_window::RunningWindow;
+use crate::replay::running_window::RunningWindow;
 
 /// How a dynamics update turns the sample's per-variable errors into replay priorities.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]

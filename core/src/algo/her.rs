@@ -23,7 +23,7 @@
 
 use super::goal::SkillGoal;
 use super::pser::{graph_count_weight, PserState};
-use super::ring::Rings;
+use crate::replay::ring::Rings;
 use skild_envs::{Graph, GraphRow};
 
 /// Floor of the goal-choice weights (keeps the distribution defined when all counts are 0).
@@ -258,7 +258,7 @@ fn raise_before_goal(
 
 #[cfg(test)]
 mod tests {
-    use super::super::ring::RingFill;
+    use crate::replay::ring::RingFill;
     use super::*;
 
     #[test]

@@ -10,7 +10,7 @@
 //!
 //! G_t = Σ_{k<m} γ^k r_{t+k} + γ^m · [¬terminated(last)] · Q(last).
 
-use super::ring::Rings;
+use crate::replay::ring::Rings;
 
 /// One sample's n-step window.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,7 +95,7 @@ pub fn index_chain_table(windows: &[NstepWindow]) -> Vec<Vec<usize>> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::ring::RingFill;
+    use crate::replay::ring::RingFill;
     use super::*;
 
     #[test]

@@ -9,8 +9,8 @@
 //!   priority(s) = s_td·e_s·w_c(s)/μ_i + s_c·w_c(s).
 //! Defaults: W = 5, ρ = 0.4, ρ_max = 0.7, s_td = 2, s_c = 1, exponent −1.
 
-use super::ring::Rings;
-use super::running_window::RunningWindow;
+use crate::replay::ring::Rings;
+use crate::replay::running_window::RunningWindow;
 use serde::{Deserialize, Serialize};
 
 /// Window of the running TD-error mean (fixed in the reference).
@@ -151,7 +151,7 @@ impl PserState {
 
 #[cfg(test)]
 mod tests {
-    use super::super::ring::RingFill;
+    use crate::replay::ring::RingFill;
     use super::*;
 
     #[test]

@@ -8,7 +8,8 @@
 //! when g is not in the history).
 //!
 //! Upper (graph-selection) novelty per env step: Σ_i max(1, C_valid(i, c^i_t))^(−1/2),
-//! C_valid = max(C − 20, 0) with C(i, 0) ≡ 0; a decision's reward sums its steps.
+//! C_valid = max(C − 20, 0) with C(i, 0) ≡ 0; a decision's reward sums its steps
+//! ([`upper_novelty_reward`]; π_task's decisions sum the task reward instead, [`upper_task_reward`]).
 
 use skild_envs::{Graph, GraphRow};
 use std::collections::{HashMap, VecDeque};
@@ -191,6 +192,27 @@ pub fn step_novelty(valid: &[Vec<u64>], graph: &Graph, power: f64) -> f64 {
         .enumerate()
         .map(|(i, &p)| row_novelty(valid, i, p, power))
         .sum()
+}
+
+/// Upper reward of one skill decision in the skill phase (§3.1): the novelty of the graphs its
+/// env steps induced, summed in step order.
+pub fn upper_novelty_reward(
+    valid: &[Vec<u64>],
+    step_graphs: impl IntoIterator<Item = Graph>,
+    power: f64,
+) -> f64 {
+    step_graphs
+        .into_iter()
+        .map(|g| step_novelty(valid, &g, power))
+        .sum()
+}
+
+/// Upper reward of one decision of π_task (§1.2): the task reward of its stored env steps,
+/// summed in step order, plus `unstored_return`, the reward of its steps the replay did not
+/// keep (the task phase stores none).
+pub fn upper_task_reward(stored_rewards: impl IntoIterator<Item = f32>, unstored_return: f64) -> f64 {
+    let stored: f64 = stored_rewards.into_iter().map(f64::from).sum();
+    stored + unstored_return
 }
 
 /// Zero-padded slice of factor `factor` of a flat observation (the discriminator's s'^i):

@@ -4,26 +4,28 @@
 //!
 //! # Layout
 //! - [`config`]: hyperparameters with the reference defaults.
+//! - [`evaluation`]: the model's inferred graphs against the env's ground truth on held-out
+//!   random play (precision / recall, the per-transition CSV).
 //! - [`encoding`]: compact `u8` observations → input tokens and per-variable targets.
 //! - [`mask`]: keep factors of the input tokens for several passes at once.
 //! - [`model`]: [`DynamicsModel`] (`new(vb, cfg, layout)`, `forward(tokens, mask)`).
 //! - [`loss`]: cross-entropy, training masks and mixup.
 //! - [`pcmi`]: graph inference from N+2 masked passes in one batched forward.
-//! - [`trainer`]: Adam + clipping, one `update(batch)` per dynamics step.
+//! - [`trainer`]: Adam + clipping, one `update(batch)` per dynamics step (the learner step over
+//!   the replay is [`crate::updates::dynamics`]).
 //! - [`init`]: seeded weight initialisation behind candle's `VarBuilder`.
-//! - [`warmup`]: the warm-up's replay path (collection-time graphs, dynamics PER, write-back).
 //! - [`bench`]: throughput of updates and graph inference.
 
 pub mod bench;
 pub mod config;
 pub mod encoding;
+pub mod evaluation;
 pub mod init;
 pub mod loss;
 pub mod mask;
 pub mod model;
 pub mod pcmi;
 pub mod trainer;
-pub mod warmup;
 
 pub use config::DynamicsConfig;
 pub use encoding::TokenLayout;

@@ -11,8 +11,8 @@
 use super::error::ReplayError;
 use super::settings::ReplaySettings;
 use super::store::{LowerReplay, StreamKey};
-use crate::algo::per::PrioritizedSampler;
-use crate::algo::ring::{RingFill, Rings};
+use crate::replay::per::PrioritizedSampler;
+use crate::replay::ring::{RingFill, Rings};
 use crate::history::GraphCounts;
 use serde::{Deserialize, Serialize};
 use skild_envs::EnvSpec;

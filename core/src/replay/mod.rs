@@ -12,14 +12,23 @@
 //!
 //! Files: [`store`] (columns, streams, ingest), [`segments`] (the small ring copy around a
 //! sample that HER and n-step run on), [`dynamics`], [`policy`], [`uniform`], [`checkpoint`].
+//! Data structures: [`ring`] (slot arithmetic of the circular, segmented store), [`sum_tree`] and
+//! [`per`] (prioritised sampling with IS weights), [`running_window`] (the windowed running mean / std
+//! the priority updates normalise by). [`synthetic`]: deterministic pseudo-random replay contents
+//! of a real env's shape for the update steps' tests and benchmarks.
 
 pub mod checkpoint;
 pub mod dynamics;
 pub mod error;
+pub mod per;
 pub mod policy;
+pub mod ring;
+pub mod running_window;
 pub mod segments;
 pub mod settings;
 pub mod store;
+pub mod synthetic;
+pub mod sum_tree;
 pub mod uniform;
 
 pub use dynamics::DynamicsBatch;

@@ -14,7 +14,7 @@ use crate::algo::goal::SkillGoal;
 use crate::algo::her::{relabel, HerRelabelling, HerSlots, RelabelledGroup};
 use crate::algo::nstep::{discounted_sum, nstep_windows, NstepWindow};
 use crate::algo::pser::{graph_count_weight, PserState, TD_MEAN_WINDOW};
-use crate::algo::running_window::RunningWindow;
+use crate::replay::running_window::RunningWindow;
 use crate::transition::TransitionFlags;
 use rand::Rng;
 use skild_envs::GraphRow;
@@ -325,7 +325,7 @@ impl LowerReplay {
 /// Returns (slot, counter before, counter after).
 fn window_counters(
     her: &HerRelabelling,
-    rings: &crate::algo::ring::Rings,
+    rings: &crate::replay::ring::Rings,
     graphs: &[skild_envs::Graph],
     i: usize,
 ) -> Vec<(usize, f32, f32)> {

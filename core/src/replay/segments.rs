@@ -8,7 +8,7 @@
 //! `prev`, segment ends and the chronological order agree with the full store for every window
 //! of at most `back`/`forward` slots, so both functions give the same result on local indices.
 
-use crate::algo::ring::{RingFill, Rings};
+use crate::replay::ring::{RingFill, Rings};
 use std::collections::HashMap;
 
 /// The local ring layout around a sampled batch.

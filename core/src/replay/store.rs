@@ -9,10 +9,10 @@
 use super::error::ReplayError;
 use super::settings::ReplaySettings;
 use crate::algo::dynamics_priority::PRED_ERROR_WINDOW;
-use crate::algo::per::PrioritizedSampler;
+use crate::replay::per::PrioritizedSampler;
 use crate::algo::pser::PserState;
-use crate::algo::ring::{RingFill, Rings};
-use crate::algo::running_window::RunningWindow;
+use crate::replay::ring::{RingFill, Rings};
+use crate::replay::running_window::RunningWindow;
 use crate::history::GraphCounts;
 use crate::transition::{BatchDims, BatchView, Column, TransitionFlags};
 use skild_envs::{EnvSpec, Graph};

@@ -1,5 +1,7 @@
-//! Checkpoints: `checkpoints/<env_step, 12 digits>/` with `weights.safetensors`, `state.json`,
-//! `config.toml` and named extra blobs, plus a `latest` pointer file.
+//! Checkpoints: `checkpoints/<env_step, 12 digits>/` with `state.json`, `config.toml` and the
+//! named files of the run's parts (learner, replay, acting weights, …), plus a `latest` pointer
+//! file. Every run directory — `train --local`, the learner process, `dynamics train` — uses
+//! this one layout.
 //!
 //! A checkpoint is written into a hidden temp folder, every file fsynced, then renamed into place
 //! (one atomic step), and only then is `latest` replaced (write `latest.tmp`, fsync, rename). A
@@ -8,12 +10,10 @@
 //! newest K are deleted. The schedule (every `train.checkpoint_every_env_steps`, keep
 //! `train.keep_checkpoints`) is the config's (`shared/spec/skild.md` §1.1 "checkpoint").
 
-use std::collections::HashMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use candle_core::{Device, Tensor};
 use skild_core::config::SkildConfig;
 
 use super::checkpoint_state::{
@@ -23,8 +23,6 @@ use super::checkpoint_state::{
 use super::error::{io_err, Result, RunDirError};
 use super::metrics::unix_now;
 
-/// The tensors of a checkpoint.
-pub const WEIGHTS_FILE: &str = "weights.safetensors";
 /// The metadata of a checkpoint.
 pub const STATE_FILE: &str = "state.json";
 /// The config the checkpoint was trained with.
@@ -79,7 +77,7 @@ fn check_extra_name(name: &str) -> Result<()> {
     {
         return bad("use only ASCII letters, digits and _ - .");
     }
-    if [WEIGHTS_FILE, STATE_FILE, CONFIG_FILE].contains(&name) {
+    if [STATE_FILE, CONFIG_FILE, LATEST_FILE].contains(&name) {
         return bad("is the name of a checkpoint file");
     }
     Ok(())
@@ -104,8 +102,6 @@ pub struct LoadedCheckpoint {
     pub folder: PathBuf,
     /// The trainer's state.
     pub state: TrainingState,
-    /// Every tensor of weights.safetensors, on the requested device.
-    pub tensors: HashMap<String, Tensor>,
     /// Names of the extra blobs.
     pub extras: Vec<String>,
     /// Config keys that differ from the checkpoint's (non-empty only with the override flag).
@@ -131,7 +127,6 @@ impl CheckpointStore {
     pub fn save(
         &self,
         state: &TrainingState,
-        tensors: &HashMap<String, Tensor>,
         extras: Vec<Extra<'_>>,
         config: &SkildConfig,
     ) -> Result<PathBuf> {
@@ -146,12 +141,6 @@ impl CheckpointStore {
         }
         std::fs::create_dir(&tmp).map_err(io_err("create", &tmp))?;
 
-        let weights = tmp.join(WEIGHTS_FILE);
-        candle_core::safetensors::save(tensors, &weights).map_err(|e| RunDirError::Tensors {
-            path: weights.clone(),
-            msg: e.to_string(),
-        })?;
-        fsync_file(&weights)?;
         let config_toml = config.to_toml();
         write_synced(&tmp.join(CONFIG_FILE), |w| {
             w.write_all(config_toml.as_bytes())
@@ -271,22 +260,40 @@ impl CheckpointStore {
         &self,
         config: &SkildConfig,
         allow_config_change: bool,
-        device: &Device,
     ) -> Result<Option<LoadedCheckpoint>> {
         match self.latest()? {
-            Some(folder) => load_checkpoint(&folder, config, allow_config_change, device).map(Some),
+            Some(folder) => load_checkpoint(&folder, config, allow_config_change).map(Some),
             None => Ok(None),
         }
     }
 }
 
+impl LoadedCheckpoint {
+    /// The path of an extra blob, if the checkpoint has it.
+    pub fn extra_path(&self, name: &str) -> Option<std::path::PathBuf> {
+        self.extras
+            .iter()
+            .any(|n| n == name)
+            .then(|| self.folder.join(name))
+    }
+
+    /// Read an extra blob into memory; `None` if the checkpoint has no such extra.
+    pub fn read_extra(&self, name: &str) -> Result<Option<Vec<u8>>> {
+        let Some(path) = self.extra_path(name) else {
+            return Ok(None);
+        };
+        std::fs::read(&path)
+            .map(Some)
+            .map_err(super::error::io_err("read", &path))
+    }
+}
+
 /// Load one checkpoint folder: check the format version, then the config (a different config is
-/// an error naming the first differing key unless `allow_config_change`), then read the tensors.
+/// an error naming the first differing key unless `allow_config_change`), then check that every listed file is there.
 pub fn load_checkpoint(
     folder: &Path,
     config: &SkildConfig,
     allow_config_change: bool,
-    device: &Device,
 ) -> Result<LoadedCheckpoint> {
     let state_path = folder.join(STATE_FILE);
     let text = std::fs::read_to_string(&state_path).map_err(io_err("read", &state_path))?;
@@ -317,16 +324,9 @@ pub fn load_checkpoint(
             });
         }
     }
-    let weights = folder.join(WEIGHTS_FILE);
-    let tensors =
-        candle_core::safetensors::load(&weights, device).map_err(|e| RunDirError::Tensors {
-            path: weights.clone(),
-            msg: e.to_string(),
-        })?;
     Ok(LoadedCheckpoint {
         folder: folder.to_path_buf(),
         state: state.training,
-        tensors,
         extras: state.extras,
         config_changes: changes,
     })
@@ -355,13 +355,6 @@ fn write_synced(
         source: e.into_error(),
     })?;
     file.sync_all().map_err(io_err("fsync", path))
-}
-
-/// fsync a file written by someone else (candle's safetensors writer).
-fn fsync_file(path: &Path) -> Result<()> {
-    File::open(path)
-        .and_then(|f| f.sync_all())
-        .map_err(io_err("fsync", path))
 }
 
 /// fsync a directory so the renames and creations inside it survive a power loss.

@@ -1,24 +1,22 @@
 //! A checkpoint's small metadata (`state.json`) and the config comparison done on resume.
 //!
-//! state.json holds what a resumed run needs besides the weights: env step, update counters and
-//! the words that rebuild each RNG stream (so a resumed single-process run continues the same
-//! random sequence, design.md "Determinism"), plus the format version and a hash of the config
-//! the run was trained with. The config itself is copied beside it (`config.toml`) so a mismatch
+//! state.json holds the checkpoint's env step and update counters (the learner's own state,
+//! RNG streams included, is in its files beside it), the names of those files, the format
+//! version and a hash of the config the run was trained with. The config itself is copied beside it (`config.toml`) so a mismatch
 //! can name the differing key.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skild_core::config::SkildConfig;
 
 use super::error::{Result, RunDirError};
 
 /// The checkpoint layout this code writes and reads; bump it when the layout changes.
-pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 2;
 
-/// What the trainer saves besides tensors.
+/// The run's position at the checkpoint.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingState {
@@ -27,9 +25,6 @@ pub struct TrainingState {
     /// Update counters by name (e.g. `dynamics_updates`, `rainbow_updates/printer`, `ppo_updates`).
     #[serde(default)]
     pub counters: BTreeMap<String, u64>,
-    /// RNG streams by name, each as the words of [`rng_words`].
-    #[serde(default)]
-    pub rng: BTreeMap<String, Vec<u64>>,
 }
 
 /// The full state.json document.
@@ -42,7 +37,7 @@ pub(crate) struct StateFile {
     pub config_hash: String,
     /// Seconds since the Unix epoch when written.
     pub wall_time: f64,
-    /// Names of the extra blobs in the folder.
+    /// Names of the files of the run's parts in the folder.
     pub extras: Vec<String>,
     /// The trainer's state.
     pub training: TrainingState,
@@ -72,16 +67,6 @@ impl StateFile {
         serde_path_to_error::deserialize(value)
             .map_err(|e| json_err(format!("`{}`: {}", e.path(), e.inner())))
     }
-}
-
-pub use skild_core::rng_state::rng_words;
-
-/// Rebuild a ChaCha8 stream from [`rng_words`]; `name` labels the error.
-pub fn rng_from_words(name: &str, words: &[u64]) -> Result<ChaCha8Rng> {
-    skild_core::rng_state::rng_from_words(words).map_err(|e| RunDirError::Json {
-        path: "state.json".into(),
-        msg: format!("`training.rng.{name}`: expected 7 words, found {}", e.found),
-    })
 }
 
 /// A stable 64-bit FNV-1a hash of a config's TOML text, as 16 hex digits.
@@ -191,28 +176,6 @@ fn flatten(prefix: &str, value: &toml::Value, out: &mut BTreeMap<String, String>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand_chacha::rand_core::{RngCore, SeedableRng};
-
-    #[test]
-    fn rng_words_resume_the_same_sequence() {
-        let mut rng = ChaCha8Rng::seed_from_u64(42);
-        rng.set_stream(3);
-        for _ in 0..37 {
-            rng.next_u32();
-        }
-        let words = rng_words(&rng);
-        let mut back = rng_from_words("actor", &words).unwrap();
-        let expected: Vec<u64> = (0..5).map(|_| rng.next_u64()).collect();
-        let got: Vec<u64> = (0..5).map(|_| back.next_u64()).collect();
-        assert_eq!(got, expected);
-        let err = rng_from_words("actor", &words[..3])
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("training.rng.actor") && err.contains("found 3"),
-            "{err}"
-        );
-    }
 
     #[test]
     fn config_changes_name_the_keys() {

@@ -1,59 +1,31 @@
 //! Checkpoint round trips and the failures a resume must report clearly.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
-use candle_core::{DType, Device, Tensor, Var};
 use skild_core::config::SkildConfig;
 
 use super::checkpoint::{
     checkpoint_folder_name, CheckpointStore, Extra, CONFIG_FILE, LATEST_FILE, STATE_FILE,
 };
 use super::checkpoint_state::{config_hash, TrainingState, CHECKPOINT_FORMAT_VERSION};
-use super::checkpoint_tensors::{shapes_of, tensors_of_vars};
 use super::test_dir::TestDir;
-
-fn model(device: &Device, scale: f32) -> Vec<(String, Var)> {
-    let w = Tensor::arange(0f32, 6.0, device)
-        .unwrap()
-        .reshape((2, 3))
-        .unwrap();
-    let b = Tensor::new(&[0.5f32, -1.5], device).unwrap();
-    vec![
-        (
-            "dynamics.fc0.weight".to_string(),
-            Var::from_tensor(&(w * f64::from(scale)).unwrap()).unwrap(),
-        ),
-        (
-            "dynamics.fc0.bias".to_string(),
-            Var::from_tensor(&b).unwrap(),
-        ),
-    ]
-}
 
 fn state(env_step: u64) -> TrainingState {
     TrainingState {
         env_step,
         counters: BTreeMap::from([("dynamics_updates".to_string(), env_step / 5)]),
-        rng: BTreeMap::from([("learner".to_string(), vec![1, 2, 3, 4, 5, 6, 7])]),
     }
 }
 
-fn values(t: &Tensor) -> Vec<f32> {
-    t.flatten_all().unwrap().to_vec1().unwrap()
-}
-
 #[test]
-fn save_then_load_restores_tensors_state_and_extras() {
+fn save_then_load_restores_state_and_files() {
     let dir = TestDir::new("ckpt_round_trip");
-    let device = Device::Cpu;
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path().join("checkpoints"), 3);
-    let saved = model(&device, 2.0);
     let history = br#"{"rows": [[0, 1]]}"#;
     let folder = store
         .save(
             &state(50_000),
-            &tensors_of_vars(&saved),
             vec![
                 Extra::bytes("graph_history.json", history),
                 Extra::streamed("replay.bin", |w| w.write_all(&[7u8; 1000])),
@@ -64,7 +36,7 @@ fn save_then_load_restores_tensors_state_and_extras() {
     assert_eq!(folder.file_name().unwrap(), "000000050000");
     assert_eq!(store.latest().unwrap().unwrap(), folder);
 
-    let loaded = store.load_latest(&config, false, &device).unwrap().unwrap();
+    let loaded = store.load_latest(&config, false).unwrap().unwrap();
     assert_eq!(loaded.state, state(50_000));
     assert!(loaded.config_changes.is_empty());
     assert_eq!(
@@ -77,75 +49,16 @@ fn save_then_load_restores_tensors_state_and_extras() {
     );
     assert_eq!(loaded.read_extra("nope").unwrap(), None);
 
-    let fresh = model(&device, 0.0);
-    loaded.restore_vars(&fresh).unwrap();
-    for ((_, a), (_, b)) in fresh.iter().zip(&saved) {
-        assert_eq!(values(a.as_tensor()), values(b.as_tensor()));
-    }
-}
-
-#[test]
-fn tensor_mismatches_name_the_tensor_and_leave_the_model_untouched() {
-    let dir = TestDir::new("ckpt_mismatch");
-    let device = Device::Cpu;
-    let config = SkildConfig::default();
-    let store = CheckpointStore::new(dir.path(), 2);
-    store
-        .save(
-            &state(10),
-            &tensors_of_vars(&model(&device, 1.0)),
-            vec![],
-            &config,
-        )
-        .unwrap();
-    let loaded = store.load_latest(&config, false, &device).unwrap().unwrap();
-
-    let mut wrong_shape = model(&device, 0.0);
-    wrong_shape[1].1 = Var::zeros(3, DType::F32, &device).unwrap();
-    let err = loaded.restore_vars(&wrong_shape).unwrap_err().to_string();
-    assert!(
-        err.contains("`dynamics.fc0.bias` has shape [2], the model expects [3]"),
-        "{err}"
-    );
+    // Nothing but the listed files, state.json and config.toml: no placeholder files.
+    let mut names: Vec<String> = std::fs::read_dir(&folder)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
     assert_eq!(
-        values(wrong_shape[0].1.as_tensor()),
-        vec![0.0; 6],
-        "nothing restored before the check"
+        names,
+        ["config.toml", "graph_history.json", "replay.bin", "state.json"]
     );
-
-    let mut missing = model(&device, 0.0);
-    missing.push((
-        "lower.printer.q".to_string(),
-        Var::zeros((4, 4), DType::F32, &device).unwrap(),
-    ));
-    let err = loaded.restore_vars(&missing).unwrap_err().to_string();
-    assert!(
-        err.contains("tensor `lower.printer.q` is missing") && err.contains("[4, 4]"),
-        "{err}"
-    );
-
-    let fewer = model(&device, 0.0)[..1].to_vec();
-    let err = loaded.restore_vars(&fewer).unwrap_err().to_string();
-    assert!(
-        err.contains("unexpected tensor `dynamics.fc0.bias`"),
-        "{err}"
-    );
-
-    let wrong_dtype = vec![
-        model(&device, 0.0)[0].clone(),
-        (
-            "dynamics.fc0.bias".to_string(),
-            Var::zeros(2, DType::F64, &device).unwrap(),
-        ),
-    ];
-    let err = loaded.restore_vars(&wrong_dtype).unwrap_err().to_string();
-    assert!(
-        err.contains("`dynamics.fc0.bias` is F32, the model expects F64"),
-        "{err}"
-    );
-
-    let expected = shapes_of(&tensors_of_vars(&model(&device, 0.0)));
-    loaded.check_tensors(&expected).unwrap();
 }
 
 #[test]
@@ -154,7 +67,7 @@ fn another_format_version_is_refused() {
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 2);
     let folder = store
-        .save(&state(10), &HashMap::new(), vec![], &config)
+        .save(&state(10), vec![], &config)
         .unwrap();
     let path = folder.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).unwrap();
@@ -165,7 +78,7 @@ fn another_format_version_is_refused() {
     assert_ne!(bumped, text);
     std::fs::write(&path, bumped).unwrap();
     let err = store
-        .load_latest(&config, false, &Device::Cpu)
+        .load_latest(&config, false)
         .unwrap_err()
         .to_string();
     assert!(
@@ -180,14 +93,14 @@ fn a_different_config_is_named_unless_overridden() {
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 2);
     store
-        .save(&state(10), &HashMap::new(), vec![], &config)
+        .save(&state(10), vec![], &config)
         .unwrap();
 
     let mut changed = config.clone();
     changed.lower.gamma = 0.95;
     changed.train.seed = 7;
     let err = store
-        .load_latest(&changed, false, &Device::Cpu)
+        .load_latest(&changed, false)
         .unwrap_err()
         .to_string();
     assert!(
@@ -200,7 +113,7 @@ fn a_different_config_is_named_unless_overridden() {
     );
 
     let loaded = store
-        .load_latest(&changed, true, &Device::Cpu)
+        .load_latest(&changed, true)
         .unwrap()
         .unwrap();
     let keys: Vec<&str> = loaded
@@ -219,7 +132,7 @@ fn a_checkpoint_from_before_a_key_existed_loads_without_the_override() {
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 2);
     let folder = store
-        .save(&state(10), &HashMap::new(), vec![], &config)
+        .save(&state(10), vec![], &config)
         .unwrap();
     // Rewrite it as the older build would have: no such line, and the hash of that text.
     let old_toml: String = config
@@ -236,13 +149,13 @@ fn a_checkpoint_from_before_a_key_existed_loads_without_the_override() {
     state_json["config_hash"] = config_hash(&old_toml).into();
     std::fs::write(&state_path, state_json.to_string()).unwrap();
 
-    let loaded = store.load_latest(&config, false, &Device::Cpu).unwrap();
+    let loaded = store.load_latest(&config, false).unwrap();
     assert!(loaded.unwrap().config_changes.is_empty());
     // A real change is still refused.
     let mut changed = config.clone();
     changed.upper.history_min_count = 20;
     let err = store
-        .load_latest(&changed, false, &Device::Cpu)
+        .load_latest(&changed, false)
         .unwrap_err()
         .to_string();
     assert!(err.contains("upper.history_min_count"), "{err}");
@@ -254,7 +167,7 @@ fn latest_never_names_a_half_written_checkpoint() {
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 5);
     let good = store
-        .save(&state(100), &HashMap::new(), vec![], &config)
+        .save(&state(100), vec![], &config)
         .unwrap();
 
     // A crash mid-save leaves a hidden temp folder, or (copied by hand) a numbered one without
@@ -263,10 +176,10 @@ fn latest_never_names_a_half_written_checkpoint() {
         .path()
         .join(format!(".tmp-{}-999", checkpoint_folder_name(200)));
     std::fs::create_dir_all(&tmp).unwrap();
-    std::fs::write(tmp.join("weights.safetensors"), b"partial").unwrap();
+    std::fs::write(tmp.join("replay.bin"), b"partial").unwrap();
     let half = dir.path().join(checkpoint_folder_name(300));
     std::fs::create_dir_all(&half).unwrap();
-    std::fs::write(half.join("weights.safetensors"), b"partial").unwrap();
+    std::fs::write(half.join("replay.bin"), b"partial").unwrap();
     assert_eq!(store.latest().unwrap().unwrap(), good);
     assert_eq!(store.numbered().unwrap(), vec![(100, good.clone())]);
 
@@ -291,7 +204,7 @@ fn latest_never_names_a_half_written_checkpoint() {
 
     // The next save cleans the temp folder up.
     store
-        .save(&state(400), &HashMap::new(), vec![], &config)
+        .save(&state(400), vec![], &config)
         .unwrap();
     assert!(!tmp.exists());
     assert_eq!(
@@ -307,7 +220,7 @@ fn only_the_newest_k_are_kept_and_a_repeated_step_replaces() {
     let store = CheckpointStore::new(dir.path(), 2);
     for step in [10, 20, 30, 40] {
         store
-            .save(&state(step), &HashMap::new(), vec![], &config)
+            .save(&state(step), vec![], &config)
             .unwrap();
     }
     let steps: Vec<u64> = store
@@ -321,10 +234,10 @@ fn only_the_newest_k_are_kept_and_a_repeated_step_replaces() {
     let mut later = state(40);
     later.counters.insert("ppo_updates".into(), 3);
     store
-        .save(&later, &HashMap::new(), vec![], &config)
+        .save(&later, vec![], &config)
         .unwrap();
     let loaded = store
-        .load_latest(&config, false, &Device::Cpu)
+        .load_latest(&config, false)
         .unwrap()
         .unwrap();
     assert_eq!(loaded.state, later);
@@ -350,7 +263,6 @@ fn bad_extra_names_are_refused() {
         let err = store
             .save(
                 &state(1),
-                &HashMap::new(),
                 vec![Extra::bytes(name, b"x")],
                 &SkildConfig::default(),
             )

@@ -76,35 +76,6 @@ pub enum RunDirError {
         current: String,
         more: String,
     },
-    /// The model expects a tensor the checkpoint lacks.
-    #[error(
-        "checkpoint {path}: tensor `{name}` is missing (the model expects shape {expected:?})"
-    )]
-    TensorMissing {
-        path: PathBuf,
-        name: String,
-        expected: Vec<usize>,
-    },
-    /// The checkpoint holds a tensor the model does not have.
-    #[error("checkpoint {path}: unexpected tensor `{name}` with shape {found:?} (the model has no such tensor)")]
-    TensorUnexpected {
-        path: PathBuf,
-        name: String,
-        found: Vec<usize>,
-    },
-    /// A tensor's shape differs between checkpoint and model.
-    #[error(
-        "checkpoint {path}: tensor `{name}` has shape {found:?}, the model expects {expected:?}"
-    )]
-    TensorShape {
-        path: PathBuf,
-        name: String,
-        found: Vec<usize>,
-        expected: Vec<usize>,
-    },
-    /// weights.safetensors cannot be written, read or copied into a variable.
-    #[error("checkpoint {path}: {msg}")]
-    Tensors { path: PathBuf, msg: String },
     /// An extra blob name that cannot be a file name.
     #[error("checkpoint extra {name:?}: {why}")]
     ExtraName { name: String, why: &'static str },

@@ -15,43 +15,90 @@ use super::error::{io_err, Result, RunDirError};
 use super::metrics_csv::{format_row, CSV_HEADER};
 use super::tensorboard::EventWriter;
 
-/// Mean undiscounted env return of the training episodes that ended since the last log.
+// Training episodes, counted by the learner from the batches it stores (every placement alike).
+/// Mean undiscounted return of the task (`env.task`) over the training episodes that ended
+/// since the last row (reward units of the env).
 pub const EPISODIC_RETURN: &str = "charts/episodic_return";
-/// Mean length (env steps) of those episodes.
+/// Mean length of those episodes, in env steps.
 pub const EPISODIC_LENGTH: &str = "charts/episodic_length";
-/// Env steps per second, all actors together.
+/// Fraction of those episodes with the task's success at any step (0–1).
+pub const TRAIN_SUCCESS: &str = "train/success";
+/// Fraction of the skill executions that ended since the last row and reached their desired
+/// graph row at least once (0–1).
+pub const TRAIN_REACHED_GRAPH: &str = "train/reached_graph";
+
+// Throughput and state of the run.
+/// Env steps per second since the last row, all actors together (pre-fill excluded).
 pub const SPS: &str = "charts/SPS";
-/// Gradient updates per second, all update kinds together.
+/// Gradient updates per second since the last row, all update kinds together.
 pub const UPDATES_PER_SECOND: &str = "charts/updates_per_s";
-/// Fraction of the graph history filled (seen sub-graphs / `upper.action_space_n`), §2.2.
+/// Rows in the graph history (seen sub-graphs; at most `upper.action_space_n`), §2.2.
 pub const GRAPH_COVERAGE: &str = "charts/graph_coverage";
 /// Transitions held by the lower replay buffer.
 pub const REPLAY_SIZE: &str = "charts/replay_size";
-/// Adaptive DIAYN coefficient a_g, mean over sub-graphs (§3.2).
+/// The training phase as its number: 0 pre-fill, 1 dynamics warm-up, 2 lower warm-up,
+/// 3 skills, 4 task.
+pub const PHASE: &str = "charts/phase";
+/// Dynamics updates so far (count).
+pub const DYNAMICS_UPDATES: &str = "charts/dynamics_updates";
+/// Lower (skill network) learn calls so far (count).
+pub const LOWER_UPDATES: &str = "charts/lower_updates";
+/// Version of the newest published acting weights (count).
+pub const WEIGHTS_VERSION: &str = "charts/weights_version";
+/// Adaptive DIAYN coefficient a_g, mean over the history's sub-graphs (0–1), §3.2.
 pub const ADAPTIVE_DIAYN_COEF: &str = "charts/adaptive_diayn_coef";
-/// Dynamics model NLL loss (§2.1).
-pub const LOSS_DYNAMICS: &str = "losses/dynamics";
-/// DIAYN discriminator cross-entropy (§2.3).
-pub const LOSS_DIAYN: &str = "losses/diayn";
-/// Graph-selection / task PPO clipped policy loss (§2.5).
-pub const LOSS_PPO_POLICY: &str = "losses/ppo_policy";
-/// PPO value loss.
-pub const LOSS_PPO_VALUE: &str = "losses/ppo_value";
-/// PPO entropy of the (masked) policy.
-pub const LOSS_PPO_ENTROPY: &str = "losses/ppo_entropy";
-/// PPO approximate KL between old and new policy.
-pub const LOSS_PPO_APPROX_KL: &str = "losses/ppo_approx_kl";
-/// Fraction of test episodes with `info["success"]` at any step (§6.1 `test/episode/success`).
-pub const TEST_SUCCESS: &str = "test/success";
-/// Mean env return of the test episodes.
-pub const TEST_EPISODIC_RETURN: &str = "test/episodic_return";
-/// Fraction of test skill executions that reached their desired graph row (§6.1).
-pub const TEST_REACHED_GRAPH: &str = "test/reached_graph";
+/// Mean expected Q of the taken actions in the last lower learn call (return units), §2.4.
+pub const RAINBOW_MEAN_Q: &str = "charts/rainbow_mean_q";
+/// Mean upper reward per record of the last π_G / π_task update (novelty or task reward), §3.1.
+pub const UPPER_REWARD: &str = "charts/upper_reward";
 
-/// The C51 loss of factor `factor`'s skill network (§2.4): `losses/rainbow/<factor>`, where
-/// `factor` is the env's factor name (e.g. `printer`).
+// Losses of the four update steps (the last update's value).
+/// Dynamics model NLL loss (nats per variable), §2.1.
+pub const LOSS_DYNAMICS: &str = "losses/dynamics";
+/// DIAYN discriminator cross-entropy (nats), §2.3.
+pub const LOSS_DIAYN: &str = "losses/diayn";
+/// DIAYN discriminator accuracy on its last batch (0–1), §2.3.
+pub const DIAYN_ACCURACY: &str = "losses/diayn_accuracy";
+/// IS-weighted C51 cross-entropy, mean over the trained factor networks (nats), §2.4.
+pub const LOSS_RAINBOW: &str = "losses/rainbow";
+/// Graph-selection / task PPO clipped policy loss, §2.5.
+pub const LOSS_PPO_POLICY: &str = "losses/ppo_policy";
+/// PPO value loss (squared return units).
+pub const LOSS_PPO_VALUE: &str = "losses/ppo_value";
+/// PPO entropy of the (masked) policy (nats).
+pub const LOSS_PPO_ENTROPY: &str = "losses/ppo_entropy";
+
+// Test episodes (§6.1), every `train.test_every_env_steps` in the skills and task phases.
+/// Fraction of test episodes with the task's success at any step (0–1).
+pub const TEST_SUCCESS: &str = "test/episode/success";
+/// Mean task return of the test episodes (reward units of the env).
+pub const TEST_EPISODIC_RETURN: &str = "test/episode/return";
+/// Fraction of test skill executions that reached their desired graph row (0–1).
+pub const TEST_REACHED_GRAPH: &str = "test/lower/reached_graph";
+
+// Held-out graph accuracy of the dynamics model (`skild dynamics train`), off-diagonal edges
+// against the env's ground truth on held-out random-play transitions (0–1 each).
+/// Edge precision over all factors.
+pub const GRAPH_PRECISION: &str = "graphs/precision";
+/// Edge recall over all factors.
+pub const GRAPH_RECALL: &str = "graphs/recall";
+/// Fraction of transitions whose whole inferred graph equals the ground truth.
+pub const GRAPH_EXACT: &str = "graphs/exact_fraction";
+
+/// The C51 loss of factor `factor`'s skill network in the last lower learn call (nats), §2.4:
+/// `losses/rainbow/<factor>`, where `factor` is the env's factor name (e.g. `printer`).
 pub fn rainbow_loss(factor: &str) -> String {
-    format!("losses/rainbow/{factor}")
+    format!("{LOSS_RAINBOW}/{factor}")
+}
+
+/// Edge precision of child factor `factor` (0–1): `graphs/precision/<factor>`.
+pub fn graph_precision(factor: &str) -> String {
+    format!("{GRAPH_PRECISION}/{factor}")
+}
+
+/// Edge recall of child factor `factor` (0–1): `graphs/recall/<factor>`.
+pub fn graph_recall(factor: &str) -> String {
+    format!("{GRAPH_RECALL}/{factor}")
 }
 
 /// Reject names that would break the CSV (`,`, line breaks) or read badly in TensorBoard.

@@ -8,7 +8,6 @@
 
 pub mod checkpoint;
 pub mod checkpoint_state;
-pub mod checkpoint_tensors;
 pub mod directory;
 pub mod error;
 pub mod metrics;
@@ -27,10 +26,7 @@ mod directory_tests;
 pub(crate) mod test_dir;
 
 pub use checkpoint::{load_checkpoint, CheckpointStore, Extra, LoadedCheckpoint};
-pub use checkpoint_state::{
-    rng_from_words, rng_words, ConfigChange, TrainingState, CHECKPOINT_FORMAT_VERSION,
-};
-pub use checkpoint_tensors::{check_tensor_set, shapes_of, tensors_of_vars};
+pub use checkpoint_state::{ConfigChange, TrainingState, CHECKPOINT_FORMAT_VERSION};
 pub use directory::{OpenMode, RunDir, RUN_CONFIG_FILE};
 pub use error::{Result, RunDirError};
 pub use metrics::MetricsWriter;

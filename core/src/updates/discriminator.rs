@@ -8,12 +8,12 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::VarMap;
 use rand::Rng;
-use skild_core::algo::goal::{GoalLayout, SkillGoal};
-use skild_core::config::SkildConfig;
-use skild_core::nets::adam::Adam;
-use skild_core::nets::discriminator::{Discriminator, DiscriminatorConfig};
-use skild_core::nets::{sorted_vars, SeededInit};
-use skild_core::replay::LowerReplay;
+use crate::algo::goal::{GoalLayout, SkillGoal};
+use crate::config::SkildConfig;
+use crate::nets::adam::Adam;
+use crate::nets::discriminator::{Discriminator, DiscriminatorConfig};
+use crate::nets::{sorted_vars, SeededInit};
+use crate::replay::LowerReplay;
 use skild_envs::EnvSpec;
 
 use super::tensor_file::{self, TensorFile};

@@ -17,16 +17,16 @@ use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use rand::seq::SliceRandom;
 use rand::Rng;
-use skild_core::algo::gae::episode_ends;
-use skild_core::algo::grad_clip::{grad_norm, CLIP_EPS};
-use skild_core::algo::ppo::{
+use crate::algo::gae::episode_ends;
+use crate::algo::grad_clip::{grad_norm, CLIP_EPS};
+use crate::algo::ppo::{
     masked_log_prob, masked_log_softmax, ppo_loss, process_returns, PpoConfig, PpoMinibatch,
     PpoTargets, RunningMeanStd,
 };
-use skild_core::config::SkildConfig;
-use skild_core::nets::actor_critic::{ActorCritic, ActorCriticConfig};
-use skild_core::nets::adam::Adam;
-use skild_core::nets::{sorted_vars, SeededInit};
+use crate::config::SkildConfig;
+use crate::nets::actor_critic::{ActorCritic, ActorCriticConfig};
+use crate::nets::adam::Adam;
+use crate::nets::{sorted_vars, SeededInit};
 
 use super::tensor_file::{self, TensorFile};
 use super::UpdateError;
@@ -462,33 +462,5 @@ mod tests {
         );
         let sizes: Vec<usize> = minibatches(&o[..3], 4).iter().map(|c| c.len()).collect();
         assert_eq!(sizes, vec![3]);
-    }
-}
-
-#[cfg(test)]
-mod actor_agreement {
-    use super::UpperLearner;
-    use skild_core::config::{Mode, SkildConfig};
-    use skild_envs::spec_of;
-
-    /// The learner publishes π's weights and the actors load them: both must build the same
-    /// net, also when the task policy picks z (K·256 ids, a wider critic bottleneck).
-    #[test]
-    fn actors_build_the_learners_upper_net_in_every_mode() {
-        let spec = spec_of("installing_printer").unwrap();
-        for selects_z in [false, true] {
-            let mut cfg = SkildConfig::default();
-            cfg.train.mode = Mode::TaskLearning;
-            cfg.upper.task_policy_selects_z = selects_z;
-            cfg.upper.hidden = vec![16, 16];
-            let learner =
-                UpperLearner::new(spec.flat_dim(), cfg.upper_action_count(), &cfg, true, 0)
-                    .unwrap();
-            assert_eq!(
-                learner.net_config(),
-                skild_actor::acting::upper_network_config(spec, &cfg),
-                "task_policy_selects_z = {selects_z}"
-            );
-        }
     }
 }

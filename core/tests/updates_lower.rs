@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use skild_core::algo::rewards::AdaptiveDiaynGate;
 use skild_core::nets::sorted_vars;
-use skild_learner::updates::{DiscriminatorLearner, LowerLearner};
+use skild_core::updates::{DiscriminatorLearner, LowerLearner};
 use updates_support::{cleaning_car, replay, tiny_config, DataShape};
 
 fn values(map: &candle_nn::VarMap) -> Vec<(String, Vec<f32>)> {
@@ -20,7 +20,7 @@ fn values(map: &candle_nn::VarMap) -> Vec<(String, Vec<f32>)> {
 
 /// a_g = 1 for the rows the synthetic data uses, so the DIAYN term enters the rewards.
 fn gate_on_everything() -> AdaptiveDiaynGate {
-    skild_learner::synthetic::all_rows_gate(cleaning_car())
+    skild_core::replay::synthetic::all_rows_gate(cleaning_car())
 }
 
 #[test]

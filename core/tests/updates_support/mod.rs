@@ -1,12 +1,12 @@
 //! Shared builders of the update tests: tiny configs and cleaning_car replays from
-//! `skild_learner::synthetic`.
+//! `skild_core::replay::synthetic`.
 #![allow(dead_code)]
 
 use skild_core::config::SkildConfig;
 use skild_core::replay::LowerReplay;
 use skild_envs::{spec_of, EnvSpec};
-use skild_learner::synthetic;
-pub use skild_learner::synthetic::DataShape;
+use skild_core::replay::synthetic;
+pub use skild_core::replay::synthetic::DataShape;
 
 /// The cleaning_car spec (N 6, V 18, A 7).
 pub fn cleaning_car() -> &'static EnvSpec {

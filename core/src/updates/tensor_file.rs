@@ -132,7 +132,7 @@ impl TensorFile {
     }
 
     /// Map an optimiser-state error to one naming this file.
-    pub fn adam_error(&self, source: skild_core::nets::adam::AdamStateError) -> UpdateError {
+    pub fn adam_error(&self, source: crate::nets::adam::AdamStateError) -> UpdateError {
         UpdateError::Adam {
             path: self.path.clone(),
             source,

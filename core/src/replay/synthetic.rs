@@ -2,10 +2,10 @@
 //! observations of a real env's dimensions, built deterministically from a salt. Not training
 //! data — the values are pseudo-random — but every learner's update runs on it at full size.
 
-use skild_core::algo::rewards::AdaptiveDiaynGate;
-use skild_core::config::SkildConfig;
-use skild_core::replay::{LowerReplay, ReplayError, ReplaySettings};
-use skild_core::transition::{
+use crate::algo::rewards::AdaptiveDiaynGate;
+use crate::config::SkildConfig;
+use crate::replay::{LowerReplay, ReplayError, ReplaySettings};
+use crate::transition::{
     BatchDims, Skill, TransitionBatch, TransitionFlags, TransitionRecord,
 };
 use skild_envs::{EnvSpec, Graph, GraphRow, MAX_TASKS};

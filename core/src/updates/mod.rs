@@ -1,5 +1,7 @@
-//! The three SkiLD learner update steps as plain structs over the replay (spec §4A.2–§4A.4):
+//! The four SkiLD learner update steps, as plain functions and structs over the replay (spec
+//! §4A.1–§4A.4); a unit test drives each with no sockets or processes:
 //!
+//! - [`dynamics`]: the dynamics model's PER step with graph and priority write-back (§4A.1).
 //! - [`discriminator`]: DIAYN q(z | g, s'^i) — uniform reached rows, cross-entropy vs z (§4A.3),
 //!   and the batched log q + log K the lower reward needs (§3.2).
 //! - [`lower`]: the N factor Rainbow nets (online + target [`SkillNetwork`]) — PER + HER batches,
@@ -11,9 +13,10 @@
 //! Every learner is built from a seed (weights via `SeededInit`); the randomness of a step comes
 //! from the `rng` passed to `update`, so one seed and one call order give bit-identical runs.
 //!
-//! [`SkillNetwork`]: skild_core::nets::skill_network::SkillNetwork
+//! [`SkillNetwork`]: crate::nets::skill_network::SkillNetwork
 
 pub mod discriminator;
+pub mod dynamics;
 pub mod lower;
 pub mod tensor_file;
 pub mod upper;
@@ -24,8 +27,8 @@ pub use upper::{PpoStats, UpperBatch, UpperLearner};
 
 use std::path::PathBuf;
 
-use skild_core::nets::adam::AdamStateError;
-use skild_core::replay::ReplayError;
+use crate::nets::adam::AdamStateError;
+use crate::replay::ReplayError;
 
 /// Errors of the learner update steps and their checkpoints.
 #[derive(Debug, thiserror::Error)]
@@ -34,6 +37,8 @@ pub enum UpdateError {
     Candle(#[from] candle_core::Error),
     #[error("update replay: {0}")]
     Replay(#[from] ReplayError),
+    #[error("dynamics: {0}")]
+    Dynamics(#[from] crate::dynamics::DynamicsError),
     #[error("config `{key}` = {value}: {why}")]
     Config {
         key: &'static str,

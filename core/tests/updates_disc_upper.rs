@@ -6,7 +6,7 @@ use candle_core::{DType, Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use skild_core::algo::goal::SkillGoal;
-use skild_learner::updates::{DiscriminatorLearner, UpperBatch, UpperLearner};
+use skild_core::updates::{DiscriminatorLearner, UpperBatch, UpperLearner};
 use updates_support::{cleaning_car, replay, tiny_config, DataShape};
 
 fn temp_file(name: &str) -> std::path::PathBuf {

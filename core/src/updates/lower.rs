@@ -24,16 +24,16 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 use rand::Rng;
-use skild_core::algo::c51::{cross_entropy_per_sample, BootstrapState, C51Support};
-use skild_core::algo::goal::SkillGoal;
-use skild_core::algo::nstep::NstepWindow;
-use skild_core::algo::rewards::{lower_reward, AdaptiveDiaynGate, LowerRewardConfig};
-use skild_core::config::{C51Target, SkildConfig};
-use skild_core::nets::adam::Adam;
-use skild_core::nets::skill_input::SkillInputLayout;
-use skild_core::nets::skill_network::{Head, SkillNetwork, SkillNetworkConfig};
-use skild_core::nets::{sorted_vars, SeededInit};
-use skild_core::replay::{LowerReplay, PolicyBatch, SampledSlots};
+use crate::algo::c51::{cross_entropy_per_sample, BootstrapState, C51Support};
+use crate::algo::goal::SkillGoal;
+use crate::algo::nstep::NstepWindow;
+use crate::algo::rewards::{lower_reward, AdaptiveDiaynGate, LowerRewardConfig};
+use crate::config::{C51Target, SkildConfig};
+use crate::nets::adam::Adam;
+use crate::nets::skill_input::SkillInputLayout;
+use crate::nets::skill_network::{Head, SkillNetwork, SkillNetworkConfig};
+use crate::nets::{sorted_vars, SeededInit};
+use crate::replay::{LowerReplay, PolicyBatch, SampledSlots};
 use skild_envs::EnvSpec;
 
 use super::discriminator::DiscriminatorLearner;
@@ -92,6 +92,22 @@ pub type LearnOutcome = Result<(LowerStats, LowerPriorities), UpdateError>;
 
 /// Per factor (None = skipped), the n-step windows of its batch with their returns.
 type FactorReturns = Vec<Option<Vec<NstepWindow>>>;
+
+/// A learn call's network inputs (see [`LowerLearner::encode_inputs`]).
+struct FactorInputs {
+    /// Encoded s per row, `(N, B, W)` flat.
+    x_cur: Vec<f32>,
+    /// Encoded bootstrap state per row, `(N, B, W)` flat.
+    x_next: Vec<f32>,
+    /// Taken action per row, `(N·B,)`.
+    act: Vec<u32>,
+    /// Loss weight per row, `(N·B,)`.
+    weight: Vec<f32>,
+    /// Rows used per factor (the rest of its B rows are padding).
+    lens: Vec<usize>,
+    /// B, the rows per factor.
+    rows: usize,
+}
 
 /// The per-sample CE of a learn call: factor, its sampled slots and their new priorities.
 #[derive(Debug, Default)]
@@ -297,45 +313,16 @@ impl LowerLearner {
             return Ok((stats, LowerPriorities::default()));
         }
 
-        // 4. Inputs at s and at the bootstrap state, (N, B, W); padding rows have weight 0.
-        let b = batches
-            .iter()
-            .flatten()
-            .map(|pb| pb.sample_steps.len())
-            .max()
-            .unwrap_or(0)
-            .max(1);
+        // 4. Inputs at s and at the bootstrap state; padding rows have weight 0.
+        let FactorInputs {
+            x_cur,
+            x_next,
+            act,
+            weight,
+            lens,
+            rows: b,
+        } = self.encode_inputs(&batches);
         let w = self.layout.width();
-        let mut x_cur = vec![0f32; n * b * w];
-        let mut x_next = vec![0f32; n * b * w];
-        let mut act = vec![0u32; n * b];
-        let mut weight = vec![0f32; n * b];
-        let mut lens = vec![0usize; n];
-        for (f, pb) in batches.iter().enumerate() {
-            let Some(pb) = pb else { continue };
-            lens[f] = pb.sample_steps.len();
-            // The windows' chains and bootstrap slots; their returns come in step 3 below.
-            for (k, (&s, win)) in pb.sample_steps.iter().zip(&pb.windows).enumerate() {
-                let row = f * b + k;
-                let step = &pb.steps[s];
-                self.layout.encode_into(
-                    &step.obs,
-                    step.desired,
-                    step.counter_before,
-                    &mut x_cur[row * w..(row + 1) * w],
-                );
-                let boot = &pb.steps[self.bootstrap.slot(win)];
-                self.layout.encode_into(
-                    &boot.next_obs,
-                    boot.desired,
-                    boot.counter_after,
-                    &mut x_next[row * w..(row + 1) * w],
-                );
-                act[row] = step.action as u32;
-                // tianshou: mean over the batch of w·CE.
-                weight[row] = pb.weights[k] / lens[f] as f32;
-            }
-        }
         let dev = Device::Cpu;
         let x_cur = Tensor::from_vec(x_cur, (n, b, w), &dev)?;
         let x_next = Tensor::from_vec(x_next, (n, b, w), &dev)?;
@@ -345,7 +332,7 @@ impl LowerLearner {
         // forward) of all three, so rayon runs the three jobs on both cores.
         // Only the taken action's distribution at s enters the loss, and only the greedy
         // action's at s' the target, so their softmax runs over those atoms alone.
-        let (na, atoms) = (self.net_cfg.num_actions, self.net_cfg.num_atoms);
+        let atoms = self.net_cfg.num_atoms;
         let act_t = Tensor::from_vec(act, n * b, &dev)?;
         let ((online_outs, target_out), returns) = rayon::join(
             || {
@@ -371,29 +358,7 @@ impl LowerLearner {
         let cur = outs.pop().expect("two outputs");
         let target_logits = target_out?.remove(0);
 
-        // C51 target per row: the target net's distribution of the online net's greedy action.
-        let table = na * atoms;
-        let a_star: Vec<u32> = (0..n * b)
-            .map(|row| {
-                let online_row = &p_next_online[row * table..(row + 1) * table];
-                self.support.greedy_action(online_row) as u32
-            })
-            .collect();
-        let a_star = Tensor::from_vec(a_star, n * b, &dev)?;
-        let p_next_target: Vec<f32> = SkillNetwork::action_probs(&target_logits, &a_star)?
-            .flatten_all()?
-            .to_vec1()?;
-        let mut target = vec![0f32; n * b * atoms];
-        for (f, windows) in returns.iter().enumerate() {
-            let Some(windows) = windows else { continue };
-            for (k, win) in windows.iter().enumerate() {
-                let row = f * b + k;
-                let dist = &p_next_target[row * atoms..(row + 1) * atoms];
-                let m = self.support.project(&self.support.shifted(win), dist);
-                target[row * atoms..(row + 1) * atoms].copy_from_slice(&m);
-            }
-        }
-        let target = Tensor::from_vec(target, (n * b, atoms), &dev)?;
+        let target = self.c51_target(&p_next_online, &target_logits, &returns, b)?;
         let weight_t = Tensor::from_vec(weight.clone(), n * b, &dev)?;
         let ce = cross_entropy_per_sample(&target, &cur)?;
         let loss = (&ce * &weight_t)?.sum_all()?;
@@ -439,6 +404,96 @@ impl LowerLearner {
             per_factor_loss,
         };
         Ok((stats, priorities))
+    }
+
+    /// The network inputs of a call's batches, `(N, B, W)` with B the longest batch: encoded
+    /// s and bootstrap state per row, the taken action and the row's loss weight (tianshou: the
+    /// batch mean of w·CE, so w / batch length; 0 on padding rows).
+    fn encode_inputs(&self, batches: &[Option<PolicyBatch>]) -> FactorInputs {
+        let n = self.net_cfg.factors;
+        let b = batches
+            .iter()
+            .flatten()
+            .map(|pb| pb.sample_steps.len())
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let w = self.layout.width();
+        let mut x_cur = vec![0f32; n * b * w];
+        let mut x_next = vec![0f32; n * b * w];
+        let mut act = vec![0u32; n * b];
+        let mut weight = vec![0f32; n * b];
+        let mut lens = vec![0usize; n];
+        for (f, pb) in batches.iter().enumerate() {
+            let Some(pb) = pb else { continue };
+            lens[f] = pb.sample_steps.len();
+            // The windows' chains and bootstrap slots; their returns come in step 3.
+            for (k, (&s, win)) in pb.sample_steps.iter().zip(&pb.windows).enumerate() {
+                let row = f * b + k;
+                let step = &pb.steps[s];
+                self.layout.encode_into(
+                    &step.obs,
+                    step.desired,
+                    step.counter_before,
+                    &mut x_cur[row * w..(row + 1) * w],
+                );
+                let boot = &pb.steps[self.bootstrap.slot(win)];
+                self.layout.encode_into(
+                    &boot.next_obs,
+                    boot.desired,
+                    boot.counter_after,
+                    &mut x_next[row * w..(row + 1) * w],
+                );
+                act[row] = step.action as u32;
+                weight[row] = pb.weights[k] / lens[f] as f32;
+            }
+        }
+        FactorInputs {
+            x_cur,
+            x_next,
+            act,
+            weight,
+            lens,
+            rows: b,
+        }
+    }
+
+    /// The C51 target distribution of every row, `(N·B, atoms)` (§2.4, Double DQN): the target
+    /// net's distribution of the online net's greedy action at the bootstrap state, projected
+    /// from the row's n-step shifted support. `p_next_online` holds the online net's
+    /// probabilities of every action there, `(N·B, actions, atoms)` flat.
+    fn c51_target(
+        &self,
+        p_next_online: &[f32],
+        target_logits: &Tensor,
+        returns: &FactorReturns,
+        b: usize,
+    ) -> Result<Tensor, UpdateError> {
+        let n = self.net_cfg.factors;
+        let (na, atoms) = (self.net_cfg.num_actions, self.net_cfg.num_atoms);
+        let dev = Device::Cpu;
+        let table = na * atoms;
+        let a_star: Vec<u32> = (0..n * b)
+            .map(|row| {
+                let online_row = &p_next_online[row * table..(row + 1) * table];
+                self.support.greedy_action(online_row) as u32
+            })
+            .collect();
+        let a_star = Tensor::from_vec(a_star, n * b, &dev)?;
+        let p_next_target: Vec<f32> = SkillNetwork::action_probs(target_logits, &a_star)?
+            .flatten_all()?
+            .to_vec1()?;
+        let mut target = vec![0f32; n * b * atoms];
+        for (f, windows) in returns.iter().enumerate() {
+            let Some(windows) = windows else { continue };
+            for (k, win) in windows.iter().enumerate() {
+                let row = f * b + k;
+                let dist = &p_next_target[row * atoms..(row + 1) * atoms];
+                let m = self.support.project(&self.support.shifted(win), dist);
+                target[row * atoms..(row + 1) * atoms].copy_from_slice(&m);
+            }
+        }
+        Ok(Tensor::from_vec(target, (n * b, atoms), &dev)?)
     }
 
     /// Per factor (None = skipped), the n-step windows of its batch with their returns: step
