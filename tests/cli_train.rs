@@ -109,7 +109,7 @@ fn reach_by_row(eval_out: &str) -> BTreeMap<String, (f64, usize)> {
 /// reached by the trained skills at least twice as often as by random actions, and by 10
 /// points more, on the same random skills (≥ 100 executions per row, so sampling noise is a
 /// few points). Measured with seeds 3, 4 and 6: +72, +32 and +35 points on their best rows.
-/// At 15k steps seed 6 had not learned yet (RESULTS.md), hence the 25k.
+/// At 15k steps seed 6 had not learned yet, hence the 25k.
 #[test]
 fn skills_learn_to_reach_an_interaction_more_often_than_random_actions() {
     let dir = scratch("learn");

@@ -199,7 +199,7 @@ pub struct LowerConfig {
     /// Task phase: the frozen skills act with NoisyNet noise (and ε) in training rollouts, as
     /// every collection does (spec §2.4: noisy weights when collecting, mean weights at eval; the
     /// spec does not single out the task phase). `false`: with the mean weights, as at test, so
-    /// π_task learns on the skills it is tested with (our addition; see RESULTS.md).
+    /// π_task learns on the skills it is tested with (our addition; docs/results.md measures it).
     pub explore_in_task_phase: bool,
 }
 
@@ -326,7 +326,7 @@ pub struct ReplayConfig {
     pub her_future_k: f64,
     /// Recompute both reached counters of every step of the relabelled window (the spec's
     /// recommended clean form, default); false = the reference quirk (only the steps before
-    /// the goal step, so a relabelled goal step keeps reward −1; RESULTS.md measures the cost).
+    /// the goal step, so a relabelled goal step keeps reward −1; docs/results.md measures the cost).
     pub her_recompute_all_counters: bool,
 }
 
@@ -597,7 +597,7 @@ mod tests {
         );
     }
 
-    /// Every config the repo ships (README commands, RESULTS runs, tests) loads and validates,
+    /// Every config the repo ships (README and docs/ commands, tests) loads and validates,
     /// so a renamed key cannot leave a documented command broken.
     #[test]
     fn every_shipped_config_loads() {

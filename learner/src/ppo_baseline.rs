@@ -1,4 +1,4 @@
-//! The vanilla PPO baseline of issue 4's results: a flat PPO policy over primitive actions,
+//! The vanilla PPO baseline of the downstream results: a flat PPO policy over primitive actions,
 //! trained on the task reward from scratch (no skills), on the same env budget as SkiLD's task
 //! phase. It reuses the masked-PPO learner of π_G with an all-valid mask over the A actions and
 //! one record per env step.
