@@ -6,6 +6,7 @@ mod bench_cmd;
 mod dynamics_cmd;
 mod env_cmd;
 mod kernel_threads;
+mod logging;
 mod roles_cmd;
 mod service_cmd;
 mod train_cmd;
@@ -13,9 +14,18 @@ mod train_cmd;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// The version `skild --version` prints: the package version and the git commit of the build
+/// (`build.rs`; "unknown" outside a git checkout).
+const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (commit ",
+    env!("SKILD_GIT_COMMIT"),
+    ")"
+);
+
 /// SkiLD (Skill Discovery via Local Dependencies) training service.
 #[derive(Parser)]
-#[command(name = "skild", version, about, propagate_version = true)]
+#[command(name = "skild", version = VERSION, about, propagate_version = true)]
 struct Cli {
     /// Log filter (tracing `EnvFilter` syntax), e.g. `info`, `skild_learner=debug`.
     #[arg(long, global = true, default_value = "info", env = "SKILD_LOG")]
@@ -77,10 +87,7 @@ fn main() -> ExitCode {
         eprintln!("error: --log {:?}: {e}", cli.log);
         std::process::exit(2)
     });
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
+    logging::init(filter);
     let result = match cli.command {
         Command::Train(args) => train_cmd::train(args),
         Command::Eval(cmd) => train_cmd::eval(cmd),
