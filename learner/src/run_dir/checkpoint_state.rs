@@ -225,12 +225,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("format version 99") && err.contains("reads version 1"),
+            err.contains("format version 99")
+                && err.contains(&format!("reads version {CHECKPOINT_FORMAT_VERSION}")),
             "{err}"
         );
-        let text = r#"{"format_version":1,"config_hash":"x","wall_time":1.0,"extras":[],
-                       "training":{"env_step":"ten"}}"#;
-        let err = StateFile::parse(text, Path::new("s.json"))
+        let text = format!(
+            r#"{{"format_version":{CHECKPOINT_FORMAT_VERSION},"config_hash":"x","wall_time":1.0,
+                "extras":[],"training":{{"env_step":"ten"}}}}"#
+        );
+        let err = StateFile::parse(&text, Path::new("s.json"))
             .unwrap_err()
             .to_string();
         assert!(err.contains("training.env_step"), "{err}");

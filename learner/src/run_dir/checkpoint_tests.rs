@@ -82,7 +82,8 @@ fn another_format_version_is_refused() {
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("format version 2") && err.contains("state.json"),
+        err.contains(&format!("format version {}", CHECKPOINT_FORMAT_VERSION + 1))
+            && err.contains("state.json"),
         "{err}"
     );
 }
