@@ -1,10 +1,20 @@
-//! The run configuration: every hyperparameter of `shared/spec/skild.md` §5 as a typed, documented
-//! key with the spec's default. Loaded from TOML (unknown keys are errors), validated, and written
-//! resolved beside each checkpoint (`config.toml`).
+//! The run configuration: every hyperparameter of `shared/spec/skild.md` §5 as a typed key whose
+//! doc comment says what it means and whose `Default` impl holds the spec's value (the one place
+//! a default is written). Built in layers (defaults, TOML files, `--set` overrides; unknown keys
+//! are errors), validated, and written resolved beside each checkpoint (`config.toml`).
+
+pub mod docs;
+mod layers;
+#[cfg(test)]
+mod preset_tests;
+
+pub use docs::{key_docs, ConfigDocs, KeyDoc};
+pub use layers::{KeyOverride, LayeredConfig};
 
 use crate::algo::dynamics_priority::DynamicsPriority;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use skild_config_derive::ConfigDocs;
+use std::path::{Path, PathBuf};
 
 /// Errors of loading or validating a config.
 #[derive(Debug, thiserror::Error)]
@@ -16,6 +26,14 @@ pub enum ConfigError {
     },
     #[error("config {path}: {msg}")]
     Parse { path: String, msg: String },
+    #[error("config {layer}: key `{key}`: {msg}")]
+    Key {
+        layer: String,
+        key: String,
+        msg: String,
+    },
+    #[error("--set {arg:?}: {why}")]
+    SetSyntax { arg: String, why: &'static str },
     #[error("config key `{key}` = {value}: {why}")]
     Invalid {
         key: &'static str,
@@ -45,16 +63,16 @@ pub enum Mode {
 }
 
 /// Environment selection.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
     /// Env id (`installing_printer`, `thawing`, `cleaning_car`, `minecraft2d`).
     pub id: String,
     /// Downstream task (task phase); empty = the env's default task.
     pub task: String,
-    /// Training envs stepped together (reference: 20).
+    /// Training envs stepped together (the reference's num_train_envs).
     pub num_envs: usize,
-    /// Test episodes after every test interval (reference: 10).
+    /// Test episodes after every test interval (the reference's test_ep_per_epoch).
     pub test_episodes: usize,
 }
 
@@ -70,14 +88,15 @@ impl Default for EnvConfig {
 }
 
 /// The training schedule (§1.1, §1.2): phases and update ratios per env step.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Which phase this run trains.
+    /// Which phase this run trains: `skill-learning` or `task-learning` (`train --task` sets it).
     pub mode: Mode,
-    /// Graph source for rewards and counts.
+    /// Graph source for rewards and counts: `learned` (dynamics model + pCMI) or `ground-truth`.
     pub graphs: GraphSource,
-    /// Env steps of the run (counted after the random pre-fill). Paper: printer 2M, others 10M.
+    /// Env steps of the run (counted after the random pre-fill); the paper runs the printer for
+    /// 2M and the other envs for 10M.
     pub env_steps: u64,
     /// Random pre-fill (random graph and primitive actions), not counted in `env_steps`.
     pub init_random_steps: u64,
@@ -109,7 +128,7 @@ pub struct TrainConfig {
     /// threads. Both batches are drawn from the replay first and both write-backs applied
     /// after, in a fixed order, so a run stays reproducible; the skill step then sees the
     /// graphs re-inferred by the dynamics steps before it, not by the one beside it. `false`:
-    /// all dynamics steps, then all skill steps (the order of runs made before this key).
+    /// all dynamics steps, then all skill steps.
     pub parallel_updates: bool,
 }
 
@@ -138,10 +157,11 @@ impl Default for TrainConfig {
 }
 
 /// Skill execution (§3.3).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct OptionConfig {
-    /// Skill length T in env steps (code 20; paper table says 30 for Mini-BEHAVIOR).
+    /// Skill length T in env steps (the reference code's; the paper's table gives a longer T
+    /// for Mini-BEHAVIOR).
     pub timeout: u32,
     /// Diversity classes K of z.
     pub num_diversity_classes: usize,
@@ -167,24 +187,33 @@ pub enum C51Target {
 }
 
 /// The factored skill policy: one Rainbow network per factor (§2.4) and its reward (§3.2).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct LowerConfig {
+    /// Discount γ of the skill networks' C51 targets (per env step).
     pub gamma: f64,
+    /// Steps n of the n-step return (within one skill execution).
     pub n_step: usize,
+    /// Adam learning rate of each skill network.
     pub lr: f64,
+    /// Transitions per skill-network gradient step.
     pub batch_size: usize,
+    /// Hidden widths of each skill network's MLP torso (and of its dueling streams).
     pub hidden: Vec<usize>,
+    /// Atoms of the C51 value distribution.
     pub num_atoms: usize,
+    /// Lowest return on the C51 support.
     pub v_min: f64,
+    /// Highest return on the C51 support.
     pub v_max: f64,
     /// Learn calls between hard target copies.
     pub target_update_freq: u64,
     /// NoisyLinear initial σ0.
     pub noisy_sigma0: f64,
-    /// ε-greedy during collection. The reference configures 0.2 but never applies it (§2.4 quirk),
-    /// so the default is 0: exploration comes from NoisyNets.
+    /// ε-greedy during collection. The reference configures an ε but never applies it (§2.4
+    /// quirk), so by default exploration comes from NoisyNets alone.
     pub epsilon: f64,
+    /// C51 bootstrap: `reference` (tianshou's, at s_{t+1}) or `textbook` (at s_{t+n}).
     pub c51_target: C51Target,
     /// Reward for reaching the target graph (graph_reward_scale).
     pub graph_reward_scale: f64,
@@ -199,7 +228,7 @@ pub struct LowerConfig {
     /// Task phase: the frozen skills act with NoisyNet noise (and ε) in training rollouts, as
     /// every collection does (spec §2.4: noisy weights when collecting, mean weights at eval; the
     /// spec does not single out the task phase). `false`: with the mean weights, as at test, so
-    /// π_task learns on the skills it is tested with (our addition; see RESULTS.md).
+    /// π_task learns on the skills it is tested with (our addition).
     pub explore_in_task_phase: bool,
 }
 
@@ -229,28 +258,40 @@ impl Default for LowerConfig {
 }
 
 /// Graph-selection PPO (§2.5) and the task PPO of the downstream phase (§1.2).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct UpperConfig {
+    /// Discount γ per skill decision (no γ^T).
     pub gamma: f64,
+    /// λ of generalised advantage estimation.
     pub gae_lambda: f64,
+    /// Adam learning rate of the actor and critic together.
     pub lr: f64,
+    /// Hidden widths of the actor's and of the critic's MLP.
     pub hidden: Vec<usize>,
+    /// PPO ratio clip, also the value clip.
     pub eps_clip: f64,
+    /// Weight of the value loss.
     pub vf_coef: f64,
     /// Entropy coefficient of π_G.
     pub ent_coef: f64,
-    /// Entropy coefficient of the task policy (paper 0.02; code reuses 0.1).
+    /// Entropy coefficient of the task policy (the paper's; the reference code reuses
+    /// `ent_coef`).
     pub task_ent_coef: f64,
+    /// Global gradient-norm clip.
     pub max_grad_norm: f64,
+    /// Upper records per PPO minibatch.
     pub minibatch_size: usize,
+    /// Passes (epochs) over the new upper records per PPO update.
     pub repeat_per_collect: usize,
+    /// Normalise returns by their running standard deviation.
     pub reward_normalization: bool,
     /// History capacity = PPO action count.
     pub action_space_n: usize,
     /// Exponent of the novelty reward max(1, C_valid)^p.
     pub graph_count_power: f64,
-    /// Paper behaviour: the task policy also picks z (action space K·256). Code default: z random.
+    /// Paper behaviour: the task policy also picks z (action space K·capacity). `false`: z is
+    /// drawn at random, as in the reference code.
     pub task_policy_selects_z: bool,
     /// A row enters the history once its count reaches this (0 = the spec: once seen, §2.2).
     /// Our addition: with learned graphs, inference errors are rare rows that no skill can
@@ -282,12 +323,16 @@ impl Default for UpperConfig {
 }
 
 /// DIAYN discriminator q(z | g, s'^i) (§2.3).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct DiaynConfig {
+    /// Hidden width of the discriminator MLP.
     pub hidden: usize,
+    /// Adam learning rate of the discriminator.
     pub lr: f64,
+    /// Transitions per discriminator gradient step.
     pub batch_size: usize,
+    /// Spectral normalisation of the discriminator's layers.
     pub spectral_norm: bool,
 }
 
@@ -303,30 +348,38 @@ impl Default for DiaynConfig {
 }
 
 /// Replay, prioritisation and hindsight relabelling (§2.6, §3.4).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReplayConfig {
-    /// Lower-buffer capacity in transitions (reference 3M).
+    /// Lower-buffer capacity in transitions (split over the env streams).
     pub capacity: usize,
     /// C_valid = max(C − threshold, 0).
     pub count_threshold_for_valid_graph: u64,
     /// PER β (fixed).
     pub beta: f64,
+    /// PER α of the dynamics tree.
     pub dynamics_alpha: f64,
-    /// Dynamics-tree priority: `surprise` (the reference's, default) or `nll` (loss-proportional).
+    /// Dynamics-tree priority: `surprise` (the reference's) or `nll` (loss-proportional).
     pub dynamics_priority: DynamicsPriority,
+    /// PER α of each skill network's tree.
     pub lower_alpha: f64,
+    /// Weight of the PSER-decayed TD error in a skill transition's priority.
     pub lower_td_error_scale: f64,
+    /// Exponent of the graph-count weight C_valid^p in a skill transition's priority.
     pub lower_graph_count_power: f64,
+    /// Weight of the graph-count term in a skill transition's priority.
     pub lower_graph_count_scale: f64,
+    /// PSER: earlier steps of the segment that a TD error is spread back to.
     pub pser_decay_window: usize,
+    /// PSER: factor per step back applied to the spread TD error.
     pub pser_decay_rate: f64,
+    /// PSER: share of a transition's previous priority it keeps at least.
     pub pser_max_prev_decay: f64,
     /// HER future_k: relabel probability 1 − 1/future_k.
     pub her_future_k: f64,
     /// Recompute both reached counters of every step of the relabelled window (the spec's
-    /// recommended clean form, default); false = the reference quirk (only the steps before
-    /// the goal step, so a relabelled goal step keeps reward −1; RESULTS.md measures the cost).
+    /// recommended clean form); false = the reference quirk (only the steps before the goal
+    /// step, so a relabelled goal step keeps reward −1).
     pub her_recompute_all_counters: bool,
 }
 
@@ -352,42 +405,74 @@ impl Default for ReplayConfig {
 }
 
 /// The whole run configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct SkildConfig {
+    /// Environment selection.
+    #[config_docs(table)]
     pub env: EnvConfig,
+    /// The training schedule: phases and update ratios per env step (§1.1, §1.2).
+    #[config_docs(table)]
     pub train: TrainConfig,
+    /// Skill execution (§3.3).
+    #[config_docs(table)]
     pub option: OptionConfig,
+    /// The factored skill policy: one Rainbow network per factor (§2.4) and its reward (§3.2).
+    #[config_docs(table)]
     pub lower: LowerConfig,
+    /// Graph-selection PPO (§2.5) and the task PPO of the downstream phase (§1.2).
+    #[config_docs(table)]
     pub upper: UpperConfig,
+    /// DIAYN discriminator q(z | g, s'^i) (§2.3).
+    #[config_docs(table)]
     pub diayn: DiaynConfig,
+    /// Replay, prioritisation and hindsight relabelling (§2.6, §3.4).
+    #[config_docs(table)]
     pub replay: ReplayConfig,
+    /// The learned dynamics model, its training and pCMI graph inference (§2.1).
+    #[config_docs(table)]
     pub dynamics: crate::dynamics::DynamicsConfig,
 }
 
 impl SkildConfig {
-    /// Parse TOML text (`label` names the source in errors) and validate.
+    /// Parse TOML text over the defaults (`label` names the source in errors) and validate.
     pub fn from_toml_str(text: &str, label: &str) -> Result<Self, ConfigError> {
-        let cfg: SkildConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: label.to_string(),
-            msg: e.to_string(),
-        })?;
-        cfg.validate()?;
-        Ok(cfg)
+        LayeredConfig::over(&SkildConfig::default())
+            .text(text, label)?
+            .build()
     }
 
-    /// Load and validate a TOML file.
+    /// Load a TOML file over the defaults and validate.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        LayeredConfig::over(&SkildConfig::default())
+            .file(path)?
+            .build()
     }
 
-    /// The resolved config as TOML (what `skild config show` prints and runs store).
+    /// `files` merged over `base` in order, then `sets` in order, validated.
+    pub fn layered(
+        base: &SkildConfig,
+        files: &[PathBuf],
+        sets: &[KeyOverride],
+    ) -> Result<Self, ConfigError> {
+        let mut layers = LayeredConfig::over(base);
+        for path in files {
+            layers.file(path)?;
+        }
+        for set in sets {
+            layers.set(set)?;
+        }
+        layers.build()
+    }
+
+    /// The resolved config as TOML (what runs store as `config.toml`).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("config serialises to TOML")
+    }
+
+    /// The config as a TOML table, every key present.
+    pub(crate) fn to_value(&self) -> toml::Table {
+        toml::Table::try_from(self).expect("config serialises to a TOML table")
     }
 
     /// Does π_task also pick z (ids z·capacity + history id)? Only in the task phase (§1.2).
@@ -603,7 +688,7 @@ mod tests {
     fn every_shipped_config_loads() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut loaded = 0;
-        for dir in ["configs", "tests/configs"] {
+        for dir in ["configs", "configs/overlays", "tests/configs"] {
             for entry in std::fs::read_dir(root.join(dir)).unwrap() {
                 let path = entry.unwrap().path();
                 if path.extension().is_some_and(|e| e == "toml") {
@@ -612,6 +697,6 @@ mod tests {
                 }
             }
         }
-        assert!(loaded >= 5, "only {loaded} configs found");
+        assert!(loaded >= 14, "only {loaded} configs found");
     }
 }

@@ -7,11 +7,12 @@
 //! `local_causality_type = cmi`.
 
 use serde::{Deserialize, Serialize};
+use skild_config_derive::ConfigDocs;
 
 use super::DynamicsError;
 
 /// Every tunable of the learned dynamics model. Loaded from TOML with unknown keys rejected.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ConfigDocs)]
 #[serde(deny_unknown_fields, default)]
 pub struct DynamicsConfig {
     /// Widths of the per-(head, input) encoder MLP; ReLU after every layer. Last = attention width.
