@@ -10,9 +10,9 @@ use skild_learner::bench::{bench_learner, BenchPart, LearnerBench};
 use skild_learner::local_run::{run_local, LocalRunOptions, PhaseSpeed};
 use skild_learner::run_dir::ShutdownSignal;
 use skild_learner::schedule::Phase;
-use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::config_args::ConfigArgs;
 use crate::service_cmd;
 use crate::train_cmd::{GraphsFlag, RunConfigArgs};
 
@@ -47,9 +47,9 @@ pub struct LearnerBenchArgs {
     /// Graph source whose costs count (learned adds the dynamics model and graph inference).
     #[arg(long, value_enum)]
     graphs: Option<GraphsFlag>,
-    /// TOML config (sizes, batch sizes, update ratios).
-    #[arg(long)]
-    config: Option<PathBuf>,
+    /// Config files and overrides (sizes, batch sizes, update ratios).
+    #[command(flatten)]
+    config: ConfigArgs,
     /// Seconds per timed item.
     #[arg(long, default_value_t = 3.0)]
     seconds: f64,
@@ -143,7 +143,7 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
         graphs: args.graphs,
         config: args.config,
     }
-    .resolve(SkildConfig::default())?;
+    .resolve(&SkildConfig::default())?;
     let learned = cfg.train.graphs == GraphSource::Learned;
     let everything = args.only.is_empty();
     let parts: Vec<BenchPart> = args

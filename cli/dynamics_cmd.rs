@@ -3,6 +3,7 @@
 //! samples from the dynamics PER of the lower replay (§2.6, §4A.1; see
 //! `skild_core::dynamics::warmup`) and checkpoints at every evaluation so `--resume` can continue.
 
+use crate::config_args::ConfigArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use rand::{Rng, SeedableRng};
@@ -83,10 +84,11 @@ pub struct TrainArgs {
     run_dir: PathBuf,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// TOML config (`[dynamics]`, `[env] num_envs`, `[train] dynamics_updates_per_env_step`,
-    /// `[replay]` PER keys such as `dynamics_priority`).
-    #[arg(long)]
-    config: Option<PathBuf>,
+    /// Config files and overrides; this command reads `[dynamics]`, `env.num_envs`,
+    /// `train.dynamics_updates_per_env_step` and the `[replay]` PER keys such as
+    /// `dynamics_priority`.
+    #[command(flatten)]
+    config: ConfigArgs,
     /// Replay slots (split evenly over the env streams; oldest overwritten per stream).
     #[arg(long, default_value_t = 300_000)]
     capacity: usize,
@@ -478,17 +480,16 @@ fn resume_run(args: &TrainArgs, spec: &'static EnvSpec) -> Result<(SkildConfig, 
             resume.capacity
         );
     }
-    if let Some(path) = &args.config {
-        let given = SkildConfig::load(path)?;
+    if !args.config.is_empty() {
+        let given = args.config.resolve(&SkildConfig::default())?;
         if given.dynamics != cfg.dynamics
             || given.replay != cfg.replay
             || given.env.num_envs != cfg.env.num_envs
             || given.train.dynamics_updates_per_env_step != cfg.train.dynamics_updates_per_env_step
         {
             bail!(
-                "--resume: --config {} differs from the run's config.toml (dynamics, replay, \
-                 env.num_envs or train.dynamics_updates_per_env_step)",
-                path.display()
+                "--resume: --config/--set give a config that differs from the run's config.toml \
+                 (dynamics, replay, env.num_envs or train.dynamics_updates_per_env_step)"
             );
         }
     }
@@ -634,10 +635,7 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     let (cfg, mut st) = if args.resume {
         resume_run(&args, spec)?
     } else {
-        let mut cfg = match &args.config {
-            Some(path) => SkildConfig::load(path)?,
-            None => SkildConfig::default(),
-        };
+        let mut cfg = args.config.resolve(&SkildConfig::default())?;
         cfg.env.id = args.env.clone();
         cfg.validate()?;
         if args.capacity < cfg.dynamics.batch_size.max(cfg.env.num_envs) {

@@ -3,6 +3,7 @@
 
 mod alloc_tune;
 mod bench_cmd;
+mod config_args;
 mod dynamics_cmd;
 mod env_cmd;
 mod kernel_threads;
@@ -52,7 +53,7 @@ enum Command {
     /// Benchmarks: dynamics updates and graph inference, transports, weight broadcast.
     #[command(subcommand)]
     Bench(bench_cmd::BenchCmd),
-    /// Print the full resolved configuration (defaults, or a TOML file merged over them).
+    /// Print the full resolved configuration (defaults, TOML files and --set merged over them).
     Config {
         #[command(subcommand)]
         cmd: ConfigCommand,
@@ -61,11 +62,10 @@ enum Command {
 
 #[derive(Subcommand)]
 enum ConfigCommand {
-    /// Print every hyperparameter with its value.
+    /// Print every hyperparameter with its value and its doc line, as TOML.
     Show {
-        /// TOML file to load over the defaults (unknown keys and bad values are errors).
-        #[arg(long)]
-        config: Option<std::path::PathBuf>,
+        #[command(flatten)]
+        config: config_args::ConfigArgs,
     },
 }
 
@@ -106,11 +106,8 @@ fn main() -> ExitCode {
     }
 }
 
-fn config_show(path: Option<std::path::PathBuf>) -> anyhow::Result<ExitCode> {
-    let cfg = match path {
-        Some(p) => skild_core::config::SkildConfig::load(&p)?,
-        None => skild_core::config::SkildConfig::default(),
-    };
-    print!("{}", cfg.to_toml());
+fn config_show(config: config_args::ConfigArgs) -> anyhow::Result<ExitCode> {
+    let cfg = config.resolve(&skild_core::config::SkildConfig::default())?;
+    print!("{}", cfg.to_documented_toml());
     Ok(ExitCode::SUCCESS)
 }

@@ -54,7 +54,7 @@ pub struct LearnerArgs {
 
 /// `skild learner`.
 pub fn learner(a: LearnerArgs) -> Result<ExitCode> {
-    let cfg = a.run.resolve(SkildConfig::default())?;
+    let cfg = a.run.resolve(&SkildConfig::default())?;
     let stop = ShutdownSignal::install()?;
     let resume = a.resume
         || (a.resume_if_exists
@@ -120,7 +120,7 @@ pub struct ActorArgs {
 
 /// `skild actor`.
 pub fn actor(a: ActorArgs) -> Result<ExitCode> {
-    let cfg = a.run.resolve(SkildConfig::default())?;
+    let cfg = a.run.resolve(&SkildConfig::default())?;
     let stop = ShutdownSignal::install()?;
     let flag = Arc::new(AtomicBool::new(false));
     {
@@ -252,7 +252,7 @@ pub fn launch(a: LaunchArgs) -> Result<ExitCode> {
     if a.actors == 0 || a.grpc_actors > a.actors {
         bail!("--actors must be ≥ 1 and --grpc-actors ≤ --actors");
     }
-    let cfg = a.run.resolve(SkildConfig::default())?;
+    let cfg = a.run.resolve(&SkildConfig::default())?;
     let run_dir = a.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
             "/tmp/skild-runs/{}-launch-s{}",

@@ -1,6 +1,7 @@
 //! `skild train --local`, `skild eval graphs|task`, `skild plot`: flags and config in, the
 //! learner crate's local run and evaluation out.
 
+use crate::config_args::ConfigArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use skild_core::config::{GraphSource, Mode, SkildConfig};
@@ -25,7 +26,7 @@ pub enum GraphsFlag {
 /// The flags every run role shares (`train`, `launch`, `learner`, `actor`).
 #[derive(Args, Clone)]
 pub struct RunConfigArgs {
-    /// Env id (default: the config's, `installing_printer`).
+    /// Env id (overrides the config's `env.id`).
     #[arg(long)]
     pub env: Option<String>,
     /// Env steps to train (counted after the random pre-fill; `train --local` stops at the
@@ -38,18 +39,14 @@ pub struct RunConfigArgs {
     /// Where per-transition graphs come from.
     #[arg(long, value_enum)]
     pub graphs: Option<GraphsFlag>,
-    /// TOML config merged over the defaults (unknown keys and bad values are errors).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub config: ConfigArgs,
 }
 
 impl RunConfigArgs {
-    /// `--config` (or `base`) with the flags applied on top, validated.
-    pub fn resolve(&self, base: SkildConfig) -> Result<SkildConfig> {
-        let mut cfg = match &self.config {
-            Some(path) => SkildConfig::load(path)?,
-            None => base,
-        };
+    /// `--config` files and `--set` overrides over `base`, then the dedicated flags, validated.
+    pub fn resolve(&self, base: &SkildConfig) -> Result<SkildConfig> {
+        let mut cfg = self.config.resolve(base)?;
         if let Some(env) = &self.env {
             cfg.env.id = env.clone();
         }
@@ -109,15 +106,16 @@ pub enum BaselineFlag {
     Ppo,
 }
 
-/// Resolve the config: run config (on resume) or defaults, then --config, then flags.
+/// Resolve the config: the run's config (on resume without --config) or the defaults, then
+/// the --config files, the --set overrides and the flags.
 fn resolve_config(a: &TrainArgs, run_dir: &Path) -> Result<SkildConfig> {
-    let base = if a.resume && a.run.config.is_none() {
+    let base = if a.resume && a.run.config.files.is_empty() {
         let path = run_dir.join("config.toml");
         SkildConfig::load(&path).with_context(|| format!("--resume: reading {}", path.display()))?
     } else {
         SkildConfig::default()
     };
-    let mut cfg = a.run.resolve(base)?;
+    let mut cfg = a.run.resolve(&base)?;
     if let Some(task) = &a.task {
         cfg.env.task = task.clone();
         cfg.train.mode = Mode::TaskLearning;
