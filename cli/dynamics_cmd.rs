@@ -4,6 +4,7 @@
 //! in an ordinary run directory; `eval` and `sampling` read any run's checkpoint on learned
 //! graphs. The evaluation itself is `skild_core::dynamics::evaluation`.
 
+use crate::config_args::ConfigArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use skild_core::config::{GraphSource, Mode, SkildConfig};
@@ -77,10 +78,11 @@ pub struct TrainArgs {
     run_dir: PathBuf,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// TOML config (`[dynamics]`, `[env] num_envs`, `[train] dynamics_updates_per_env_step`,
-    /// `[replay]` PER keys such as `dynamics_priority`).
-    #[arg(long)]
-    config: Option<PathBuf>,
+    /// Config files and overrides; this command reads `[dynamics]`, `env.num_envs`,
+    /// `train.dynamics_updates_per_env_step` and the `[replay]` PER keys such as
+    /// `dynamics_priority`.
+    #[command(flatten)]
+    config: ConfigArgs,
     /// Replay slots (split evenly over the env streams; oldest overwritten per stream).
     #[arg(long, default_value_t = 300_000)]
     capacity: usize,
@@ -190,8 +192,8 @@ fn resume_config(args: &TrainArgs) -> Result<SkildConfig> {
     let every = args
         .eval_every
         .unwrap_or(saved.train.checkpoint_every_env_steps);
-    if let Some(path) = &args.config {
-        let given = SkildConfig::load(path)?;
+    if !args.config.is_empty() {
+        let given = args.config.resolve(&SkildConfig::default())?;
         if given.dynamics != saved.dynamics
             || given.replay.dynamics_priority != saved.replay.dynamics_priority
             || given.env.num_envs != saved.env.num_envs
@@ -199,9 +201,9 @@ fn resume_config(args: &TrainArgs) -> Result<SkildConfig> {
                 != saved.train.dynamics_updates_per_env_step
         {
             bail!(
-                "--resume: --config {} differs from the run's config.toml (dynamics, \
-                 replay.dynamics_priority, env.num_envs or train.dynamics_updates_per_env_step)",
-                path.display()
+                "--resume: --config/--set give a config that differs from the run's config.toml \
+                 (dynamics, replay.dynamics_priority, env.num_envs or \
+                 train.dynamics_updates_per_env_step)"
             );
         }
     }
@@ -217,10 +219,7 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     let cfg = if args.resume {
         resume_config(&args)?
     } else {
-        let mut cfg = match &args.config {
-            Some(path) => SkildConfig::load(path)?,
-            None => SkildConfig::default(),
-        };
+        let mut cfg = args.config.resolve(&SkildConfig::default())?;
         cfg.env.id = args.env.clone();
         cfg.train.seed = args.seed;
         cfg.replay.capacity = args.capacity;
