@@ -128,12 +128,6 @@ impl Graph {
         self.n as usize
     }
 
-    /// Column index of the action (= N).
-    #[inline]
-    pub fn action_col(&self) -> usize {
-        self.n as usize
-    }
-
     /// Row i as parent bits (the sub-graph index c of factor i).
     #[inline]
     pub fn row(&self, i: usize) -> u32 {

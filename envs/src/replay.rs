@@ -135,22 +135,16 @@ fn check_spec(ep: &TraceEpisode, spec: &'static EnvSpec) -> Result<(), ReplayErr
         expected,
         got,
     };
-    let tasks: Vec<&str> = ep.tasks.iter().map(String::as_str).collect();
-    if tasks != spec.tasks {
-        return Err(mismatch(
-            "tasks",
-            format!("{:?}", spec.tasks),
-            format!("{tasks:?}"),
-        ));
-    }
-    let actions: Vec<&str> = ep.action_names.iter().map(String::as_str).collect();
-    if actions != spec.action_names {
-        return Err(mismatch(
-            "action_names",
-            format!("{:?}", spec.action_names),
-            format!("{actions:?}"),
-        ));
-    }
+    let same_names = |field, ours: &[&str], theirs: &[String]| {
+        let theirs: Vec<&str> = theirs.iter().map(String::as_str).collect();
+        if theirs == ours {
+            Ok(())
+        } else {
+            Err(mismatch(field, format!("{ours:?}"), format!("{theirs:?}")))
+        }
+    };
+    same_names("tasks", spec.tasks, &ep.tasks)?;
+    same_names("action_names", spec.action_names, &ep.action_names)?;
     let ours: Vec<(&str, Vec<u32>)> = spec
         .factors
         .iter()

@@ -11,6 +11,11 @@ pub struct FactorSpec {
 }
 
 impl FactorSpec {
+    /// The factor `name` with variable cardinalities `nvec`.
+    pub const fn new(name: &'static str, nvec: &'static [u8]) -> Self {
+        FactorSpec { name, nvec }
+    }
+
     /// Length of this factor's one-hot block in the flat observation (Σ nvec).
     pub const fn flat_dim(&self) -> usize {
         let mut s = 0;

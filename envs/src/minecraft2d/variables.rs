@@ -23,10 +23,7 @@ const fn count(name: &'static str) -> FactorSpec {
 pub static SPEC: EnvSpec = EnvSpec {
     id: "minecraft2d",
     factors: &[
-        FactorSpec {
-            name: "agent",
-            nvec: &[SIZE, SIZE, 4],
-        },
+        FactorSpec::new("agent", &[SIZE, SIZE, 4]),
         pos("gold"),
         pos("rock0"),
         pos("rock1"),

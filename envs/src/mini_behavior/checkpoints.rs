@@ -7,9 +7,6 @@
 
 use crate::env::{TaskOutcome, MAX_TASKS};
 
-/// Most checkpoints of any env (thawing has 9).
-pub const MAX_CHECKPOINTS: usize = 9;
-
 /// Checkpoint flags and `stage_completion_tracker` of every task of an env.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Checkpoints {

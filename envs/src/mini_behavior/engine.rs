@@ -1,11 +1,12 @@
 //! What the three mini-behavior envs share besides the grid: the reset layout, checkpoints,
 //! env variables, the drop-layer RNG with forced draws (`shared/spec/trace-format.md` §7), the
-//! variable graph and its OR-reduction to the factor graph (`shared/spec/envs.md` §0.3).
+//! variable graph, its OR-reduction to the factor graph (`shared/spec/envs.md` §0.3) and the
+//! step's result.
 
 use super::checkpoints::Checkpoints;
 use super::grid::{Layers, World};
 use super::state_json::{read_state, write_state};
-use crate::env::{EnvError, RngDraw, StepInfo};
+use crate::env::{EnvError, RngDraw, StepInfo, TaskOutcome, MAX_TASKS};
 use crate::graph::Graph;
 use crate::spec::EnvSpec;
 use rand::{Rng, SeedableRng};
@@ -13,6 +14,10 @@ use rand_chacha::ChaCha8Rng;
 
 /// Most variables of a mini-behavior env (thawing and cleaning car have 18).
 pub const MAX_VARS: usize = 18;
+/// Graph bit of the agent's direction (variable 2 in every env).
+pub const AGENT_DIR: u64 = 1 << 2;
+/// Graph bits of all the agent's variables: x, y (0, 1) and direction.
+pub const AGENT: u64 = 0b11 | AGENT_DIR;
 /// The identity variable graph (rows beyond an env's V are never read).
 const IDENTITY: [u64; MAX_VARS] = {
     let mut rows = [0u64; MAX_VARS];
@@ -41,6 +46,8 @@ pub struct Core {
     pub env_vars: [bool; 2],
     /// Variable graph of the last step: row r = bits over variables, bit V = action.
     pub vgraph: [u64; MAX_VARS],
+    /// The action's bit in a variable-graph row (`1 << V`).
+    pub action_bit: u64,
     /// Drop-layer randomness.
     pub draws: Draws,
 }
@@ -74,6 +81,7 @@ impl Core {
             ckpt: Checkpoints::default(),
             env_vars: [false; 2],
             vgraph: [0; MAX_VARS],
+            action_bit: 1 << spec.num_vars(),
             draws: Draws {
                 rng: ChaCha8Rng::seed_from_u64(seed),
                 forced: [0; MAX_FORCED],
@@ -161,6 +169,26 @@ impl Core {
         g
     }
 
+    /// The step's result: each task's outcome from `outcome(task, checkpoints)`, the factor graph
+    /// over `starts` (see [`Core::factor_graph`]), truncation at the horizon.
+    #[inline]
+    pub fn finish_step(
+        &mut self,
+        starts: &[u8],
+        outcome: impl Fn(usize, &mut Checkpoints) -> TaskOutcome,
+    ) -> StepInfo {
+        let mut tasks = [TaskOutcome::default(); MAX_TASKS];
+        for (t, out) in tasks.iter_mut().enumerate().take(self.spec.tasks.len()) {
+            *out = outcome(t, &mut self.ckpt);
+        }
+        StepInfo {
+            graph: self.factor_graph(starts),
+            terminated: false,
+            truncated: self.world.step_count >= self.spec.horizon,
+            tasks,
+        }
+    }
+
     /// Variable graph of the last step as V rows.
     pub fn variable_graph(&self) -> Vec<u64> {
         self.vgraph[..self.spec.num_vars()].to_vec()
@@ -223,38 +251,4 @@ impl Draws {
     pub fn last_draws(&self) -> &[RngDraw] {
         &self.record[..self.n_record as usize]
     }
-}
-
-/// What [`checked_step`] needs from a mini-behavior env.
-pub trait EngineStep {
-    /// The env's static spec.
-    fn engine_spec(&self) -> &'static EnvSpec;
-    /// The shared state.
-    fn core_mut(&mut self) -> &mut Core;
-    /// One step with a valid action id (the env's own rules).
-    fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError>;
-}
-
-/// The step every mini-behavior env shares: an invalid action id is an error that changes
-/// nothing; with forced (replay) draws queued, the state is snapshotted first so that a forced
-/// draw that does not fit undoes the whole step.
-pub fn checked_step<E: EngineStep>(env: &mut E, action: usize) -> Result<StepInfo, EnvError> {
-    let spec = env.engine_spec();
-    if action >= spec.num_actions() {
-        return Err(EnvError::InvalidAction {
-            env: spec.id,
-            action,
-            num_actions: spec.num_actions(),
-        });
-    }
-    if !env.core_mut().has_forced() {
-        return env.step_inner(action);
-    }
-    let saved = env.core_mut().snapshot();
-    let out = env.step_inner(action);
-    if out.is_err() {
-        env.core_mut().restore(&saved);
-    }
-    env.core_mut().end_step();
-    out
 }

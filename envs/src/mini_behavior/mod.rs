@@ -6,7 +6,11 @@
 //! - [`schema`]: the static object lists and checkpoint names of each env.
 //! - [`state_json`]: the trace `initial_state` JSON, read with validation and written back.
 //! - [`checkpoints`]: sticky stage checkpoints and the sparse reward (§1.7).
-//! - [`engine`]: reset layout, drop-layer RNG / forced draws, variable → factor graph reduction.
+//! - [`engine`]: reset layout, drop-layer RNG / forced draws, variable → factor graph reduction,
+//!   the step's result.
+//! - [`moves`]: the agent's shared moves (turn, forward, toggle, pickup, drop) and their edges.
+//! - [`factored`]: [`factored::MiniBehavior`], the [`crate::FactoredEnv`] every env is: the core
+//!   played by that env's [`factored::Rules`].
 //! - [`printer`], [`thawing`], [`cleaning_car`]: the three envs (§2, §3, §4).
 //! - [`render`]: glyph/colour frames.
 //!
@@ -16,7 +20,9 @@
 pub mod checkpoints;
 pub mod cleaning_car;
 pub mod engine;
+pub mod factored;
 pub mod grid;
+pub mod moves;
 pub mod printer;
 pub mod render;
 pub mod schema;

@@ -1,30 +1,20 @@
 //! Installing a Printer (`installing_printer`, `shared/spec/envs.md` §2): pick up the printer,
 //! put it on the table and switch it on.
 
-use super::engine::{checked_step, Core, EngineStep};
+use super::engine::{Core, AGENT};
+use super::factored::{MiniBehavior, Rules};
 use super::grid::{cell, World};
-use super::render::render_world;
-use super::schema::{boolean, EnvSchema, ObjSchema};
-use crate::env::{EnvError, FactoredEnv, StepInfo, TaskOutcome, MAX_TASKS};
-use crate::render::RenderGrid;
+use super::schema::{boolean, small_object, EnvSchema, ObjSchema};
+use crate::env::{EnvError, StepInfo};
 use crate::spec::{EnvSpec, FactorSpec};
 
 /// Static spec: factors agent, printer, table; 7 actions; horizon 150.
 pub static SPEC: EnvSpec = EnvSpec {
     id: "installing_printer",
     factors: &[
-        FactorSpec {
-            name: "agent",
-            nvec: &[8, 8, 4],
-        },
-        FactorSpec {
-            name: "printer",
-            nvec: &[8, 8, 2, 2],
-        },
-        FactorSpec {
-            name: "table",
-            nvec: &[8, 8, 2],
-        },
+        FactorSpec::new("agent", &[8, 8, 4]),
+        FactorSpec::new("printer", &[8, 8, 2, 2]),
+        FactorSpec::new("table", &[8, 8, 2]),
     ],
     action_names: &[
         "left", "right", "forward", "pickup", "drop", "toggle", "clean",
@@ -37,24 +27,16 @@ pub static SPEC: EnvSpec = EnvSpec {
 pub static SCHEMA: EnvSchema = EnvSchema {
     env: "installing_printer",
     objs: &[
-        ObjSchema {
-            name: "printer_0",
-            ty: "printer",
-            furniture: false,
-            width: 1,
-            height: 1,
-            dims: &[],
-            can_contain: &[],
-            can_seebehind: true,
-            states: &[
+        small_object(
+            "printer_0",
+            "printer",
+            &[
                 boolean("onfloor"),
                 boolean("dustyable"),
                 boolean("toggleable"),
             ],
-            open_state: None,
-            properties: &[],
-            actions: &["pickup", "drop", "drop_in", "toggle"],
-        },
+            &["pickup", "drop", "drop_in", "toggle"],
+        ),
         ObjSchema {
             name: "table_0",
             ty: "table",
@@ -88,30 +70,25 @@ const READY: usize = 1;
 /// First variable of each factor, then V (agent 0..3, printer 3..7, table 7..10).
 const STARTS: [u8; 4] = [0, 3, 7, 10];
 const ACT: u64 = 1 << 10;
-const A: u64 = 0b11;
-const DIR: u64 = 1 << 2;
 const P: u64 = 0b11 << 3;
 const ON: u64 = 1 << 5;
 const T: u64 = 0b11 << 7;
 const CL: u64 = 1 << 9;
 
-/// The Installing-a-Printer env.
-#[derive(Debug, Clone)]
-pub struct InstallingPrinter {
-    core: Core,
-}
+/// The rules of Installing a Printer (the env itself is [`InstallingPrinter`]).
+#[derive(Debug, Clone, Copy)]
+pub struct PrinterRules;
 
-fn paper_layout() -> World {
-    let mut w = World::empty(&SCHEMA, 8, 8);
-    w.place_furniture(TABLE, 1, 2);
-    w.slot[cell(6, 5)][0] = PRINTER;
-    w.objs[PRINTER as usize].x = 6;
-    w.objs[PRINTER as usize].y = 5;
-    w.objs[PRINTER as usize].dim = 0;
-    w.agent_x = 4;
-    w.agent_y = 4;
-    w.agent_dir = 0;
-    w
+/// The Installing-a-Printer env at the paper layout (room 8, horizon 150).
+pub type InstallingPrinter = MiniBehavior<PrinterRules>;
+
+/// Position-variable bits of the graph's obstacle (none for walls).
+fn obstacle_bits(o: u8) -> u64 {
+    match o {
+        PRINTER => P,
+        TABLE => T,
+        _ => 0,
+    }
 }
 
 /// `onTop(printer, table)` (§2.3, amended): both in the printer's cell and the printer's slot
@@ -131,26 +108,24 @@ fn on_table(w: &World) -> bool {
     lp >= lt
 }
 
-impl InstallingPrinter {
-    /// A new env at the paper layout (room 8, horizon 150).
-    pub fn new(seed: u64) -> Self {
-        InstallingPrinter {
-            core: Core::new(&SPEC, paper_layout(), seed),
-        }
-    }
-}
+impl Rules for PrinterRules {
+    const SPEC: &'static EnvSpec = &SPEC;
+    const VARIABLE_GRAPH: bool = true;
 
-impl EngineStep for InstallingPrinter {
-    fn engine_spec(&self) -> &'static EnvSpec {
-        &SPEC
+    fn paper_layout() -> World {
+        let mut w = World::empty(&SCHEMA, 8, 8);
+        w.place_furniture(TABLE, 1, 2);
+        w.slot[cell(6, 5)][0] = PRINTER;
+        w.objs[PRINTER as usize].x = 6;
+        w.objs[PRINTER as usize].y = 5;
+        w.objs[PRINTER as usize].dim = 0;
+        w.agent_x = 4;
+        w.agent_y = 4;
+        w.agent_dir = 0;
+        w
     }
 
-    fn core_mut(&mut self) -> &mut Core {
-        &mut self.core
-    }
-
-    fn step_inner(&mut self, action: usize) -> Result<StepInfo, EnvError> {
-        let c = &mut self.core;
+    fn step(c: &mut Core, action: usize) -> Result<StepInfo, EnvError> {
         c.begin_step::<10>();
         let w = &mut c.world;
         w.update_onfloor();
@@ -163,97 +138,50 @@ impl EngineStep for InstallingPrinter {
         w.step_count += 1;
         let (fx, fy) = w.front();
         let held = w.held(PRINTER);
-        let g = &mut c.vgraph;
         match action {
-            0 => {
-                w.agent_dir = (w.agent_dir + 3) & 3;
-                g[2] |= ACT;
-            }
-            1 => {
-                w.agent_dir = (w.agent_dir + 1) & 3;
-                g[2] |= ACT;
-            }
+            0 | 1 => c.turn(action == 0),
             2 => {
-                let p = (w.agent_dir & 1) as usize;
-                let obstacle = w.obstacle(cell(fx, fy));
-                if w.forward() {
-                    g[p] |= DIR | ACT;
-                    if held {
-                        g[3 + p] |= A | DIR | P | ACT;
-                    }
-                } else {
-                    g[p] |= A | DIR;
-                    match obstacle {
-                        PRINTER => g[p] |= P,
-                        TABLE => g[p] |= T,
-                        _ => {}
-                    }
-                    if held {
-                        g[3 + p] |= A | DIR | P;
-                        if obstacle == TABLE {
-                            g[3 + p] |= T | ACT;
-                        }
-                    }
+                let f = c.forward(obstacle_bits);
+                if held {
+                    // quirk: blocked by the table, the carried printer also depends on the action
+                    c.vgraph[3 + f.axis] |= AGENT
+                        | P
+                        | if f.moved {
+                            ACT
+                        } else if f.obstacle == TABLE {
+                            T | ACT
+                        } else {
+                            0
+                        };
                 }
             }
             3 => {
-                if w.can_pickup(PRINTER) {
-                    w.pickup(PRINTER);
-                    g[3] |= A | DIR | P | ACT;
-                    g[4] |= A | DIR | P | ACT;
-                }
+                c.pickup_first(&[PRINTER], |_| 3);
             }
             4 => {
                 // quirk: always layer 2; the valid layers only decide whether dropping is allowed
-                if held && !w.plain_drop_layers().is_empty() {
-                    w.put_front(PRINTER, 2);
-                    g[3] |= A | DIR | P | ACT;
-                    g[4] |= A | DIR | P | ACT;
+                if held && !c.world.plain_drop_layers().is_empty() {
+                    c.world.put_front(PRINTER, 2);
+                    c.carry_edges(3);
                 }
             }
-            5 => {
-                if w.in_reach(PRINTER) {
-                    w.objs[PRINTER as usize].states[TOGGLED] ^= 1;
-                    g[5] |= A | DIR | P | ACT;
-                }
-            }
+            5 => c.toggle(PRINTER, TOGGLED, 5, P),
             _ => {
-                if w.furn[cell(fx, fy)][1] == TABLE && !c.env_vars[CLEANED] {
+                if c.world.furn[cell(fx, fy)][1] == TABLE && !c.env_vars[CLEANED] {
                     c.env_vars[CLEANED] = true;
-                    g[9] |= A | DIR | T | ACT;
+                    c.vgraph[9] |= AGENT | T | ACT;
                 }
             }
         }
+        let w = &c.world;
         let toggled = w.objs[PRINTER as usize].states[TOGGLED] != 0;
         let conds =
             toggled as u16 | (w.held(PRINTER) as u16) << 1 | ((toggled && on_table(w)) as u16) << 2;
-        let mut tasks = [TaskOutcome::default(); MAX_TASKS];
-        let truncated = w.step_count >= SPEC.horizon;
-        tasks[0] = c.ckpt.outcome(0, 3, true, conds);
-        Ok(StepInfo {
-            graph: c.factor_graph(&STARTS),
-            terminated: false,
-            truncated,
-            tasks,
-        })
-    }
-}
-
-impl FactoredEnv for InstallingPrinter {
-    fn spec(&self) -> &'static EnvSpec {
-        &SPEC
+        Ok(c.finish_step(&STARTS, |t, ckpt| ckpt.outcome(t, 3, true, conds)))
     }
 
-    fn reset(&mut self, seed: u64) {
-        self.core.reset(seed);
-    }
-
-    fn step(&mut self, action: usize) -> Result<StepInfo, EnvError> {
-        checked_step(self, action)
-    }
-
-    fn observe(&self, out: &mut [u8]) {
-        let w = &self.core.world;
+    fn observe(c: &Core, out: &mut [u8]) {
+        let w = &c.world;
         let (px, py) = w.observed_pos(PRINTER);
         let t = &w.objs[TABLE as usize];
         let v = [
@@ -263,36 +191,19 @@ impl FactoredEnv for InstallingPrinter {
             px,
             py,
             w.objs[PRINTER as usize].states[TOGGLED],
-            self.core.env_vars[READY] as u8,
+            c.env_vars[READY] as u8,
             t.x,
             t.y,
-            self.core.env_vars[CLEANED] as u8,
+            c.env_vars[CLEANED] as u8,
         ];
         out[..10].copy_from_slice(&v);
     }
 
-    fn step_count(&self) -> u32 {
-        self.core.world.step_count
-    }
-
-    fn get_state(&self) -> serde_json::Value {
-        self.core.get_state()
-    }
-
-    fn set_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
-        self.core.set_state(state)
-    }
-
-    fn variable_graph(&self) -> Option<Vec<u64>> {
-        Some(self.core.variable_graph())
-    }
-
-    fn render(&self) -> RenderGrid {
-        let vars = &self.core.env_vars;
-        let extra = format!(
+    fn render_notes(c: &Core) -> Vec<String> {
+        let vars = &c.env_vars;
+        vec![format!(
             "table cleaned: {}, printer ready: {}",
             vars[CLEANED], vars[READY]
-        );
-        render_world(&self.core.world, &[extra])
+        )]
     }
 }

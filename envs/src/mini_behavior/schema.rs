@@ -68,6 +68,29 @@ pub struct ObjSchema {
 /// Actions of the small objects that can be carried.
 pub const CARRY_ACTIONS: &[&str] = &["pickup", "drop", "drop_in"];
 
+/// A small (1 × 1, carriable, see-behind) object with no `properties`.
+pub const fn small_object(
+    name: &'static str,
+    ty: &'static str,
+    states: &'static [StateSpec],
+    actions: &'static [&'static str],
+) -> ObjSchema {
+    ObjSchema {
+        name,
+        ty,
+        furniture: false,
+        width: 1,
+        height: 1,
+        dims: &[],
+        can_contain: &[],
+        can_seebehind: true,
+        states,
+        open_state: None,
+        properties: &[],
+        actions,
+    }
+}
+
 /// A whole env's static description.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct EnvSchema {
