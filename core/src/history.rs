@@ -307,13 +307,6 @@ impl GraphHistory {
     pub fn entries(&self) -> &[GraphRow] {
         &self.entries
     }
-
-    /// Action mask over the `capacity` ids: true for every id with an entry.
-    pub fn action_mask(&self) -> Vec<bool> {
-        (0..self.capacity)
-            .map(|id| id < self.entries.len())
-            .collect()
-    }
 }
 
 impl From<GraphHistory> for HistoryState {
@@ -417,7 +410,6 @@ mod tests {
             },
         ];
         assert_eq!(h.entries(), &expect);
-        assert_eq!(h.action_mask(), vec![true, true, true]);
         assert_eq!(
             h.update_from(&c, 0).unwrap(),
             0,
@@ -444,8 +436,6 @@ mod tests {
             }),
             Some(3)
         );
-        assert_eq!(big.action_mask().iter().filter(|&&m| m).count(), 4);
-        assert_eq!(big.action_mask().len(), HISTORY_CAPACITY);
     }
 
     #[test]

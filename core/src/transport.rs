@@ -24,7 +24,7 @@ pub mod window;
 
 pub use in_process::{in_process, InProcessConnector, InProcessReceiver, InProcessSender};
 pub use ledger::{Admission, ReceiveLedger};
-pub use window::SendWindow;
+pub use window::{AckProgress, SendWindow};
 
 use crate::transition::{BatchError, BatchHeader, BatchView, TransitionBatch};
 use std::time::Duration;

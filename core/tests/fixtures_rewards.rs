@@ -126,13 +126,9 @@ fn lower_and_upper_rewards_match_reference() {
         lq.push(l);
         reached.push(reached_graph(dg.row.parents, ag.row.parents));
         rew.push(lower_reward(counter[b], a, l, &cfg));
-        disc_graph.push(
-            layout
-                .encode_graph(dg.row)
-                .into_iter()
-                .map(f64::from)
-                .collect::<Vec<_>>(),
-        );
+        let mut graph_part = vec![0.0; layout.graph_size()];
+        layout.encode_graph_into(dg.row, &mut graph_part);
+        disc_graph.push(graph_part.into_iter().map(f64::from).collect::<Vec<_>>());
         disc_slice.push(
             factor_slice_padded(&obs_next[b], &offsets, &lens, factor[b], pad)
                 .into_iter()

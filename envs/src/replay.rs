@@ -189,12 +189,7 @@ fn replay_step(
             got,
         }))
     };
-    let forced: Vec<u8> = step
-        .rng
-        .iter()
-        .map(|d| d.result.clamp(0, 255) as u8)
-        .collect();
-    env.force_draws(&forced);
+    env.force_draws(&step.forced_draws());
     let action = usize::try_from(step.action).map_err(|_| EnvError::InvalidAction {
         env: spec.id,
         action: usize::MAX,

@@ -87,6 +87,17 @@ pub struct TraceStep {
     pub state: Option<serde_json::Value>,
 }
 
+impl TraceStep {
+    /// The step's recorded draw results (clamped into `u8`), to force on a replaying env
+    /// ([`crate::FactoredEnv::force_draws`]).
+    pub fn forced_draws(&self) -> Vec<u8> {
+        self.rng
+            .iter()
+            .map(|d| d.result.clamp(0, 255) as u8)
+            .collect()
+    }
+}
+
 /// One recorded episode (one line of a trace file).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TraceEpisode {

@@ -16,7 +16,7 @@
 use iceoryx2::prelude::*;
 use skild_core::transition::{BatchDims, BatchHeader, BatchView, TransitionBatch};
 use skild_core::transport::{
-    Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
+    AckProgress, Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
     TransitionSender, TransportError, TrySendError,
 };
 use skild_proto::PROTOCOL_VERSION;
@@ -331,8 +331,7 @@ impl TransitionSender for ShmSender {
 
     fn send(&mut self, batch: TransitionBatch) -> Result<u64, TransportError> {
         let mut batch = batch;
-        let mut last_progress = Instant::now();
-        let mut acked = self.window.acked_through();
+        let mut progress = AckProgress::new(self.window.acked_through());
         loop {
             match self.try_send(batch) {
                 Ok(seq) => return Ok(seq),
@@ -346,12 +345,9 @@ impl TransitionSender for ShmSender {
                 self.take_acks()?;
                 Ok(self.window.has_room().then_some(()))
             })?;
-            if self.window.acked_through() > acked {
-                acked = self.window.acked_through();
-                last_progress = Instant::now();
-            } else if last_progress.elapsed() >= self.sender.ack_timeout {
+            if progress.stalled(self.window.acked_through(), self.sender.ack_timeout) {
                 self.reconnect()?;
-                last_progress = Instant::now();
+                progress.restart();
             }
         }
     }

@@ -47,17 +47,6 @@ impl GoalLayout {
         self.graph_size() + self.k
     }
 
-    /// Graph part of a row: onehot_N(i) ++ onehot_2 per parent.
-    pub fn encode_graph(&self, row: GraphRow) -> Vec<f32> {
-        let mut v = vec![0.0; self.graph_size()];
-        v[row.factor as usize] = 1.0;
-        for j in 0..=self.n {
-            let bit = (row.parents >> j & 1) as usize;
-            v[self.n + 2 * j + bit] = 1.0;
-        }
-        v
-    }
-
     /// Whole goal vector of a skill.
     pub fn encode(&self, goal: SkillGoal) -> Vec<f32> {
         let mut v = vec![0.0; self.goal_size()];

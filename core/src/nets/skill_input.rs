@@ -56,13 +56,6 @@ impl SkillInputLayout {
         self.goal.encode_into(goal, goal_part);
         counter_part[0] = counter;
     }
-
-    /// Append one encoded input to `out` (grows it by [`SkillInputLayout::width`]).
-    pub fn push_into(&self, obs: &[u8], goal: SkillGoal, counter: f32, out: &mut Vec<f32>) {
-        let start = out.len();
-        out.resize(start + self.width(), 0.0);
-        self.encode_into(obs, goal, counter, &mut out[start..]);
-    }
 }
 
 #[cfg(test)]
@@ -90,8 +83,5 @@ mod tests {
         assert_eq!(&x[..142], &flat[..]);
         assert_eq!(&x[142..166], &l.goal().encode(goal)[..]);
         assert_eq!(x[166], 1.0);
-        let mut v = Vec::new();
-        l.push_into(&obs, goal, 1.0, &mut v);
-        assert_eq!(v, x);
     }
 }

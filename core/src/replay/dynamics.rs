@@ -1,7 +1,7 @@
 //! Dynamics-learner side of the replay (spec §4A.1, §2.6): PER batches of (s, a, s'), graph
 //! write-back after re-inference (counts −old +new) and the dynamics priority update.
 
-use super::error::ReplayError;
+use super::error::{check_len, ReplayError};
 use super::store::{graph_at, LowerReplay, SampledSlots};
 use crate::algo::dynamics_priority::{
     dynamics_priorities, nll_priorities, DynamicsPriority, PRED_ERROR_WINDOW,
@@ -111,13 +111,7 @@ impl LowerReplay {
         sampled: &SampledSlots,
         graphs: &[Graph],
     ) -> Result<usize, ReplayError> {
-        if graphs.len() != sampled.len() {
-            return Err(ReplayError::LengthMismatch {
-                field: "graphs",
-                got: graphs.len(),
-                expected: sampled.len(),
-            });
-        }
+        check_len("graphs", graphs.len(), sampled.len())?;
         let n = self.num_factors();
         let mask = (1u64 << (n + 1)) - 1;
         for (index, g) in graphs.iter().enumerate() {
@@ -158,20 +152,10 @@ impl LowerReplay {
         sampled: &SampledSlots,
         pred_error: &[Vec<f32>],
     ) -> Result<(), ReplayError> {
-        if pred_error.len() != sampled.len() {
-            return Err(ReplayError::LengthMismatch {
-                field: "pred_error",
-                got: pred_error.len(),
-                expected: sampled.len(),
-            });
-        }
+        check_len("pred_error", pred_error.len(), sampled.len())?;
         let v = self.num_vars();
-        if let Some(row) = pred_error.iter().find(|r| r.len() != v) {
-            return Err(ReplayError::LengthMismatch {
-                field: "pred_error row",
-                got: row.len(),
-                expected: v,
-            });
+        for row in pred_error {
+            check_len("pred_error row", row.len(), v)?;
         }
         if pred_error.is_empty() {
             return Ok(());

@@ -59,3 +59,20 @@ pub enum ReplayError {
     #[error("replay checkpoint field `{field}`: {why}")]
     Checkpoint { field: String, why: String },
 }
+
+/// [`ReplayError::LengthMismatch`] unless the per-sample argument `field` has `expected` entries.
+pub(crate) fn check_len(
+    field: &'static str,
+    got: usize,
+    expected: usize,
+) -> Result<(), ReplayError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(ReplayError::LengthMismatch {
+            field,
+            got,
+            expected,
+        })
+    }
+}

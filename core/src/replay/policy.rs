@@ -7,7 +7,7 @@
 //! neighbourhoods (HER horizon back and forward), then are mapped back to global slots.
 
 use super::dynamics::push_bounded;
-use super::error::ReplayError;
+use super::error::{check_len, ReplayError};
 use super::segments::LocalSegments;
 use super::store::{graph_at, make_rings, LowerReplay, SampledSlots};
 use crate::algo::goal::SkillGoal;
@@ -76,13 +76,7 @@ impl PolicyBatch {
     /// n-step windows with the rewards of the steps, `step_rewards` (steps,): Σ_{k<m} γ^k r,
     /// bootstrap through truncation, none after termination (chains index `steps`).
     pub fn nstep_returns(&self, step_rewards: &[f32]) -> Result<Vec<NstepWindow>, ReplayError> {
-        if step_rewards.len() != self.steps.len() {
-            return Err(ReplayError::LengthMismatch {
-                field: "step_rewards",
-                got: step_rewards.len(),
-                expected: self.steps.len(),
-            });
-        }
+        check_len("step_rewards", step_rewards.len(), self.steps.len())?;
         Ok(self
             .windows
             .iter()
@@ -269,13 +263,7 @@ impl LowerReplay {
                 num_factors: n,
             });
         }
-        if td_errors.len() != sampled.len() {
-            return Err(ReplayError::LengthMismatch {
-                field: "td_errors",
-                got: td_errors.len(),
-                expected: sampled.len(),
-            });
-        }
+        check_len("td_errors", td_errors.len(), sampled.len())?;
         let (slots, td): (Vec<usize>, Vec<f32>) = (0..sampled.len())
             .filter(|&k| self.is_current(sampled, k))
             .map(|k| (sampled.slots[k], td_errors[k]))

@@ -223,11 +223,6 @@ impl LowerReplay {
         &self.streams
     }
 
-    /// Ring of a stream, if registered.
-    pub fn ring_of(&self, key: StreamKey) -> Option<usize> {
-        self.stream_index.get(&key).copied()
-    }
-
     /// Slots of ring `r` from oldest to newest.
     pub fn ring_slots(&self, r: usize) -> Vec<usize> {
         let f = self.fills[r];

@@ -4,7 +4,7 @@
 //! unacknowledged batches.
 
 use super::{
-    Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
+    AckProgress, Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
     TransitionSender, TransportError, TrySendError,
 };
 use crate::transition::{BatchView, TransitionBatch};
@@ -136,8 +136,7 @@ impl TransitionSender for InProcessSender {
 
     fn send(&mut self, batch: TransitionBatch) -> Result<u64, TransportError> {
         let mut batch = batch;
-        let mut last_progress = Instant::now();
-        let mut acked = self.window.acked_through();
+        let mut progress = AckProgress::new(self.window.acked_through());
         loop {
             match self.try_send(batch) {
                 Ok(seq) => return Ok(seq),
@@ -154,12 +153,9 @@ impl TransitionSender for InProcessSender {
                 .unwrap_or_else(|e| e.into_inner());
             self.take_acks(&state);
             drop(state);
-            if self.window.acked_through() > acked {
-                acked = self.window.acked_through();
-                last_progress = Instant::now();
-            } else if last_progress.elapsed() >= self.config.ack_timeout {
+            if progress.stalled(self.window.acked_through(), self.config.ack_timeout) {
                 self.reconnect()?;
-                last_progress = Instant::now();
+                progress.restart();
             }
         }
     }

@@ -2,6 +2,7 @@
 //! "acked, resent after reconnect, memory bounded" hold for every transport.
 
 use std::collections::VecDeque;
+use std::time::{Duration, Instant};
 
 /// At most `capacity` items keyed by consecutive sequence numbers, released by cumulative acks.
 /// `T` is whatever form the transport resends (a batch, an `Arc` of one, an encoded message).
@@ -88,6 +89,45 @@ impl<T> SendWindow<T> {
     }
 }
 
+/// When a sender last saw its acks advance: how a blocking `send` tells a receiver that is only
+/// slow from a stream that is stuck (then the sender reconnects and resends).
+#[derive(Debug, Clone, Copy)]
+pub struct AckProgress {
+    acked_through: u64,
+    since: Instant,
+}
+
+impl AckProgress {
+    /// Start watching from the window's current `acked_through`.
+    pub fn new(acked_through: u64) -> Self {
+        AckProgress {
+            acked_through,
+            since: Instant::now(),
+        }
+    }
+
+    /// Note the window's `acked_through`; true when it has not advanced for `timeout`.
+    pub fn stalled(&mut self, acked_through: u64, timeout: Duration) -> bool {
+        if acked_through > self.acked_through {
+            self.acked_through = acked_through;
+            self.since = Instant::now();
+            false
+        } else {
+            self.since.elapsed() >= timeout
+        }
+    }
+
+    /// Time since the acks last advanced (or since [`AckProgress::restart`]).
+    pub fn since_progress(&self) -> Duration {
+        self.since.elapsed()
+    }
+
+    /// Start the clock again (after a reconnect).
+    pub fn restart(&mut self) {
+        self.since = Instant::now();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -108,5 +148,22 @@ mod tests {
         assert_eq!(w.ack(99), 2, "ack beyond the last sent seq is clamped");
         assert_eq!(w.acked_through(), 4);
         assert!(w.is_empty());
+    }
+
+    #[test]
+    fn progress_stalls_only_when_acks_stop_advancing_for_the_timeout() {
+        let mut p = AckProgress::new(0);
+        assert!(!p.stalled(0, Duration::from_secs(60)));
+        assert!(
+            p.stalled(0, Duration::ZERO),
+            "no ack advanced: stalled at once"
+        );
+        assert!(
+            !p.stalled(1, Duration::ZERO),
+            "an advancing ack restarts the clock"
+        );
+        assert!(p.stalled(1, Duration::ZERO));
+        p.restart();
+        assert!(!p.stalled(1, Duration::from_secs(60)));
     }
 }

@@ -6,7 +6,7 @@ use super::server::{CONNECTION_WINDOW, STREAM_WINDOW};
 use crate::wire::{batch_to_proto, check_version};
 use skild_core::transition::TransitionBatch;
 use skild_core::transport::{
-    SendWindow, SenderConfig, TransitionSender, TransportError, TrySendError,
+    AckProgress, SendWindow, SenderConfig, TransitionSender, TransportError, TrySendError,
 };
 use skild_proto::v1::transition_ingest_client::TransitionIngestClient;
 use skild_proto::v1::{ShipRequest, TransitionBatch as PbBatch};
@@ -279,8 +279,7 @@ impl TransitionSender for GrpcSender {
 
     fn send(&mut self, batch: TransitionBatch) -> Result<u64, TransportError> {
         let mut batch = batch;
-        let mut last_progress = Instant::now();
-        let mut acked = self.window.acked_through();
+        let mut progress = AckProgress::new(self.window.acked_through());
         loop {
             match self.offer(batch) {
                 Ok(seq) => return Ok(seq),
@@ -293,7 +292,7 @@ impl TransitionSender for GrpcSender {
                     let (b, e) = *refused;
                     let e = e.unwrap_or_else(|| self.link_err("refused"));
                     // Broken link: keep retrying the connection until ack_timeout passes.
-                    if last_progress.elapsed() >= self.config.ack_timeout {
+                    if progress.since_progress() >= self.config.ack_timeout {
                         return Err(e);
                     }
                     batch = b;
@@ -301,13 +300,10 @@ impl TransitionSender for GrpcSender {
                     continue;
                 }
             }
-            if self.window.acked_through() > acked {
-                acked = self.window.acked_through();
-                last_progress = Instant::now();
-            } else if last_progress.elapsed() >= self.config.ack_timeout {
+            if progress.stalled(self.window.acked_through(), self.config.ack_timeout) {
                 // Full and silent: assume the stream is stuck, resend on a fresh one.
                 self.reconnect()?;
-                last_progress = Instant::now();
+                progress.restart();
             }
         }
     }

@@ -88,11 +88,6 @@ impl Shutdown {
         self.tx.send_replace(true);
     }
 
-    /// Whether [`Shutdown::trigger`] was called.
-    pub fn is_triggered(&self) -> bool {
-        *self.tx.borrow()
-    }
-
     /// Completes once triggered (at once if it already was).
     pub async fn wait(&self) {
         let mut rx = self.tx.subscribe();
