@@ -144,11 +144,6 @@ impl ActingPolicies {
         &self.history
     }
 
-    /// Width of one skill-network input row.
-    pub fn input_width(&self) -> usize {
-        self.input.width()
-    }
-
     /// Infer the graphs of a batch with the current dynamics weights (learned-graph runs only).
     pub fn infer_graphs(&self, batch: &DynamicsBatch<'_>) -> Result<GraphInference, ActingError> {
         let d = self.dynamics.as_ref().ok_or(ActingError::NoWeights {

@@ -3,11 +3,11 @@
 //! every vector step over iceoryx2 (same host) or gRPC. The transports' windows block `send`
 //! when the learner falls behind, so the actor never outruns the update ratios.
 
-use crate::rollout::{ActorSettings, CollectMode, SkillActor};
+use crate::rollout::{ActorSettings, CollectMode, RolloutError, SkillActor};
 use skild_core::config::SkildConfig;
 use skild_core::transition::TransitionBatch;
 use skild_core::transport::{SenderConfig, TransitionSender, TransportError, TrySendError};
-use skild_core::weights::WeightsBundle;
+use skild_core::weights::{WeightsBundle, WeightsError};
 use skild_model_server::client::{SubscriberConfig, WeightsSubscriber};
 use skild_transport::grpc::serve::endpoint_url;
 use skild_transport::grpc::GrpcSender;
@@ -37,6 +37,46 @@ pub struct ActorServiceOptions {
     pub seed: u64,
 }
 
+/// How long an actor waits for the first weights before it gives up.
+const FIRST_WEIGHTS_BUDGET: Duration = Duration::from_secs(120);
+
+/// Why an actor process stopped with an error; each variant names the actor and the peer.
+#[derive(Debug, thiserror::Error)]
+pub enum ActorServiceError {
+    /// Building the envs and policies or stepping them failed.
+    #[error("actor {actor}: {error}")]
+    Rollout { actor: u32, error: RolloutError },
+    /// The weights subscription to the model server could not start.
+    #[error("actor {actor}: subscribing to the model server {addr}: {error}")]
+    Subscribe {
+        actor: u32,
+        addr: String,
+        error: std::io::Error,
+    },
+    /// A weights bundle from the model server that does not decode or load.
+    #[error("actor {actor}: weights version {version} from the model server {addr}: {error}")]
+    Weights {
+        actor: u32,
+        version: u64,
+        addr: String,
+        error: WeightsError,
+    },
+    /// The model server published nothing in time.
+    #[error("actor {actor}: no weights from the model server {addr} after {waited:?}")]
+    NoWeights {
+        actor: u32,
+        addr: String,
+        waited: Duration,
+    },
+    /// The learner could not be reached over the transport.
+    #[error("actor {actor}: connecting to the learner ({transport:?}): {error}")]
+    Connect {
+        actor: u32,
+        transport: ActorTransport,
+        error: TransportError,
+    },
+}
+
 /// What an actor did before it stopped.
 #[derive(Debug, Clone, Default)]
 pub struct ActorSummary {
@@ -51,19 +91,27 @@ pub fn run_actor_service(
     cfg: &SkildConfig,
     opts: &ActorServiceOptions,
     stop: &AtomicBool,
-) -> anyhow::Result<ActorSummary> {
+) -> Result<ActorSummary, ActorServiceError> {
+    let id = opts.actor_id;
+    let rollout = |error| ActorServiceError::Rollout { actor: id, error };
     let mut actor = SkillActor::new(
         cfg,
         ActorSettings {
-            actor_id: opts.actor_id,
+            actor_id: id,
             num_envs: cfg.env.num_envs,
             seed: opts.seed,
         },
-    )?;
+    )
+    .map_err(rollout)?;
     let subscriber = WeightsSubscriber::start(
         &opts.model_server,
-        SubscriberConfig::new(format!("actor-{}", opts.actor_id)),
-    )?;
+        SubscriberConfig::new(format!("actor-{id}")),
+    )
+    .map_err(|error| ActorServiceError::Subscribe {
+        actor: id,
+        addr: opts.model_server.clone(),
+        error,
+    })?;
     let mut sender = connect_with_retry(opts, stop)?;
     let mut summary = ActorSummary::default();
     let mut mode = CollectMode::RandomAll;
@@ -71,8 +119,15 @@ pub fn run_actor_service(
     while !stop.load(Ordering::Relaxed) {
         let newest = subscriber.newest();
         if let Some(w) = newest.filter(|w| w.version > actor.weights_version()) {
-            let bundle = WeightsBundle::from_safetensors(&w.safetensors)?;
-            actor.load_weights(&bundle)?;
+            let bundle = WeightsBundle::from_safetensors(&w.safetensors).map_err(|error| {
+                ActorServiceError::Weights {
+                    actor: id,
+                    version: w.version,
+                    addr: opts.model_server.clone(),
+                    error,
+                }
+            })?;
+            actor.load_weights(&bundle).map_err(rollout)?;
             mode = CollectMode::parse(&bundle.collect_mode).unwrap_or(CollectMode::RandomAll);
             summary.versions_loaded.push(bundle.version);
             tracing::info!(
@@ -83,17 +138,18 @@ pub fn run_actor_service(
             );
         }
         if actor.weights_version() == 0 {
-            if waiting.elapsed() > Duration::from_secs(120) {
-                anyhow::bail!(
-                    "no weights from the model server {} after 120 s",
-                    opts.model_server
-                );
+            if waiting.elapsed() > FIRST_WEIGHTS_BUDGET {
+                return Err(ActorServiceError::NoWeights {
+                    actor: id,
+                    addr: opts.model_server.clone(),
+                    waited: FIRST_WEIGHTS_BUDGET,
+                });
             }
             std::thread::sleep(Duration::from_millis(50));
             continue;
         }
         let mut batch = actor.new_batch();
-        actor.step(mode, false, &mut batch)?;
+        actor.step(mode, false, &mut batch).map_err(rollout)?;
         let n = batch.len() as u64;
         match send_until_stopped(sender.as_mut(), batch, stop) {
             Ok(true) => {}
@@ -114,7 +170,7 @@ pub fn run_actor_service(
 fn connect_with_retry(
     opts: &ActorServiceOptions,
     stop: &AtomicBool,
-) -> anyhow::Result<Box<dyn TransitionSender>> {
+) -> Result<Box<dyn TransitionSender>, ActorServiceError> {
     let started = Instant::now();
     let mut delay = Duration::from_millis(100);
     loop {
@@ -137,7 +193,13 @@ fn connect_with_retry(
                 std::thread::sleep(delay);
                 delay = (delay * 2).min(Duration::from_secs(2));
             }
-            Err(e) => return Err(e.into()),
+            Err(error) => {
+                return Err(ActorServiceError::Connect {
+                    actor: opts.actor_id,
+                    transport: opts.transport.clone(),
+                    error,
+                })
+            }
         }
     }
 }
