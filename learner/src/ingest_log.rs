@@ -13,16 +13,60 @@
 //! Writes go to the OS with no fsync. That survives a crash of the process, which is what this
 //! guards against, but not a crash of the machine.
 
-use anyhow::{bail, Context, Result};
 use prost::Message;
 use skild_core::transition::{BatchView, TransitionBatch};
-use skild_transport::wire::{batch_from_proto, batch_to_proto};
+use skild_transport::wire::{batch_from_proto, batch_to_proto, WireError};
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 /// Folder of the logs inside a run dir.
 pub const INGEST_LOG_DIR: &str = "ingest-log";
+
+/// What can go wrong with the log; every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum IngestLogError {
+    /// A file operation failed (`action`: creating, opening, writing …).
+    #[error("ingest log: {action} {path}: {error}")]
+    Io {
+        action: &'static str,
+        path: PathBuf,
+        error: std::io::Error,
+    },
+    /// An intact record (its checksum holds) whose payload is not a protobuf `TransitionBatch`.
+    #[error("ingest log {path} at byte {at}: not a TransitionBatch: {error}")]
+    Decode {
+        path: PathBuf,
+        at: usize,
+        error: prost::DecodeError,
+    },
+    /// An intact record whose batch breaks the wire rules.
+    #[error("ingest log {path} at byte {at}: invalid batch: {error}")]
+    Batch {
+        path: PathBuf,
+        at: usize,
+        error: WireError,
+    },
+    /// A corrupt record followed by more bytes than a torn last record can leave.
+    #[error(
+        "ingest log {path}: corrupt record at byte {at} with {rest} bytes after it (not a torn \
+         tail); move the file away to resume without its batches"
+    )]
+    Corrupt {
+        path: PathBuf,
+        at: usize,
+        rest: usize,
+    },
+}
+
+/// `Result` of a file operation on `path`, with what was being done.
+fn io<T>(action: &'static str, path: &Path, r: std::io::Result<T>) -> Result<T, IngestLogError> {
+    r.map_err(|error| IngestLogError::Io {
+        action,
+        path: path.to_path_buf(),
+        error,
+    })
+}
 
 /// The open log (see the module doc).
 #[derive(Debug)]
@@ -35,20 +79,23 @@ pub struct IngestLog {
 impl IngestLog {
     /// Open the log that continues from the checkpoint at `env_steps`. Returns it with the
     /// batches it already holds (to store again, in order) and deletes every other log.
-    pub fn open(run_root: &Path, env_steps: u64) -> Result<(Self, Vec<TransitionBatch>)> {
+    pub fn open(
+        run_root: &Path,
+        env_steps: u64,
+    ) -> Result<(Self, Vec<TransitionBatch>), IngestLogError> {
         let dir = run_root.join(INGEST_LOG_DIR);
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        io("creating", &dir, std::fs::create_dir_all(&dir))?;
         let path = file_of(&dir, env_steps);
         let batches = if path.exists() {
             read_valid_prefix(&path)?
         } else {
             Vec::new()
         };
-        let file = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
+        let file = io(
+            "opening",
+            &path,
+            OpenOptions::new().create(true).append(true).open(&path),
+        )?;
         let log = IngestLog {
             dir,
             file,
@@ -59,25 +106,23 @@ impl IngestLog {
     }
 
     /// Append `batch` (call after storing it, before acknowledging it).
-    pub fn append<'b>(&mut self, batch: impl Into<BatchView<'b>>) -> Result<()> {
+    pub fn append<'b>(&mut self, batch: impl Into<BatchView<'b>>) -> Result<(), IngestLogError> {
         let payload = batch_to_proto(batch.into().to_owned()).encode_to_vec();
         let mut record = Vec::with_capacity(payload.len() + 8);
         record.extend_from_slice(&(payload.len() as u32).to_le_bytes());
         record.extend_from_slice(&crc32c::crc32c(&payload).to_le_bytes());
         record.extend_from_slice(&payload);
-        self.file
-            .write_all(&record)
-            .with_context(|| format!("writing {}", file_of(&self.dir, self.after).display()))
+        io("writing", &self.path(), self.file.write_all(&record))
     }
 
     /// The checkpoint at `env_steps` now holds everything logged so far: start its log and
     /// delete the old one.
-    pub fn rotate(&mut self, env_steps: u64) -> Result<()> {
+    pub fn rotate(&mut self, env_steps: u64) -> Result<(), IngestLogError> {
         if env_steps == self.after {
             return Ok(());
         }
         let path = file_of(&self.dir, env_steps);
-        self.file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        self.file = io("creating", &path, File::create(&path))?;
         self.after = env_steps;
         self.remove_others()
     }
@@ -87,13 +132,12 @@ impl IngestLog {
         file_of(&self.dir, self.after)
     }
 
-    fn remove_others(&self) -> Result<()> {
-        let keep = file_of(&self.dir, self.after);
-        for entry in std::fs::read_dir(&self.dir)? {
-            let path = entry?.path();
+    fn remove_others(&self) -> Result<(), IngestLogError> {
+        let keep = self.path();
+        for entry in io("listing", &self.dir, std::fs::read_dir(&self.dir))? {
+            let path = io("listing", &self.dir, entry)?.path();
             if path != keep && path.extension().is_some_and(|e| e == "bin") {
-                std::fs::remove_file(&path)
-                    .with_context(|| format!("removing {}", path.display()))?;
+                io("removing", &path, std::fs::remove_file(&path))?;
             }
         }
         Ok(())
@@ -106,11 +150,13 @@ fn file_of(dir: &Path, env_steps: u64) -> PathBuf {
 
 /// Every complete record of `path`; a torn or corrupt tail is cut off the file. A corrupt
 /// record followed by valid ones is an error (that is not what a crash leaves).
-fn read_valid_prefix(path: &Path) -> Result<Vec<TransitionBatch>> {
+fn read_valid_prefix(path: &Path) -> Result<Vec<TransitionBatch>, IngestLogError> {
     let mut bytes = Vec::new();
-    File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .with_context(|| format!("reading {}", path.display()))?;
+    io(
+        "reading",
+        path,
+        File::open(path).and_then(|mut f| f.read_to_end(&mut bytes)),
+    )?;
     let mut batches = Vec::new();
     let mut at = 0usize;
     while at < bytes.len() {
@@ -118,10 +164,18 @@ fn read_valid_prefix(path: &Path) -> Result<Vec<TransitionBatch>> {
             break;
         };
         let (payload, used) = record;
-        let msg = skild_proto::v1::TransitionBatch::decode(payload)
-            .with_context(|| format!("{} at byte {at}: not a TransitionBatch", path.display()))?;
-        let batch = batch_from_proto(msg)
-            .with_context(|| format!("{} at byte {at}: invalid batch", path.display()))?;
+        let msg = skild_proto::v1::TransitionBatch::decode(payload).map_err(|error| {
+            IngestLogError::Decode {
+                path: path.to_path_buf(),
+                at,
+                error,
+            }
+        })?;
+        let batch = batch_from_proto(msg).map_err(|error| IngestLogError::Batch {
+            path: path.to_path_buf(),
+            at,
+            error,
+        })?;
         batches.push(batch);
         at += used;
     }
@@ -129,18 +183,21 @@ fn read_valid_prefix(path: &Path) -> Result<Vec<TransitionBatch>> {
         let rest = bytes.len() - at;
         // A crash tears at most the last record, which is shorter than the rest of the file.
         if rest > 8 && parse_len(&bytes[at..]).is_some_and(|len| len + 8 < rest) {
-            bail!(
-                "{}: corrupt record at byte {at} with {rest} bytes after it (not a torn tail); \
-                 move the file away to resume without its batches",
-                path.display()
-            );
+            return Err(IngestLogError::Corrupt {
+                path: path.to_path_buf(),
+                at,
+                rest,
+            });
         }
         tracing::warn!(path = %path.display(), bytes = rest, "cutting a torn last record off the ingest log");
-        OpenOptions::new()
-            .write(true)
-            .open(path)
-            .and_then(|f| f.set_len(at as u64))
-            .with_context(|| format!("truncating {}", path.display()))?;
+        io(
+            "truncating",
+            path,
+            OpenOptions::new()
+                .write(true)
+                .open(path)
+                .and_then(|f| f.set_len(at as u64)),
+        )?;
     }
     Ok(batches)
 }

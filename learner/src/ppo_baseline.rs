@@ -5,19 +5,19 @@
 
 use crate::evaluation::{round_seed, TestResult, EVAL_SEED_OFFSET};
 use crate::run_dir::metrics;
+use crate::run_dir::RunDirError;
 use crate::run_dir::{
     MetricsWriter, OpenMode, Phase, ProgressSnapshot, ProgressView, RunDir, ShutdownSignal,
 };
-use crate::updates::{UpperBatch, UpperLearner};
-use anyhow::{Context, Result};
+use crate::updates::{UpdateError, UpperBatch, UpperLearner};
 use candle_core::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use skild_actor::acting::sample_masked;
-use skild_core::config::SkildConfig;
+use skild_core::config::{ConfigError, SkildConfig};
 use skild_envs::vec_env::AnyVecEnv;
-use skild_envs::EnvSpec;
-use std::path::Path;
+use skild_envs::{EnvError, EnvSpec};
+use std::path::{Path, PathBuf};
 
 /// Env steps per PPO rollout (all envs together).
 pub const ROLLOUT_STEPS: usize = 2048;
@@ -25,6 +25,31 @@ pub const ROLLOUT_STEPS: usize = 2048;
 /// Where a baseline run keeps its policy and PPO state, in the run dir. It is rewritten at
 /// every test and at the end, so `skild eval task` can read a run that is still going.
 pub const POLICY_FILE: &str = "ppo_baseline.safetensors";
+
+/// What can stop a baseline run or its evaluation; the wrapped errors name their file, env or
+/// setting.
+#[derive(Debug, thiserror::Error)]
+pub enum BaselineError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    RunDir(#[from] RunDirError),
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Building or updating the PPO learner failed.
+    #[error("baseline PPO: {0}")]
+    Update(UpdateError),
+    /// The policy's forward pass over a rollout's observations failed.
+    #[error("baseline policy forward pass: {0}")]
+    Forward(candle_core::Error),
+    /// Saving or loading the policy file failed (`action`: saving, loading).
+    #[error("{action} the baseline policy {path}: {error}")]
+    PolicyFile {
+        action: &'static str,
+        path: PathBuf,
+        error: UpdateError,
+    },
+}
 
 /// What a baseline run reports.
 #[derive(Debug, Clone)]
@@ -43,7 +68,7 @@ pub fn run_ppo_baseline(
     run_dir: &Path,
     command_line: Vec<String>,
     shutdown: &ShutdownSignal,
-) -> Result<BaselineSummary> {
+) -> Result<BaselineSummary, BaselineError> {
     cfg.validate()?;
     let run = RunDir::open(run_dir, cfg, OpenMode::default(), command_line)?;
     let mut metrics_out = run.metrics_writer()?;
@@ -94,7 +119,9 @@ pub fn run_ppo_baseline(
             }
             append(&mut batch, s);
         }
-        let stats = ppo.update(&batch, &mask, &mut rng)?;
+        let stats = ppo
+            .update(&batch, &mask, &mut rng)
+            .map_err(BaselineError::Update)?;
         updates += 1;
         let mut scalars = vec![
             (metrics::LOSS_PPO_POLICY, stats.clip_loss),
@@ -134,7 +161,9 @@ pub fn run_ppo_baseline(
 }
 
 /// The env's spec, the task's index and a fresh seeded flat policy over its primitive actions.
-fn fresh_policy(cfg: &SkildConfig) -> Result<(&'static EnvSpec, usize, UpperLearner)> {
+fn fresh_policy(
+    cfg: &SkildConfig,
+) -> Result<(&'static EnvSpec, usize, UpperLearner), BaselineError> {
     let spec = skild_envs::spec_of(&cfg.env.id)?;
     let task = crate::local_run::task_index(cfg);
     let ppo = UpperLearner::new(
@@ -143,7 +172,8 @@ fn fresh_policy(cfg: &SkildConfig) -> Result<(&'static EnvSpec, usize, UpperLear
         cfg,
         true,
         cfg.train.seed,
-    )?;
+    )
+    .map_err(BaselineError::Update)?;
     Ok((spec, task, ppo))
 }
 
@@ -170,19 +200,24 @@ fn act(
     e: usize,
     mask: &[bool],
     rng: &mut ChaCha8Rng,
-) -> Result<Vec<u32>> {
-    let x = Tensor::from_slice(flat, (e, flat.len() / e), &Device::Cpu)?;
-    let logits = ppo.net().logits(&x)?.to_vec2::<f32>()?;
+) -> Result<Vec<u32>, BaselineError> {
+    let logits = Tensor::from_slice(flat, (e, flat.len() / e), &Device::Cpu)
+        .and_then(|x| ppo.net().logits(&x))
+        .and_then(|l| l.to_vec2::<f32>())
+        .map_err(BaselineError::Forward)?;
     Ok(logits
         .iter()
         .map(|row| sample_masked(row, mask, false, rng) as u32)
         .collect())
 }
 
-fn save_policy(ppo: &UpperLearner, run_root: &Path) -> Result<()> {
+fn save_policy(ppo: &UpperLearner, run_root: &Path) -> Result<(), BaselineError> {
     let path = run_root.join(POLICY_FILE);
-    ppo.save(&path)
-        .with_context(|| format!("saving {}", path.display()))
+    ppo.save(&path).map_err(|error| BaselineError::PolicyFile {
+        action: "saving",
+        path,
+        error,
+    })
 }
 
 /// Test episodes (sampling policy, seed + 10000): success at any step of the task.
@@ -194,7 +229,7 @@ fn test(
     task: usize,
     out: &mut MetricsWriter,
     step: u64,
-) -> Result<f64> {
+) -> Result<f64, BaselineError> {
     let e = cfg.env.test_episodes.max(1);
     let mut envs = AnyVecEnv::new(&cfg.env.id, e, cfg.train.seed + EVAL_SEED_OFFSET)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.train.seed + EVAL_SEED_OFFSET);
@@ -221,7 +256,7 @@ fn play_round(
     envs: &mut AnyVecEnv,
     rng: &mut ChaCha8Rng,
     mut on_step: impl FnMut(&AnyVecEnv, &[u32]),
-) -> Result<(usize, f64)> {
+) -> Result<(usize, f64), BaselineError> {
     let e = envs.batch();
     let mut flat = vec![0f32; e * spec.flat_dim()];
     let t = spec.tasks.len();
@@ -251,11 +286,14 @@ pub fn evaluate_baseline(
     episodes: usize,
     seed: Option<u64>,
     mut on_step: impl FnMut(&AnyVecEnv, &[u32]),
-) -> Result<TestResult> {
+) -> Result<TestResult, BaselineError> {
     let (spec, task, mut ppo) = fresh_policy(cfg)?;
     let path = run_dir.join(POLICY_FILE);
-    ppo.load(&path)
-        .with_context(|| format!("loading the baseline policy {}", path.display()))?;
+    ppo.load(&path).map_err(|error| BaselineError::PolicyFile {
+        action: "loading",
+        path,
+        error,
+    })?;
     let mask = vec![true; spec.num_actions()];
     let seed = seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
