@@ -189,12 +189,7 @@ fn trace_episode_frames(
         .with_context(|| format!("{}: episode {index}: initial_state", path.display()))?;
     let mut frames = vec![env.render()];
     for step in ep.steps.iter().take(steps.unwrap_or(usize::MAX)) {
-        let forced: Vec<u8> = step
-            .rng
-            .iter()
-            .map(|d| d.result.clamp(0, 255) as u8)
-            .collect();
-        env.force_draws(&forced);
+        env.force_draws(&step.forced_draws());
         let action = usize::try_from(step.action)
             .with_context(|| format!("step {}: action {}", step.t, step.action))?;
         env.step(action)?;
