@@ -176,9 +176,13 @@ fn dynamics_only(mut cfg: SkildConfig, steps: u64, eval_every: u64) -> SkildConf
 /// was trained are errors naming the flag.
 fn resume_config(args: &TrainArgs) -> Result<SkildConfig> {
     let path = args.run_dir.join(RUN_CONFIG_FILE);
-    let saved = SkildConfig::load(&path).with_context(|| format!("--resume: {}", path.display()))?;
+    let saved =
+        SkildConfig::load(&path).with_context(|| format!("--resume: {}", path.display()))?;
     let named = |flag: &str, given: &dyn std::fmt::Display, run: &dyn std::fmt::Display| {
-        anyhow::anyhow!("--resume: {flag} {given} but the run in {} has {run}", args.run_dir.display())
+        anyhow::anyhow!(
+            "--resume: {flag} {given} but the run in {} has {run}",
+            args.run_dir.display()
+        )
     };
     if saved.env.id != args.env {
         return Err(named("--env", &args.env, &saved.env.id));

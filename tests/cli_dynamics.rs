@@ -66,23 +66,25 @@ fn tiny_dynamics_run_writes_metrics_checkpoint_and_evaluates() {
     // The one checkpoint layout: numbered folders, a `latest` pointer, no placeholder files.
     let ckpt = latest(&run);
     assert!(ckpt.ends_with("000000001200"), "{}", ckpt.display());
-    for f in ["dynamics.safetensors", "replay.bin", "state.json", "config.toml"] {
+    for f in [
+        "dynamics.safetensors",
+        "replay.bin",
+        "state.json",
+        "config.toml",
+    ] {
         assert!(ckpt.join(f).is_file(), "missing {f}");
     }
     assert!(!ckpt.join("weights.safetensors").exists());
 
     let again = skild(&args);
     assert!(!again.status.success());
-    assert!(text(&again).contains("already holds a run"), "{}", text(&again));
+    assert!(
+        text(&again).contains("already holds a run"),
+        "{}",
+        text(&again)
+    );
 
-    let eval = skild(&[
-        "dynamics",
-        "eval",
-        "--checkpoint",
-        run_s,
-        "--episodes",
-        "1",
-    ]);
+    let eval = skild(&["dynamics", "eval", "--checkpoint", run_s, "--episodes", "1"]);
     let s = text(&eval);
     assert!(eval.status.success(), "{s}");
     assert!(

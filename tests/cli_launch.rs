@@ -91,13 +91,19 @@ fn launch_runs_model_server_learner_and_two_actors_over_both_transports() {
         "charts/episodic_return",
         "charts/SPS",
     ] {
-        assert!(metrics.contains(&format!(",{name},")), "{name} missing:\n{metrics}");
+        assert!(
+            metrics.contains(&format!(",{name},")),
+            "{name} missing:\n{metrics}"
+        );
     }
     let tests = metrics
         .lines()
         .filter(|l| l.contains(",test/episode/success,"))
         .count();
-    assert!(tests >= 2, "{tests} test rows in 2400 env steps:\n{metrics}");
+    assert!(
+        tests >= 2,
+        "{tests} test rows in 2400 env steps:\n{metrics}"
+    );
     std::fs::remove_dir_all(&run).ok();
 }
 

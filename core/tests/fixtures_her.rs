@@ -7,9 +7,9 @@ use algo_fixture::*;
 use serde_json::Value;
 use skild_core::algo::goal::{GoalLayout, SkillGoal};
 use skild_core::algo::her::{relabel, HerConfig, HerSlots};
-use skild_core::replay::per::PrioritizedSampler;
 use skild_core::algo::pser::{PserConfig, PserState};
 use skild_core::algo::rewards::valid_counts;
+use skild_core::replay::per::PrioritizedSampler;
 use skild_core::replay::ring::{RingFill, Rings};
 use skild_envs::Graph;
 

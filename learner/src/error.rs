@@ -22,7 +22,7 @@ pub enum RunError {
     #[error("graph evaluation: {0}")]
     Evaluation(#[from] skild_core::dynamics::evaluation::EvaluationError),
     #[error("ingest log: {0}")]
-    IngestLog(String),
+    IngestLog(#[from] crate::ingest_log::IngestLogError),
     #[error("model server {addr}: {msg}")]
     ModelServer { addr: String, msg: String },
     /// A file of a checkpoint or the run directory.

@@ -9,12 +9,12 @@ use crate::run_dir::RunDirError;
 use crate::run_dir::{
     MetricsWriter, OpenMode, Phase, ProgressSnapshot, ProgressView, RunDir, ShutdownSignal,
 };
-use skild_core::updates::{UpdateError, UpperBatch, UpperLearner};
 use candle_core::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use skild_actor::acting::sample_masked;
 use skild_core::config::{ConfigError, SkildConfig};
+use skild_core::updates::{UpdateError, UpperBatch, UpperLearner};
 use skild_envs::vec_env::AnyVecEnv;
 use skild_envs::{EnvError, EnvSpec};
 use std::path::{Path, PathBuf};

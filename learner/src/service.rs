@@ -76,7 +76,11 @@ struct ServiceLedger {
 }
 
 impl Placement for ServiceLedger {
-    fn hand_over(&mut self, bundle: &WeightsBundle, learner: &SkillLearner) -> Result<(), RunError> {
+    fn hand_over(
+        &mut self,
+        bundle: &WeightsBundle,
+        learner: &SkillLearner,
+    ) -> Result<(), RunError> {
         self.pending = Some(Weights::new(
             bundle.version,
             learner.gradient_steps(),
@@ -87,17 +91,13 @@ impl Placement for ServiceLedger {
     }
 
     fn checkpointed(&mut self, env_steps: u64) -> Result<(), RunError> {
-        self.ingest_log
-            .rotate(env_steps)
-            .map_err(|e| RunError::IngestLog(e.to_string()))
+        Ok(self.ingest_log.rotate(env_steps)?)
     }
 
     /// Acknowledged only once logged: a crash of this process loses nothing the actor dropped
     /// (the next start stores the log again).
     fn stored(&mut self, batch: BatchView<'_>) -> Result<(), RunError> {
-        self.ingest_log
-            .append(batch)
-            .map_err(|e| RunError::IngestLog(e.to_string()))
+        Ok(self.ingest_log.append(batch)?)
     }
 
     fn acknowledged(&mut self, actor_id: u32, transitions: u64) {
@@ -144,9 +144,11 @@ pub fn run_learner_service(
     opts: &LearnerServiceOptions,
     stop: &ShutdownSignal,
 ) -> Result<LearnerSummary, RunError> {
-    let service_err = |what: &'static str| move |e: std::io::Error| RunError::Service {
-        what,
-        msg: e.to_string(),
+    let service_err = |what: &'static str| {
+        move |e: std::io::Error| RunError::Service {
+            what,
+            msg: e.to_string(),
+        }
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -172,8 +174,7 @@ pub fn run_learner_service(
     )?;
     // Batches acknowledged after that checkpoint, before a crash: store them again.
     let env_steps = round.learner().counters().env_steps;
-    let (ingest_log, logged) = IngestLog::open(round.run_dir().root(), env_steps)
-        .map_err(|e| RunError::IngestLog(e.to_string()))?;
+    let (ingest_log, logged) = IngestLog::open(round.run_dir().root(), env_steps)?;
     let mut actors: BTreeMap<u32, ActorIngest> = BTreeMap::new();
     // Newest logged batch of each actor: what the receive ledgers start from (below).
     let mut newest_logged: BTreeMap<u32, BatchId> = BTreeMap::new();
@@ -181,7 +182,10 @@ pub fn run_learner_service(
         let transitions: usize = logged.iter().map(TransitionBatch::len).sum();
         for b in &logged {
             round.store(b.as_view())?;
-            actors.entry(b.header().actor_id).or_default().stored(b.len() as u64);
+            actors
+                .entry(b.header().actor_id)
+                .or_default()
+                .stored(b.len() as u64);
             newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
         }
         tracing::info!(

@@ -5,19 +5,21 @@
 //! The same struct serves `train --local` (in-process actors) and the learner process.
 
 use crate::schedule::{phase_at, Phase, UpdateDebt};
-use skild_core::updates::{DiscriminatorLearner, LowerLearner, UpdateError, UpperBatch, UpperLearner};
 use crate::upper_records::{Stored, UpperRecord, UpperRecorder};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skild_core::algo::rewards::{upper_novelty_reward, upper_task_reward, AdaptiveDiaynGate};
 use skild_core::config::{GraphSource, Mode, SkildConfig};
-use skild_core::updates::dynamics::{replay_update, train_on_sample, write_back_update};
 use skild_core::dynamics::DynamicsTrainer;
 use skild_core::history::GraphHistory;
 use skild_core::replay::{LowerReplay, ReplayError, ReplaySettings};
 use skild_core::rng_state::{rng_from_words, rng_words};
 use skild_core::transition::BatchView;
+use skild_core::updates::dynamics::{replay_update, train_on_sample, write_back_update};
+use skild_core::updates::{
+    DiscriminatorLearner, LowerLearner, UpdateError, UpperBatch, UpperLearner,
+};
 use skild_core::weights::{Role, WeightsBundle};
 use skild_envs::{spec_of, EnvSpec, GraphRow};
 use std::path::Path;

@@ -258,8 +258,8 @@ fn raise_before_goal(
 
 #[cfg(test)]
 mod tests {
-    use crate::replay::ring::RingFill;
     use super::*;
+    use crate::replay::ring::RingFill;
 
     #[test]
     fn other_factor_groups_are_always_relabelled_to_the_policy_factor() {

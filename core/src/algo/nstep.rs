@@ -95,8 +95,8 @@ pub fn index_chain_table(windows: &[NstepWindow]) -> Vec<Vec<usize>> {
 
 #[cfg(test)]
 mod tests {
-    use crate::replay::ring::RingFill;
     use super::*;
+    use crate::replay::ring::RingFill;
 
     #[test]
     fn stops_at_termination_and_bootstraps_through_truncation() {

@@ -151,8 +151,8 @@ impl PserState {
 
 #[cfg(test)]
 mod tests {
-    use crate::replay::ring::RingFill;
     use super::*;
+    use crate::replay::ring::RingFill;
 
     #[test]
     fn decays_backwards_within_the_segment_and_weights_by_count() {

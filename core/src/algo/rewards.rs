@@ -210,7 +210,10 @@ pub fn upper_novelty_reward(
 /// Upper reward of one decision of π_task (§1.2): the task reward of its stored env steps,
 /// summed in step order, plus `unstored_return`, the reward of its steps the replay did not
 /// keep (the task phase stores none).
-pub fn upper_task_reward(stored_rewards: impl IntoIterator<Item = f32>, unstored_return: f64) -> f64 {
+pub fn upper_task_reward(
+    stored_rewards: impl IntoIterator<Item = f32>,
+    unstored_return: f64,
+) -> f64 {
     let stored: f64 = stored_rewards.into_iter().map(f64::from).sum();
     stored + unstored_return
 }

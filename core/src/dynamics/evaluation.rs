@@ -68,7 +68,8 @@ impl RandomPlaySet {
             }
             env.step(&actions)?;
             for (k, &action) in actions.iter().enumerate().take(n - set.len()) {
-                set.obs.extend_from_slice(&env.prev_obs()[k * v..(k + 1) * v]);
+                set.obs
+                    .extend_from_slice(&env.prev_obs()[k * v..(k + 1) * v]);
                 set.actions.push(action as u8);
                 set.next_obs
                     .extend_from_slice(&env.next_obs()[k * v..(k + 1) * v]);
@@ -244,7 +245,10 @@ mod tests {
         assert_eq!(data.obs.len(), 40 * spec.num_vars());
         // The same seed gives the same set.
         let again = RandomPlaySet::collect(spec.id, 40, 3).unwrap();
-        assert_eq!((data.obs.clone(), data.actions.clone()), (again.obs, again.actions));
+        assert_eq!(
+            (data.obs.clone(), data.actions.clone()),
+            (again.obs, again.actions)
+        );
         let trainer =
             DynamicsTrainer::from_spec(spec, DynamicsConfig::tiny_for_tests(), 1).unwrap();
         let mut seen = Vec::new();

@@ -11,9 +11,9 @@
 use super::error::ReplayError;
 use super::settings::ReplaySettings;
 use super::store::{LowerReplay, StreamKey};
+use crate::history::GraphCounts;
 use crate::replay::per::PrioritizedSampler;
 use crate::replay::ring::{RingFill, Rings};
-use crate::history::GraphCounts;
 use serde::{Deserialize, Serialize};
 use skild_envs::EnvSpec;
 use std::io::{BufReader, BufWriter, Read, Write};

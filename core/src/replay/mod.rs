@@ -27,8 +27,8 @@ pub mod running_window;
 pub mod segments;
 pub mod settings;
 pub mod store;
-pub mod synthetic;
 pub mod sum_tree;
+pub mod synthetic;
 pub mod uniform;
 
 pub use dynamics::DynamicsBatch;

@@ -9,11 +9,11 @@
 use super::error::ReplayError;
 use super::settings::ReplaySettings;
 use crate::algo::dynamics_priority::PRED_ERROR_WINDOW;
-use crate::replay::per::PrioritizedSampler;
 use crate::algo::pser::PserState;
+use crate::history::GraphCounts;
+use crate::replay::per::PrioritizedSampler;
 use crate::replay::ring::{RingFill, Rings};
 use crate::replay::running_window::RunningWindow;
-use crate::history::GraphCounts;
 use crate::transition::{BatchDims, BatchView, Column, TransitionFlags};
 use skild_envs::{EnvSpec, Graph};
 use std::collections::{HashMap, VecDeque};

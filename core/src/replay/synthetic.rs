@@ -5,9 +5,7 @@
 use crate::algo::rewards::AdaptiveDiaynGate;
 use crate::config::SkildConfig;
 use crate::replay::{LowerReplay, ReplayError, ReplaySettings};
-use crate::transition::{
-    BatchDims, Skill, TransitionBatch, TransitionFlags, TransitionRecord,
-};
+use crate::transition::{BatchDims, Skill, TransitionBatch, TransitionFlags, TransitionRecord};
 use skild_envs::{EnvSpec, Graph, GraphRow, MAX_TASKS};
 
 /// Deterministic pseudo-random stream (splitmix64).

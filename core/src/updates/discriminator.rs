@@ -5,15 +5,15 @@
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor, Var, D};
-use candle_nn::VarMap;
-use rand::Rng;
 use crate::algo::goal::{GoalLayout, SkillGoal};
 use crate::config::SkildConfig;
 use crate::nets::adam::Adam;
 use crate::nets::discriminator::{Discriminator, DiscriminatorConfig};
 use crate::nets::{sorted_vars, SeededInit};
 use crate::replay::LowerReplay;
+use candle_core::{DType, Device, Tensor, Var, D};
+use candle_nn::VarMap;
+use rand::Rng;
 use skild_envs::EnvSpec;
 
 use super::tensor_file::{self, TensorFile};

@@ -125,7 +125,10 @@ mod tests {
         let inferred: Vec<Graph> = stats.inference.graphs.clone();
         for s in 0..40 {
             let g = replay.graph(s);
-            assert!(g == Graph::identity(3) || inferred.contains(&g), "slot {s}: {g:?}");
+            assert!(
+                g == Graph::identity(3) || inferred.contains(&g),
+                "slot {s}: {g:?}"
+            );
         }
     }
 

@@ -21,9 +21,6 @@
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::VarMap;
-use rand::Rng;
 use crate::algo::c51::{cross_entropy_per_sample, BootstrapState, C51Support};
 use crate::algo::goal::SkillGoal;
 use crate::algo::nstep::NstepWindow;
@@ -34,6 +31,9 @@ use crate::nets::skill_input::SkillInputLayout;
 use crate::nets::skill_network::{Head, SkillNetwork, SkillNetworkConfig};
 use crate::nets::{sorted_vars, SeededInit};
 use crate::replay::{LowerReplay, PolicyBatch, SampledSlots};
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::Rng;
 use skild_envs::EnvSpec;
 
 use super::discriminator::DiscriminatorLearner;

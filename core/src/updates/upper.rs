@@ -13,10 +13,6 @@
 
 use std::path::Path;
 
-use candle_core::{Device, Tensor, Var};
-use candle_nn::VarMap;
-use rand::seq::SliceRandom;
-use rand::Rng;
 use crate::algo::gae::episode_ends;
 use crate::algo::grad_clip::{grad_norm, CLIP_EPS};
 use crate::algo::ppo::{
@@ -27,6 +23,10 @@ use crate::config::SkildConfig;
 use crate::nets::actor_critic::{ActorCritic, ActorCriticConfig};
 use crate::nets::adam::Adam;
 use crate::nets::{sorted_vars, SeededInit};
+use candle_core::{Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::seq::SliceRandom;
+use rand::Rng;
 
 use super::tensor_file::{self, TensorFile};
 use super::UpdateError;

@@ -3,10 +3,10 @@
 #![allow(dead_code)]
 
 use skild_core::config::SkildConfig;
-use skild_core::replay::LowerReplay;
-use skild_envs::{spec_of, EnvSpec};
 use skild_core::replay::synthetic;
 pub use skild_core::replay::synthetic::DataShape;
+use skild_core::replay::LowerReplay;
+use skild_envs::{spec_of, EnvSpec};
 
 /// The cleaning_car spec (N 6, V 18, A 7).
 pub fn cleaning_car() -> &'static EnvSpec {

@@ -485,7 +485,10 @@ impl Round {
         let learner = &self.learner;
         let c = learner.counters();
         let now = Instant::now();
-        let dt = now.duration_since(self.rate_clock.0).as_secs_f64().max(1e-9);
+        let dt = now
+            .duration_since(self.rate_clock.0)
+            .as_secs_f64()
+            .max(1e-9);
         let sps = c.env_steps.saturating_sub(self.rate_clock.1) as f64 / dt;
         let ups = learner.gradient_steps().saturating_sub(self.rate_clock.2) as f64 / dt;
         self.rate_clock = (now, c.env_steps, learner.gradient_steps());

@@ -52,7 +52,10 @@ pub enum Inbox {
 
 impl Inbox {
     /// Hand the next waiting batch to `store` where it lies; `None` if none is waiting.
-    pub(super) fn take<R>(&mut self, store: impl FnOnce(BatchView<'_>) -> R) -> Result<Option<R>, RunError> {
+    pub(super) fn take<R>(
+        &mut self,
+        store: impl FnOnce(BatchView<'_>) -> R,
+    ) -> Result<Option<R>, RunError> {
         Ok(match self {
             Inbox::InProcess(rx) => rx.try_recv_with(store)?,
             Inbox::Grpc(rx) => rx.try_recv_with(store)?,

@@ -57,7 +57,12 @@ fn save_then_load_restores_state_and_files() {
     names.sort();
     assert_eq!(
         names,
-        ["config.toml", "graph_history.json", "replay.bin", "state.json"]
+        [
+            "config.toml",
+            "graph_history.json",
+            "replay.bin",
+            "state.json"
+        ]
     );
 }
 
@@ -66,9 +71,7 @@ fn another_format_version_is_refused() {
     let dir = TestDir::new("ckpt_version");
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 2);
-    let folder = store
-        .save(&state(10), vec![], &config)
-        .unwrap();
+    let folder = store.save(&state(10), vec![], &config).unwrap();
     let path = folder.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).unwrap();
     let bumped = text.replace(
@@ -77,10 +80,7 @@ fn another_format_version_is_refused() {
     );
     assert_ne!(bumped, text);
     std::fs::write(&path, bumped).unwrap();
-    let err = store
-        .load_latest(&config, false)
-        .unwrap_err()
-        .to_string();
+    let err = store.load_latest(&config, false).unwrap_err().to_string();
     assert!(
         err.contains(&format!("format version {}", CHECKPOINT_FORMAT_VERSION + 1))
             && err.contains("state.json"),
@@ -93,17 +93,12 @@ fn a_different_config_is_named_unless_overridden() {
     let dir = TestDir::new("ckpt_config");
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 2);
-    store
-        .save(&state(10), vec![], &config)
-        .unwrap();
+    store.save(&state(10), vec![], &config).unwrap();
 
     let mut changed = config.clone();
     changed.lower.gamma = 0.95;
     changed.train.seed = 7;
-    let err = store
-        .load_latest(&changed, false)
-        .unwrap_err()
-        .to_string();
+    let err = store.load_latest(&changed, false).unwrap_err().to_string();
     assert!(
         err.contains("`lower.gamma` is 0.9 there but 0.95 now"),
         "{err}"
@@ -113,10 +108,7 @@ fn a_different_config_is_named_unless_overridden() {
         "{err}"
     );
 
-    let loaded = store
-        .load_latest(&changed, true)
-        .unwrap()
-        .unwrap();
+    let loaded = store.load_latest(&changed, true).unwrap().unwrap();
     let keys: Vec<&str> = loaded
         .config_changes
         .iter()
@@ -132,9 +124,7 @@ fn a_checkpoint_from_before_a_key_existed_loads_without_the_override() {
     let dir = TestDir::new("ckpt_old_key");
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 2);
-    let folder = store
-        .save(&state(10), vec![], &config)
-        .unwrap();
+    let folder = store.save(&state(10), vec![], &config).unwrap();
     // Rewrite it as the older build would have: no such line, and the hash of that text.
     let old_toml: String = config
         .to_toml()
@@ -155,10 +145,7 @@ fn a_checkpoint_from_before_a_key_existed_loads_without_the_override() {
     // A real change is still refused.
     let mut changed = config.clone();
     changed.upper.history_min_count = 20;
-    let err = store
-        .load_latest(&changed, false)
-        .unwrap_err()
-        .to_string();
+    let err = store.load_latest(&changed, false).unwrap_err().to_string();
     assert!(err.contains("upper.history_min_count"), "{err}");
 }
 
@@ -167,9 +154,7 @@ fn latest_never_names_a_half_written_checkpoint() {
     let dir = TestDir::new("ckpt_atomic");
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 5);
-    let good = store
-        .save(&state(100), vec![], &config)
-        .unwrap();
+    let good = store.save(&state(100), vec![], &config).unwrap();
 
     // A crash mid-save leaves a hidden temp folder, or (copied by hand) a numbered one without
     // state.json; neither is a checkpoint.
@@ -204,9 +189,7 @@ fn latest_never_names_a_half_written_checkpoint() {
     assert!(err.contains("not a checkpoint folder name"), "{err}");
 
     // The next save cleans the temp folder up.
-    store
-        .save(&state(400), vec![], &config)
-        .unwrap();
+    store.save(&state(400), vec![], &config).unwrap();
     assert!(!tmp.exists());
     assert_eq!(
         store.latest().unwrap().unwrap().file_name().unwrap(),
@@ -220,9 +203,7 @@ fn only_the_newest_k_are_kept_and_a_repeated_step_replaces() {
     let config = SkildConfig::default();
     let store = CheckpointStore::new(dir.path(), 2);
     for step in [10, 20, 30, 40] {
-        store
-            .save(&state(step), vec![], &config)
-            .unwrap();
+        store.save(&state(step), vec![], &config).unwrap();
     }
     let steps: Vec<u64> = store
         .numbered()
@@ -234,13 +215,8 @@ fn only_the_newest_k_are_kept_and_a_repeated_step_replaces() {
 
     let mut later = state(40);
     later.counters.insert("ppo_updates".into(), 3);
-    store
-        .save(&later, vec![], &config)
-        .unwrap();
-    let loaded = store
-        .load_latest(&config, false)
-        .unwrap()
-        .unwrap();
+    store.save(&later, vec![], &config).unwrap();
+    let loaded = store.load_latest(&config, false).unwrap().unwrap();
     assert_eq!(loaded.state, later);
     assert_eq!(store.numbered().unwrap().len(), 2);
     let hidden = std::fs::read_dir(dir.path())
