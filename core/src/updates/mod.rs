@@ -15,6 +15,10 @@
 //!
 //! [`SkillNetwork`]: crate::nets::skill_network::SkillNetwork
 
+// Errors name the failing file, tensor and shapes; they are cold paths, so their size does not
+// matter and boxing every variant would only obscure them.
+#![allow(clippy::result_large_err)]
+
 pub mod discriminator;
 pub mod dynamics;
 pub mod lower;
