@@ -1,19 +1,21 @@
 //! `skild bench …`: throughput of the parts that set the training speed, each measured in-process
-//! on this machine (figures for README's speed table).
+//! on this machine (figures for README's speed table). The measurements are `skild_bench`'s; this
+//! module parses the flags and prints the tables.
 
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
+use skild_bench::dynamics::bench_dynamics;
+use skild_bench::learner::{bench_learner, BenchPart, LearnerBench};
+use skild_bench::transport::{self, BenchConfig};
+use skild_bench::weights::{self, WeightsBenchConfig, WeightsBenchRow};
 use skild_core::config::{GraphSource, SkildConfig};
-use skild_core::dynamics::bench::bench_dynamics;
 use skild_envs::spec_of;
-use skild_learner::bench::{bench_learner, BenchPart, LearnerBench};
 use skild_learner::local_run::{run_local, LocalRunOptions, PhaseSpeed};
 use skild_learner::run_dir::ShutdownSignal;
 use skild_learner::schedule::Phase;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::service_cmd;
 use crate::train_cmd::{GraphsFlag, RunConfigArgs};
 
 /// The four envs of the spec, in README order.
@@ -32,7 +34,7 @@ pub enum BenchCmd {
     /// Transitions/s and MB/s from one sender to one receiver over every transport, next to memcpy.
     Transport(TransportBenchArgs),
     /// Weight-broadcast latency from PublishWeights to receipt by N subscribers over loopback.
-    Weights(service_cmd::BenchWeightsArgs),
+    Weights(WeightsBenchArgs),
     /// Updates/s of every learner at the configured sizes, matmul FLOPs per env step against
     /// the matmul peak measured in the same run, and `train --local`'s env steps/s per phase.
     Learner(LearnerBenchArgs),
@@ -121,12 +123,29 @@ pub struct TransportBenchArgs {
     window: usize,
 }
 
+/// Flags of `skild bench weights`.
+#[derive(Args)]
+pub struct WeightsBenchArgs {
+    /// Payload sizes in MB (10^6 bytes), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "4,26")]
+    sizes_mb: Vec<f64>,
+    /// Subscriber counts, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,4,16")]
+    subscribers: Vec<usize>,
+    /// Timed publications per case.
+    #[arg(long, default_value_t = 10)]
+    publications: usize,
+    /// One JSON object per case instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
 /// Run one `skild bench` subcommand.
 pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
     match cmd {
         BenchCmd::Dynamics(args) => dynamics(args),
         BenchCmd::Transport(args) => transport(args),
-        BenchCmd::Weights(args) => service_cmd::bench(service_cmd::BenchCommand::Weights(args)),
+        BenchCmd::Weights(args) => weights(args),
         BenchCmd::Learner(args) => learner(args),
     }
 }
@@ -390,12 +409,68 @@ fn transport(args: TransportBenchArgs) -> Result<ExitCode> {
     if args.total_mib == 0 || args.window == 0 {
         bail!("--total-mib and --window must be at least 1");
     }
-    let config = skild_transport::bench::BenchConfig {
+    let config = BenchConfig {
         batch_bytes: args.batch_kib.iter().map(|k| k << 10).collect(),
         total_bytes: args.total_mib << 20,
         window: args.window,
     };
-    let rows = skild_transport::bench::run(&config)?;
-    print!("{}", skild_transport::bench::render(&rows));
+    let rows = transport::run(&config)?;
+    print!("{}", transport::render(&rows));
     Ok(ExitCode::SUCCESS)
+}
+
+/// `skild bench weights`: print the broadcast latency table (or JSON lines).
+fn weights(args: WeightsBenchArgs) -> Result<ExitCode> {
+    if let Some(bad) = args
+        .sizes_mb
+        .iter()
+        .find(|mb| !(mb.is_finite() && **mb > 0.0))
+    {
+        bail!("--sizes-mb {bad}: sizes must be positive");
+    }
+    if args.subscribers.contains(&0) || args.publications == 0 {
+        bail!("--subscribers and --publications must be at least 1");
+    }
+    let config = WeightsBenchConfig {
+        sizes: args.sizes_mb.iter().map(|mb| (mb * 1e6) as usize).collect(),
+        subscribers: args.subscribers.clone(),
+        publications: args.publications,
+    };
+    let rows = weights::run(&config)?;
+    if args.json {
+        for r in &rows {
+            println!("{}", weights_json(r));
+        }
+    } else {
+        println!(
+            "weight broadcast over loopback, PublishWeights → subscriber holds the checked version"
+        );
+        println!(
+            "     MB  subscribers  publications  median each (ms)  median all (ms)  max all (ms)"
+        );
+        for r in &rows {
+            println!(
+                "{:>7.1}  {:>11}  {:>12}  {:>16.1}  {:>15.1}  {:>12.1}",
+                r.bytes as f64 / 1e6,
+                r.subscribers,
+                r.publications,
+                r.median_each_s * 1e3,
+                r.median_all_s * 1e3,
+                r.max_all_s * 1e3
+            );
+        }
+        println!("(each: one subscriber's receipt; all: until the last subscriber has it)");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn weights_json(r: &WeightsBenchRow) -> serde_json::Value {
+    serde_json::json!({
+        "bytes": r.bytes,
+        "subscribers": r.subscribers,
+        "publications": r.publications,
+        "median_each_ms": r.median_each_s * 1e3,
+        "median_all_ms": r.median_all_s * 1e3,
+        "max_all_ms": r.max_all_s * 1e3,
+    })
 }

@@ -207,7 +207,7 @@ fn bench(id: &str, batch: usize, seconds: f64, seed: u64) -> Result<ExitCode> {
     if batch == 0 || seconds.is_nan() || seconds <= 0.0 {
         bail!("--batch must be ≥ 1 and --seconds > 0 (got {batch}, {seconds})");
     }
-    let r = skild_envs::bench::bench_env(id, batch, seconds, seed)?;
+    let r = skild_bench::env::bench_env(id, batch, seconds, seed)?;
     println!(
         "{}: {:.0} env steps/s on one core (batch {}, {} steps, {} episodes, {:.2} s; random actions, resets and ground-truth graphs included)",
         r.env, r.steps_per_sec, r.batch, r.steps, r.episodes, r.seconds

@@ -1,9 +1,8 @@
-//! Service commands: `skild model-server` (the weights broadcast role), `skild stats` (the client
-//! users query any role's Stats service with) and `skild bench weights` (broadcast latency).
+//! Service commands: `skild model-server` (the weights broadcast role) and `skild stats` (the
+//! client users query any role's Stats service with).
 
 use anyhow::Context as _;
-use clap::{Args, Subcommand};
-use skild_model_server::bench::{WeightsBenchConfig, WeightsBenchRow};
+use clap::Args;
 use skild_model_server::{ModelServerConfig, RunningModelServer};
 use skild_proto::v1::StatsSnapshot;
 use skild_transport::grpc::serve::shutdown_signal;
@@ -49,30 +48,6 @@ pub struct StatsArgs {
     /// How long to try to reach the server, in milliseconds.
     #[arg(long, default_value_t = 5000)]
     timeout_ms: u64,
-}
-
-/// `skild bench …`.
-#[derive(Subcommand, Debug)]
-pub enum BenchCommand {
-    /// Weight-broadcast latency from PublishWeights to receipt by N subscribers over loopback.
-    Weights(BenchWeightsArgs),
-}
-
-/// `skild bench weights`.
-#[derive(Args, Debug)]
-pub struct BenchWeightsArgs {
-    /// Payload sizes in MB (10^6 bytes), comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "4,26")]
-    sizes_mb: Vec<f64>,
-    /// Subscriber counts, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "1,4,16")]
-    subscribers: Vec<usize>,
-    /// Timed publications per case.
-    #[arg(long, default_value_t = 10)]
-    publications: usize,
-    /// One JSON object per case instead of a table.
-    #[arg(long)]
-    json: bool,
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
@@ -248,67 +223,4 @@ pub fn snapshot_table(addr: &str, s: &StatsSnapshot) -> String {
         out.push_str(&format!("  {loss:<18}{v:.6}\n"));
     }
     out
-}
-
-/// Run a benchmark.
-pub fn bench(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
-    match cmd {
-        BenchCommand::Weights(args) => bench_weights(args),
-    }
-}
-
-/// `skild bench weights`: print the broadcast latency table (or JSON lines).
-pub fn bench_weights(args: BenchWeightsArgs) -> anyhow::Result<ExitCode> {
-    if let Some(bad) = args
-        .sizes_mb
-        .iter()
-        .find(|mb| !(mb.is_finite() && **mb > 0.0))
-    {
-        anyhow::bail!("--sizes-mb {bad}: sizes must be positive");
-    }
-    if args.subscribers.contains(&0) || args.publications == 0 {
-        anyhow::bail!("--subscribers and --publications must be at least 1");
-    }
-    let config = WeightsBenchConfig {
-        sizes: args.sizes_mb.iter().map(|mb| (mb * 1e6) as usize).collect(),
-        subscribers: args.subscribers.clone(),
-        publications: args.publications,
-    };
-    let rows = skild_model_server::bench::run(&config)?;
-    if args.json {
-        for r in &rows {
-            println!("{}", bench_json(r));
-        }
-    } else {
-        println!(
-            "weight broadcast over loopback, PublishWeights → subscriber holds the checked version"
-        );
-        println!(
-            "     MB  subscribers  publications  median each (ms)  median all (ms)  max all (ms)"
-        );
-        for r in &rows {
-            println!(
-                "{:>7.1}  {:>11}  {:>12}  {:>16.1}  {:>15.1}  {:>12.1}",
-                r.bytes as f64 / 1e6,
-                r.subscribers,
-                r.publications,
-                r.median_each_s * 1e3,
-                r.median_all_s * 1e3,
-                r.max_all_s * 1e3
-            );
-        }
-        println!("(each: one subscriber's receipt; all: until the last subscriber has it)");
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-fn bench_json(r: &WeightsBenchRow) -> serde_json::Value {
-    serde_json::json!({
-        "bytes": r.bytes,
-        "subscribers": r.subscribers,
-        "publications": r.publications,
-        "median_each_ms": r.median_each_s * 1e3,
-        "median_all_ms": r.median_all_s * 1e3,
-        "max_all_ms": r.max_all_s * 1e3,
-    })
 }

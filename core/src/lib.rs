@@ -19,7 +19,6 @@
 pub mod algo;
 pub mod config;
 pub mod dynamics;
-pub mod flops;
 pub mod graph_eval;
 pub mod history;
 pub mod nets;

@@ -9,11 +9,9 @@
 //! - [`vec_env`]: N envs stepped together in flat structure-of-arrays buffers (what actors use).
 //! - [`trace`], [`replay`]: the reference trace format and conformance replay.
 //! - [`render`]: ASCII and image frames of a state.
-//! - [`bench`](mod@bench): stepping throughput with random actions (`skild env bench`).
 //!
 //! Rules: `shared/spec/envs.md`; trace format: `shared/spec/trace-format.md`.
 
-pub mod bench;
 pub mod env;
 pub mod graph;
 pub mod minecraft2d;

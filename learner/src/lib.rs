@@ -23,7 +23,6 @@
 // not matter and boxing every variant would only obscure them.
 #![allow(clippy::result_large_err)]
 
-pub mod bench;
 pub mod episode_recorder;
 pub mod evaluation;
 pub mod ingest_log;

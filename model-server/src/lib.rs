@@ -6,9 +6,7 @@
 //! - [`service`]: the tonic `skild.v1.ModelServer` service over the store.
 //! - [`server`]: the whole process: the service plus Stats, health, reflection, `/metrics`.
 //! - [`client`]: [`WeightsPublisher`] (learner) and [`WeightsSubscriber`] (actors).
-//! - [`bench`]: `skild bench weights`, broadcast latency to N subscribers.
 
-pub mod bench;
 pub mod client;
 pub mod server;
 pub mod service;

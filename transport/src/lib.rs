@@ -6,13 +6,11 @@
 //! - [`grpc`]: tonic client ([`GrpcSender`]) and ingest service / server ([`GrpcIngest`]); the
 //!   plumbing every role's server shares ([`grpc::serve`]: health, reflection, Stats, `/metrics`).
 //! - [`iceoryx`]: shared-memory publish–subscribe ([`ShmSender`], [`ShmReceiver`]).
-//! - [`bench`]: `skild bench transport`: throughput of each transport next to a plain memcpy.
 //!
 //! Both transports keep the delivery contract of `skild_core::transport`: sequenced, bounded
 //! window with backpressure, cumulative acks, resend of exactly the unacknowledged batches after
 //! a reconnect, idempotent receiver.
 
-pub mod bench;
 pub mod grpc;
 pub mod iceoryx;
 pub mod wire;

@@ -12,9 +12,8 @@
 //! - [`trainer`]: Adam + clipping, one `update(batch)` per dynamics step.
 //! - [`init`]: seeded weight initialisation behind candle's `VarBuilder`.
 //! - [`warmup`]: the warm-up's replay path (collection-time graphs, dynamics PER, write-back).
-//! - [`bench`]: throughput of updates and graph inference.
+//! - [`synthetic`]: pseudo-random transitions of an env's dimensions (tests, benchmarks).
 
-pub mod bench;
 pub mod config;
 pub mod encoding;
 pub mod init;
@@ -22,6 +21,7 @@ pub mod loss;
 pub mod mask;
 pub mod model;
 pub mod pcmi;
+pub mod synthetic;
 pub mod trainer;
 pub mod warmup;
 

@@ -264,7 +264,7 @@ fn loss_and_grads(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dynamics::bench::random_transitions;
+    use crate::dynamics::synthetic::random_transitions;
 
     /// What two updates of a fresh tiny trainer give: per update the loss, the gradient norm and
     /// the inference, then every weight.

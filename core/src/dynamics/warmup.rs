@@ -257,7 +257,7 @@ pub fn write_back_update(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dynamics::bench::random_transitions;
+    use crate::dynamics::synthetic::random_transitions;
     use crate::dynamics::DynamicsConfig;
     use rand::SeedableRng;
 

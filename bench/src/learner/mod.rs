@@ -1,24 +1,32 @@
 //! `skild bench learner`: how fast each learner updates at the configured sizes, what that costs
 //! in matmul FLOPs per env step at the configured update ratios, and how close the achieved
 //! GFLOP/s come to this machine's matmul peak, measured in the same run (so the ratios hold on a
-//! noisy machine). The replay is synthetic (`crate::synthetic`) but full size.
+//! noisy machine). The replay is synthetic (`skild_learner::synthetic`) but full size.
+//!
+//! # Layout
+//! - [`timing`]: mean wall time per call and the cores kept busy.
+//! - [`matmuls`]: the census of one call's matmuls, each shape timed alone; matmul rates.
+//! - [`error`]: [`LearnerBenchError`].
 
-use std::collections::HashMap;
-use std::time::Instant;
+mod error;
+mod matmuls;
+mod timing;
 
-use anyhow::Result;
-use candle_core::cpu_backend::matmul_census::{self, MatmulShape};
-use candle_core::{Device, Tensor};
+pub use error::LearnerBenchError;
+pub use matmuls::{matmul_rate, MatmulCensus, MatmulRate};
+
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use skild_core::config::{GraphSource, SkildConfig};
-use skild_core::dynamics::bench::random_transitions;
+use skild_core::dynamics::synthetic::random_transitions;
 use skild_core::dynamics::{DynamicsBatch, DynamicsTrainer, TokenLayout};
-use skild_core::flops;
+use skild_learner::schedule::Phase;
+use skild_learner::synthetic::{self, DataShape};
+use skild_learner::updates::{DiscriminatorLearner, LowerLearner, UpperBatch, UpperLearner};
 
-use crate::schedule::Phase;
-use crate::synthetic::{self, DataShape};
-use crate::updates::{DiscriminatorLearner, LowerLearner, UpperBatch, UpperLearner};
+use crate::flops;
+use matmuls::ShapeTimer;
+use timing::{time_calls, Timed};
 
 /// One timed operation.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,7 +39,7 @@ pub struct BenchItem {
     pub calls: u64,
     /// Mean wall time of one call.
     pub seconds_per_call: f64,
-    /// Matmul FLOPs of one call (`skild_core::flops`).
+    /// Matmul FLOPs of one call ([`crate::flops`]).
     pub flops_per_call: f64,
     /// Calls per env step at the configured ratios (0 when the run's graph source skips it).
     pub calls_per_env_step: f64,
@@ -42,32 +50,6 @@ pub struct BenchItem {
     pub cores_busy: f64,
     /// The matmuls one call runs, each product timed alone at its own shape.
     pub matmuls: MatmulCensus,
-}
-
-/// The matmuls of one call as the CPU backend ran them (a census of one call), and what they
-/// cost when each runs alone at its shape: the call's time if nothing but its matmuls cost
-/// anything, at the speed gemm reaches on those shapes on this machine.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct MatmulCensus {
-    /// gemm calls of one call (a batched product counts once).
-    pub gemm_calls: usize,
-    /// Distinct shapes among them.
-    pub shapes: usize,
-    /// Their FLOPs (2 per multiply-add), counted from the shapes the backend ran.
-    pub flops: f64,
-    /// Seconds of one call's matmuls, each shape timed alone.
-    pub seconds_alone: f64,
-}
-
-impl MatmulCensus {
-    /// GFLOP/s of the call's matmuls when each runs alone (0 for a call that ran none).
-    pub fn gflops_alone(&self) -> f64 {
-        if self.seconds_alone > 0.0 {
-            self.flops / self.seconds_alone / 1e9
-        } else {
-            0.0
-        }
-    }
 }
 
 impl BenchItem {
@@ -98,15 +80,6 @@ impl BenchItem {
     pub fn gflops(&self) -> f64 {
         self.flops_per_call / self.seconds_per_call / 1e9
     }
-}
-
-/// Matmul throughput of one shape.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MatmulRate {
-    /// `(batch, m, k, n)`: `batch` independent (m×k)·(k×n) products.
-    pub shape: (usize, usize, usize, usize),
-    /// GFLOP/s.
-    pub gflops: f64,
 }
 
 /// Everything `skild bench learner` measured.
@@ -204,104 +177,6 @@ impl LearnerBench {
     }
 }
 
-/// The matmuls `call` runs once: a census of one call.
-fn census_of(call: &mut impl FnMut() -> Result<()>) -> Result<Vec<MatmulShape>> {
-    matmul_census::open();
-    let done = call();
-    let shapes = matmul_census::close();
-    done.map(|()| shapes)
-}
-
-/// Times each matmul shape alone, once per run, for every item's census.
-struct ShapeTimer {
-    seconds_per_shape: f64,
-    seconds_per_product: HashMap<MatmulShape, f64>,
-}
-
-impl ShapeTimer {
-    fn new(seconds_per_shape: f64) -> Self {
-        ShapeTimer {
-            seconds_per_shape,
-            seconds_per_product: HashMap::new(),
-        }
-    }
-
-    /// Time `call` for `seconds` ([`time_calls`]), then take the census of one more call.
-    fn time_and_census(
-        &mut self,
-        seconds: f64,
-        mut call: impl FnMut() -> Result<()>,
-    ) -> Result<(Timed, MatmulCensus)> {
-        let timed = time_calls(seconds, &mut call)?;
-        let census = self.census(&census_of(&mut call)?)?;
-        Ok((timed, census))
-    }
-
-    /// The census of `shapes` (one call's matmuls), timing the shapes not yet timed.
-    fn census(&mut self, shapes: &[MatmulShape]) -> Result<MatmulCensus> {
-        let mut counts: HashMap<MatmulShape, usize> = HashMap::new();
-        for s in shapes {
-            *counts.entry(*s).or_default() += 1;
-        }
-        let mut seconds_alone = 0.0;
-        for (shape, count) in &counts {
-            let each = match self.seconds_per_product.get(shape) {
-                Some(s) => *s,
-                None => {
-                    let s = time_shape(shape, self.seconds_per_shape)?;
-                    self.seconds_per_product.insert(*shape, s);
-                    s
-                }
-            };
-            seconds_alone += each * *count as f64;
-        }
-        Ok(MatmulCensus {
-            gemm_calls: shapes.len(),
-            shapes: counts.len(),
-            flops: shapes.iter().map(MatmulShape::flops).sum(),
-            seconds_alone,
-        })
-    }
-}
-
-/// Random f32 operands of `shape`, laid out as the census saw them (a transposed operand is a
-/// transposed view of a contiguous tensor).
-fn shape_operands(shape: &MatmulShape) -> Result<(Tensor, Tensor)> {
-    let dev = Device::Cpu;
-    let b = shape.batch;
-    let operand = |rows: usize, cols: usize, transposed: bool| -> Result<Tensor> {
-        Ok(if transposed {
-            Tensor::randn(0f32, 1.0, (b, cols, rows), &dev)?.transpose(1, 2)?
-        } else {
-            Tensor::randn(0f32, 1.0, (b, rows, cols), &dev)?
-        })
-    };
-    Ok((
-        operand(shape.m, shape.k, shape.lhs_transposed)?,
-        operand(shape.k, shape.n, shape.rhs_transposed)?,
-    ))
-}
-
-/// Mean seconds of `lhs · rhs` over at least `seconds` ([`time_calls`]).
-fn seconds_per_matmul(lhs: &Tensor, rhs: &Tensor, seconds: f64) -> Result<f64> {
-    Ok(time_calls(seconds, || {
-        lhs.matmul(rhs)?;
-        Ok(())
-    })?
-    .seconds_per_call)
-}
-
-/// Seconds of one matmul of `shape`, its operands laid out as the census saw them: the best of
-/// three timings of `seconds` each, since this is a ceiling and a noisy machine only slows it.
-fn time_shape(shape: &MatmulShape, seconds: f64) -> Result<f64> {
-    let (lhs, rhs) = shape_operands(shape)?;
-    let mut best = f64::INFINITY;
-    for _ in 0..3 {
-        best = best.min(seconds_per_matmul(&lhs, &rhs, seconds)?);
-    }
-    Ok(best)
-}
-
 /// The timed items of [`bench_learner`], to run a selection of them (e.g. one, under `perf`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BenchPart {
@@ -347,65 +222,13 @@ const SKILL_PHASES: &[Phase] = &[Phase::LowerWarmup, Phase::Skills];
 const DYNAMICS_PHASES: &[Phase] = &[Phase::DynamicsWarmup, Phase::Skills];
 const UPPER_PHASES: &[Phase] = &[Phase::Skills];
 
-/// CPU seconds (user + system) this process has used so far, summed over its threads.
-fn process_cpu_seconds() -> Result<f64> {
-    // SAFETY: getrusage only writes into the struct it is handed.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
-        anyhow::bail!("getrusage: {}", std::io::Error::last_os_error());
-    }
-    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    Ok(secs(usage.ru_utime) + secs(usage.ru_stime))
-}
-
-/// What [`time_calls`] measured.
-struct Timed {
-    calls: u64,
-    seconds_per_call: f64,
-    cores_busy: f64,
-}
-
-/// Time `f` for at least `seconds` (and at least 2 calls) after one untimed warm-up call.
-fn time_calls(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<Timed> {
-    f()?;
-    let (start, cpu_start, mut calls) = (Instant::now(), process_cpu_seconds()?, 0u64);
-    while calls < 2 || start.elapsed().as_secs_f64() < seconds {
-        f()?;
-        calls += 1;
-    }
-    let wall = start.elapsed().as_secs_f64();
-    Ok(Timed {
-        calls,
-        seconds_per_call: wall / calls as f64,
-        cores_busy: (process_cpu_seconds()? - cpu_start) / wall,
-    })
-}
-
-/// GFLOP/s of `batch` (m×k)·(k×n) f32 products on the CPU.
-pub fn matmul_rate(batch: usize, m: usize, k: usize, n: usize, seconds: f64) -> Result<MatmulRate> {
-    let shape = MatmulShape {
-        batch,
-        m,
-        k,
-        n,
-        lhs_transposed: false,
-        rhs_transposed: false,
-    };
-    let (lhs, rhs) = shape_operands(&shape)?;
-    let s = seconds_per_matmul(&lhs, &rhs, seconds)?;
-    Ok(MatmulRate {
-        shape: (batch, m, k, n),
-        gflops: shape.flops() / s / 1e9,
-    })
-}
-
 /// Measure the learners of `cfg` (its env, sizes and ratios), `seconds` per item: every item, or
 /// only those in `only` when it is given. The matmul rates are measured in either case.
 pub fn bench_learner(
     cfg: &SkildConfig,
     seconds: f64,
     only: Option<&[BenchPart]>,
-) -> Result<LearnerBench> {
+) -> Result<LearnerBench, LearnerBenchError> {
     let wanted = |part: BenchPart| only.is_none_or(|o| o.contains(&part));
     cfg.validate()?;
     let spec = skild_envs::spec_of(&cfg.env.id)?;

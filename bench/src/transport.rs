@@ -8,12 +8,12 @@
 //! sample, validated in place; the others hand over a decoded batch) and acks it, so the
 //! sender's window and the acks are part of the measurement.
 
-use crate::grpc::{GrpcIngest, GrpcSender, IngestConfig};
-use crate::iceoryx::{ShmConfig, ShmReceiver, ShmSender};
-use skild_core::transition::{synthetic_batch, BatchDims, TransitionBatch};
+use skild_core::transition::{synthetic_batch, BatchDims, Column, TransitionBatch};
 use skild_core::transport::{
     in_process, BatchId, SenderConfig, TransitionReceiver, TransitionSender, TransportError,
 };
+use skild_transport::grpc::{GrpcIngest, GrpcSender, IngestConfig};
+use skild_transport::iceoryx::{ShmConfig, ShmReceiver, ShmSender};
 use std::time::{Duration, Instant};
 
 /// What to measure.
@@ -79,7 +79,6 @@ fn pool(batch_len: usize, batches: usize) -> Vec<TransitionBatch> {
 }
 
 fn time_memcpy(batches: &[TransitionBatch]) -> f64 {
-    use skild_core::transition::Column;
     let mut dst = vec![0u8; batches[0].byte_size()];
     let start = Instant::now();
     for b in batches {
@@ -231,13 +230,4 @@ mod tests {
             .all(|r| r.batches == 16 && r.batch_len == 34 && r.seconds > 0.0));
         assert!(render(&rows).contains("iceoryx2"));
     }
-}
-
-/// The full measurement, printed (run with `--ignored --nocapture`; numbers, not assertions).
-#[cfg(test)]
-#[test]
-#[ignore]
-fn full_bench_prints_the_table() {
-    let rows = run(&BenchConfig::default()).unwrap();
-    println!("{}", render(&rows));
 }

@@ -7,9 +7,10 @@
 //! the clock starts. Each publication waits until every subscriber has it before the next, so
 //! every figure is one full broadcast (no skipping).
 
-use crate::client::{SubscriberConfig, WeightsPublisher, WeightsSubscriber};
-use crate::server::{ModelServerConfig, RunningModelServer};
-use crate::weights::{synthetic_safetensors, Weights};
+use skild_model_server::{
+    synthetic_safetensors, ModelServerConfig, RunningModelServer, SubscriberConfig, Weights,
+    WeightsPublisher, WeightsSubscriber,
+};
 use skild_transport::grpc::{ClientError, ServeError, Shutdown};
 use std::time::{Duration, Instant};
 
@@ -54,7 +55,7 @@ pub struct WeightsBenchRow {
 
 /// Why the benchmark could not run.
 #[derive(Debug, thiserror::Error)]
-pub enum BenchError {
+pub enum WeightsBenchError {
     /// A runtime could not be built.
     #[error("tokio runtime: {0}")]
     Runtime(#[from] std::io::Error),
@@ -73,7 +74,7 @@ pub enum BenchError {
 const STALL: Duration = Duration::from_secs(120);
 
 /// Run every (size, subscribers) case.
-pub fn run(config: &WeightsBenchConfig) -> Result<Vec<WeightsBenchRow>, BenchError> {
+pub fn run(config: &WeightsBenchConfig) -> Result<Vec<WeightsBenchRow>, WeightsBenchError> {
     let server_rt = runtime("bench-model-server")?;
     let client_rt = runtime("bench-subscribers")?;
     let mut rows = Vec::new();
@@ -110,7 +111,7 @@ fn case(
     payloads: &[prost::bytes::Bytes; 2],
     subscribers: usize,
     publications: usize,
-) -> Result<WeightsBenchRow, BenchError> {
+) -> Result<WeightsBenchRow, WeightsBenchError> {
     let shutdown = Shutdown::new();
     let config = ModelServerConfig::new(([127, 0, 0, 1], 0).into(), None);
     let server = server_rt.block_on(RunningModelServer::start(&config, shutdown.clone()))?;
@@ -127,7 +128,7 @@ fn case(
     let connected = Instant::now();
     while (server.subscribers() as usize) < subscribers {
         if connected.elapsed() > STALL {
-            return Err(BenchError::Stalled(format!(
+            return Err(WeightsBenchError::Stalled(format!(
                 "{} of {subscribers} subscribers connected within {STALL:?}",
                 server.subscribers()
             )));
@@ -170,13 +171,13 @@ fn case(
                 match tokio::time::timeout(STALL, wait).await {
                     Ok(Ok((true, at))) => receipts.push(at.duration_since(start).as_secs_f64()),
                     _ => {
-                        return Err(BenchError::Stalled(format!(
+                        return Err(WeightsBenchError::Stalled(format!(
                             "a subscriber did not receive version {version} within {STALL:?}"
                         )))
                     }
                 }
             }
-            Ok::<_, BenchError>(receipts)
+            Ok::<_, WeightsBenchError>(receipts)
         })?;
         if version > 1 {
             all.push(receipts.iter().copied().fold(0.0, f64::max));
@@ -232,27 +233,5 @@ mod tests {
         assert_eq!((r.subscribers, r.publications), (2, 3));
         assert!(r.bytes >= 10_000, "payload is at least the asked size");
         assert!(r.median_each_s <= r.max_all_s && r.median_all_s <= r.max_all_s);
-    }
-}
-
-#[cfg(test)]
-mod full {
-    /// The figures of `skild bench weights` without the CLI:
-    /// `cargo test -p skild-model-server full_bench -- --ignored --nocapture`.
-    #[test]
-    #[ignore = "benchmark: ~1 min, run by hand"]
-    fn full_bench_prints_the_table() {
-        let rows = super::run(&super::WeightsBenchConfig::default()).unwrap();
-        for r in &rows {
-            println!(
-                "{:>6.1} MB  {:>2} subscribers  median each {:>7.1} ms  median all {:>7.1} ms  max all {:>7.1} ms",
-                r.bytes as f64 / 1e6,
-                r.subscribers,
-                r.median_each_s * 1e3,
-                r.median_all_s * 1e3,
-                r.max_all_s * 1e3
-            );
-        }
-        assert_eq!(rows.len(), 6);
     }
 }

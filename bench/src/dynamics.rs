@@ -4,36 +4,9 @@
 
 use std::time::Instant;
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use skild_core::dynamics::synthetic::random_transitions;
+use skild_core::dynamics::{DynamicsBatch, DynamicsConfig, DynamicsError, DynamicsTrainer};
 use skild_envs::EnvSpec;
-
-use super::{DynamicsBatch, DynamicsConfig, DynamicsError, DynamicsTrainer};
-
-/// Synthetic transitions: uniform states and actions; each variable changes with probability ¼.
-pub fn random_transitions(spec: &EnvSpec, batch: usize, seed: u64) -> (Vec<u8>, Vec<u8>, Vec<u8>) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let cards = spec.var_cardinalities();
-    let (mut obs, mut next) = (
-        Vec::with_capacity(batch * cards.len()),
-        Vec::with_capacity(batch * cards.len()),
-    );
-    for _ in 0..batch {
-        for &c in &cards {
-            let x = rng.random_range(0..c);
-            obs.push(x);
-            next.push(if rng.random_bool(0.25) {
-                rng.random_range(0..c)
-            } else {
-                x
-            });
-        }
-    }
-    let actions = (0..batch)
-        .map(|_| rng.random_range(0..spec.num_actions() as u8))
-        .collect();
-    (obs, actions, next)
-}
 
 /// What [`bench_dynamics`] measured for one env.
 #[derive(Debug, Clone, PartialEq)]
@@ -96,9 +69,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn random_transitions_have_the_env_shapes() {
-        let spec = skild_envs::spec_of("cleaning_car").unwrap();
-        let (obs, actions, next) = random_transitions(spec, 4, 0);
-        assert_eq!((obs.len(), actions.len(), next.len()), (72, 4, 72));
+    fn a_zero_budget_times_one_update_and_one_inference_batch() {
+        let _alone = crate::MATMUL_TESTS.lock().unwrap_or_else(|e| e.into_inner());
+        let spec = skild_envs::spec_of("installing_printer").unwrap();
+        let b = bench_dynamics(spec, 8, 0.0).unwrap();
+        assert_eq!((b.updates, b.inference_batches), (1, 1));
+        assert!(b.updates_per_sec > 0.0 && b.graphs_per_sec > 0.0, "{b:?}");
+        assert!(b.threads >= 1);
     }
 }

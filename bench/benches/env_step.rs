@@ -1,9 +1,9 @@
 //! Steps per second of every env through `VecEnv` (random actions, resets and ground-truth
 //! graphs included), next to a baseline that only draws the random actions, so the ratio
-//! shows what the env itself costs. Run: `cargo bench -p skild-envs --bench env_step`.
+//! shows what the env itself costs. Run: `cargo bench -p skild-bench --bench env_step`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use skild_envs::bench::FastRng;
+use skild_bench::env::FastRng;
 use skild_envs::vec_env::AnyVecEnv;
 use skild_envs::ENV_IDS;
 use std::hint::black_box;

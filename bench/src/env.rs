@@ -1,8 +1,8 @@
 //! Env throughput: step a [`AnyVecEnv`] with uniformly random actions for a while and count
 //! steps (used by `skild env bench`). Single thread; resets and ground-truth graphs included.
 
-use crate::env::EnvError;
-use crate::vec_env::AnyVecEnv;
+use skild_envs::vec_env::AnyVecEnv;
+use skild_envs::EnvError;
 use std::time::Instant;
 
 /// Result of [`bench_env`].

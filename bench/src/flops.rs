@@ -4,10 +4,10 @@
 //! composition, softmax, Adam) is left out, so achieved GFLOP/s figures are conservative.
 //! A backward pass costs two forwards (the gradients of the inputs and of the weights).
 
-use crate::dynamics::{DynamicsConfig, TokenLayout};
-use crate::nets::actor_critic::ActorCriticConfig;
-use crate::nets::discriminator::DiscriminatorConfig;
-use crate::nets::skill_network::SkillNetworkConfig;
+use skild_core::dynamics::{DynamicsConfig, TokenLayout};
+use skild_core::nets::actor_critic::ActorCriticConfig;
+use skild_core::nets::discriminator::DiscriminatorConfig;
+use skild_core::nets::skill_network::SkillNetworkConfig;
 
 /// Forward + backward = 3 forwards.
 pub const TRAIN_PASSES: f64 = 3.0;
