@@ -70,7 +70,9 @@ mod tests {
 
     #[test]
     fn a_zero_budget_times_one_update_and_one_inference_batch() {
-        let _alone = crate::MATMUL_TESTS.lock().unwrap_or_else(|e| e.into_inner());
+        let _alone = crate::MATMUL_TESTS
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
         let spec = skild_envs::spec_of("installing_printer").unwrap();
         let b = bench_dynamics(spec, 8, 0.0).unwrap();
         assert_eq!((b.updates, b.inference_batches), (1, 1));

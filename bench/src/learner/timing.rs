@@ -63,7 +63,9 @@ mod tests {
 
     #[test]
     fn an_error_of_the_timed_call_is_returned() {
-        let err = time_calls(1.0, || Err(LearnerBenchError::CpuTime(std::io::ErrorKind::Other.into())));
+        let err = time_calls(1.0, || {
+            Err(LearnerBenchError::CpuTime(std::io::ErrorKind::Other.into()))
+        });
         assert!(matches!(err, Err(LearnerBenchError::CpuTime(_))));
     }
 }
