@@ -4,9 +4,9 @@
 //! noisy machine). The replay is synthetic (`skild_learner::synthetic`) but full size.
 //!
 //! # Layout
-//! - [`timing`]: mean wall time per call and the cores kept busy.
-//! - [`matmuls`]: the census of one call's matmuls, each shape timed alone; matmul rates.
-//! - [`error`]: [`LearnerBenchError`].
+//! - `timing`: mean wall time per call and the cores kept busy.
+//! - `matmuls`: the census of one call's matmuls, each shape timed alone; matmul rates.
+//! - `error`: [`LearnerBenchError`].
 
 mod error;
 mod matmuls;

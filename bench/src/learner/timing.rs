@@ -64,7 +64,7 @@ mod tests {
     #[test]
     fn an_error_of_the_timed_call_is_returned() {
         let err = time_calls(1.0, || {
-            Err(LearnerBenchError::CpuTime(std::io::ErrorKind::Other.into()))
+            Err(LearnerBenchError::CpuTime(std::io::Error::other("refused")))
         });
         assert!(matches!(err, Err(LearnerBenchError::CpuTime(_))));
     }
