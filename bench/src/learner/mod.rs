@@ -8,6 +8,10 @@
 //! - `matmuls`: the census of one call's matmuls, each shape timed alone; matmul rates.
 //! - `error`: [`LearnerBenchError`].
 
+// The error wraps the learners' own (which name the failing tensor, file or config key); it is
+// a cold path, so its size does not matter and boxing it would only obscure it.
+#![allow(clippy::result_large_err)]
+
 mod error;
 mod matmuls;
 mod timing;
