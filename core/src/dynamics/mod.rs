@@ -14,9 +14,8 @@
 //! - [`trainer`]: Adam + clipping, one `update(batch)` per dynamics step (the learner step over
 //!   the replay is [`crate::updates::dynamics`]).
 //! - [`init`]: seeded weight initialisation behind candle's `VarBuilder`.
-//! - [`bench`]: throughput of updates and graph inference.
+//! - [`synthetic`]: pseudo-random transitions of an env's dimensions (tests, benchmarks).
 
-pub mod bench;
 pub mod config;
 pub mod encoding;
 pub mod evaluation;
@@ -25,6 +24,7 @@ pub mod loss;
 pub mod mask;
 pub mod model;
 pub mod pcmi;
+pub mod synthetic;
 pub mod trainer;
 
 pub use config::DynamicsConfig;
