@@ -444,8 +444,9 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
             if a.actions != EvalActions::Skills {
                 bail!("--actions random is for `skild eval graphs`; `eval task` evaluates the policies");
             }
-            if a.checkpoint.join(POLICY_FILE).is_file() {
-                return eval_baseline(&a);
+            let folder = resolve_checkpoint(&a.checkpoint)?;
+            if folder.join(POLICY_FILE).is_file() {
+                return eval_baseline(&a, &folder);
             }
             let EvalCheckpoint { cfg, bundle, .. } = load_for_eval(&a.checkpoint)?;
             let seed = a.seed.unwrap_or(cfg.train.seed + EVAL_SEED_OFFSET);
@@ -481,11 +482,10 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
 
 /// `skild eval task` on the run dir of `skild train --baseline ppo`: its flat policy over
 /// primitive actions, on the same evaluation episodes as a SkiLD task policy.
-fn eval_baseline(a: &EvalArgs) -> Result<ExitCode> {
-    let run_dir = &a.checkpoint;
-    let cfg = SkildConfig::load(&run_dir.join("config.toml"))?;
+fn eval_baseline(a: &EvalArgs, checkpoint: &Path) -> Result<ExitCode> {
+    let cfg = SkildConfig::load(&checkpoint.join("config.toml"))?;
     let mut recorder = a.recorder(&cfg.env.id, "ppo_baseline", "none: primitive actions")?;
-    let result = evaluate_baseline(&cfg, run_dir, a.episodes, a.seed, |envs, actions| {
+    let result = evaluate_baseline(&cfg, checkpoint, a.episodes, a.seed, |envs, actions| {
         if let Some(r) = recorder.as_mut() {
             let steps = (0..envs.batch()).map(|k| (actions[k], envs.done(k)));
             r.observe_step(envs.batch(), |k| envs.current_episode_seed(k), steps);

@@ -18,8 +18,10 @@ fn launch_runs_model_server_learner_and_two_actors_over_both_transports() {
             "installing_printer",
             "--graphs",
             "ground-truth",
+            // Long enough that the iceoryx2 actor, whose connect retries back off, joins before
+            // the budget is spent on an idle machine (2400 steps took under a second).
             "--steps",
-            "2400",
+            "6000",
         ])
         .arg("--config")
         .arg(&config)
@@ -46,7 +48,7 @@ fn launch_runs_model_server_learner_and_two_actors_over_both_transports() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("learner_summary.json")).unwrap())
             .unwrap();
-    assert!(summary["env_steps"].as_u64().unwrap() >= 2400, "{summary}");
+    assert!(summary["env_steps"].as_u64().unwrap() >= 6000, "{summary}");
     // Both actors delivered, and every counted env step came from them.
     let per_actor = summary["transitions_per_actor"].as_object().unwrap();
     let total: u64 = per_actor.values().map(|v| v.as_u64().unwrap()).sum();
@@ -102,7 +104,7 @@ fn launch_runs_model_server_learner_and_two_actors_over_both_transports() {
         .count();
     assert!(
         tests >= 2,
-        "{tests} test rows in 2400 env steps:\n{metrics}"
+        "{tests} test rows in 6000 env steps:\n{metrics}"
     );
     std::fs::remove_dir_all(&run).ok();
 }

@@ -483,7 +483,13 @@ fn ppo_baseline_trains_tests_and_saves_its_policy() {
         stderr.contains("env steps (") && stderr.contains("| task |"),
         "{stderr}"
     );
-    assert!(dir.join("ppo_baseline.safetensors").is_file());
+    // The policy is a checkpoint of the run, in the layout every run dir uses.
+    let latest = std::fs::read_to_string(dir.join("checkpoints/latest")).unwrap();
+    let policy = dir
+        .join("checkpoints")
+        .join(latest.trim())
+        .join("ppo_baseline.safetensors");
+    assert!(policy.is_file(), "{}", policy.display());
     let m = metrics(&dir);
     // One PPO update per 2048-step rollout.
     let entropy: Vec<f64> = m["losses/ppo_entropy"].values().copied().collect();
@@ -525,7 +531,7 @@ fn ppo_baseline_trains_tests_and_saves_its_policy() {
     assert!(replay.contains("2/2 episodes match"), "{replay}");
 
     // A damaged policy file is an error naming it, not a fresh policy.
-    std::fs::write(dir.join("ppo_baseline.safetensors"), b"not safetensors").unwrap();
+    std::fs::write(&policy, b"not safetensors").unwrap();
     let out = skild()
         .args(["eval", "task", "--episodes", "2", "--checkpoint"])
         .arg(&dir)

@@ -7,7 +7,8 @@ use crate::evaluation::{round_seed, TestResult, EVAL_SEED_OFFSET};
 use crate::run_dir::metrics;
 use crate::run_dir::RunDirError;
 use crate::run_dir::{
-    MetricsWriter, OpenMode, Phase, ProgressSnapshot, ProgressView, RunDir, ShutdownSignal,
+    Extra, MetricsWriter, OpenMode, Phase, ProgressSnapshot, ProgressView, RunDir, ShutdownSignal,
+    TrainingState,
 };
 use candle_core::{Device, Tensor};
 use rand::SeedableRng;
@@ -22,8 +23,8 @@ use std::path::{Path, PathBuf};
 /// Env steps per PPO rollout (all envs together).
 pub const ROLLOUT_STEPS: usize = 2048;
 
-/// Where a baseline run keeps its policy and PPO state, in the run dir. It is rewritten at
-/// every test and at the end, so `skild eval task` can read a run that is still going.
+/// The policy and PPO state in a baseline run's checkpoint. A checkpoint is written at every
+/// test and at the end, so `skild eval task` can read a run that is still going.
 pub const POLICY_FILE: &str = "ppo_baseline.safetensors";
 
 /// What can stop a baseline run or its evaluation; the wrapped errors name their file, env or
@@ -136,7 +137,7 @@ pub fn run_ppo_baseline(
         if env_steps >= next_test || env_steps >= cfg.train.env_steps {
             next_test += cfg.train.test_every_env_steps.max(1);
             test_success = test(cfg, spec, &ppo, &mask, task, &mut metrics_out, env_steps)?;
-            save_policy(&ppo, run.root())?;
+            save_policy(&ppo, &run, cfg, env_steps, updates)?;
         }
         progress.update(&ProgressSnapshot {
             env_steps: env_steps.min(cfg.train.env_steps),
@@ -151,7 +152,7 @@ pub fn run_ppo_baseline(
     ));
     // The last full iteration tested and saved; only a Ctrl-C can leave later updates unsaved.
     if shutdown.is_requested() {
-        save_policy(&ppo, run.root())?;
+        save_policy(&ppo, &run, cfg, env_steps, updates)?;
     }
     Ok(BaselineSummary {
         env_steps,
@@ -211,13 +212,32 @@ fn act(
         .collect())
 }
 
-fn save_policy(ppo: &UpperLearner, run_root: &Path) -> Result<(), BaselineError> {
-    let path = run_root.join(POLICY_FILE);
-    ppo.save(&path).map_err(|error| BaselineError::PolicyFile {
-        action: "saving",
-        path,
-        error,
-    })
+/// Write the policy as a checkpoint of the run, in the checkpoint layout every run dir uses.
+fn save_policy(
+    ppo: &UpperLearner,
+    run: &RunDir,
+    cfg: &SkildConfig,
+    env_steps: u64,
+    updates: u64,
+) -> Result<(), BaselineError> {
+    let staged = run.root().join(".policy-stage.safetensors");
+    ppo.save(&staged)
+        .map_err(|error| BaselineError::PolicyFile {
+            action: "saving",
+            path: staged.clone(),
+            error,
+        })?;
+    let state = TrainingState {
+        env_step: env_steps,
+        counters: [("ppo_updates".to_string(), updates)].into(),
+    };
+    let source = staged.clone();
+    let policy = Extra::streamed(POLICY_FILE, move |w| {
+        std::io::copy(&mut std::fs::File::open(&source)?, w).map(|_| ())
+    });
+    run.checkpoints().save(&state, vec![policy], cfg)?;
+    std::fs::remove_file(&staged).ok();
+    Ok(())
 }
 
 /// Test episodes (sampling policy, seed + 10000): success at any step of the task.
@@ -282,13 +302,13 @@ fn play_round(
 /// skills, so the result has no reached rows.
 pub fn evaluate_baseline(
     cfg: &SkildConfig,
-    run_dir: &Path,
+    checkpoint: &Path,
     episodes: usize,
     seed: Option<u64>,
     mut on_step: impl FnMut(&AnyVecEnv, &[u32]),
 ) -> Result<TestResult, BaselineError> {
     let (spec, task, mut ppo) = fresh_policy(cfg)?;
-    let path = run_dir.join(POLICY_FILE);
+    let path = checkpoint.join(POLICY_FILE);
     ppo.load(&path).map_err(|error| BaselineError::PolicyFile {
         action: "loading",
         path,
