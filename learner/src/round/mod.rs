@@ -39,7 +39,7 @@ use crate::evaluation::{run_episodes, TestResult, EVAL_SEED_OFFSET};
 use crate::run_dir::progress::{Phase as ProgressPhase, ProgressSnapshot, ProgressView};
 use crate::run_dir::{metrics, MetricsWriter, OpenMode, RunDir, ShutdownSignal};
 use crate::schedule::Phase;
-use crate::skill_learner::SkillLearner;
+use crate::skill_learner::{SkillLearner, SkillsEnded};
 use checkpoint::save_learner_checkpoint;
 use episodes::EpisodeWindow;
 
@@ -304,10 +304,15 @@ impl Round {
     /// acknowledged before a restart).
     pub fn store(&mut self, batch: BatchView<'_>) -> Result<(), RunError> {
         let ended = self.learner.ingest(batch)?;
+        self.count_stored(batch, ended);
+        Ok(())
+    }
+
+    /// The training figures of a stored batch, for the next metric row.
+    fn count_stored(&mut self, batch: BatchView<'_>, ended: SkillsEnded) {
         self.episodes.observe(batch, self.task_index);
         self.episodes.skills += ended.executions;
         self.episodes.reached += ended.reached;
-        Ok(())
     }
 
     /// The first hand-over of acting weights: a resumed run's own ones unless `fresh`, else a
@@ -404,9 +409,7 @@ impl Round {
         let h = *batch.header();
         match self.learner.ingest(batch) {
             Ok(ended) => {
-                self.episodes.observe(batch, self.task_index);
-                self.episodes.skills += ended.executions;
-                self.episodes.reached += ended.reached;
+                self.count_stored(batch, ended);
                 placement.stored(batch)?;
                 Ok(Some((BatchId::of(&h), batch.len() as u64)))
             }
