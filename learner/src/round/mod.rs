@@ -318,17 +318,23 @@ impl Round {
     /// The first hand-over of acting weights: a resumed run's own ones unless `fresh`, else a
     /// new version.
     pub fn start(&mut self, placement: &mut dyn Placement, fresh: bool) -> Result<(), RunError> {
-        let bundle = match self.acting.take() {
-            Some(saved) if !fresh => saved,
-            _ => {
-                let bundle = self.learner.publish()?;
-                self.state.last_publish = self.learner.counters().env_steps;
-                self.state.last_mode = self.learner.phase().collect_mode().name().to_string();
-                bundle
+        match self.acting.take() {
+            Some(saved) if !fresh => {
+                placement.hand_over(&saved, &self.learner)?;
+                self.acting = Some(saved);
+                Ok(())
             }
-        };
+            _ => self.publish(placement),
+        }
+    }
+
+    /// Publish the learner's acting weights as a new version and hand them to the actors.
+    fn publish(&mut self, placement: &mut dyn Placement) -> Result<(), RunError> {
+        let bundle = self.learner.publish()?;
         placement.hand_over(&bundle, &self.learner)?;
         self.acting = Some(bundle);
+        self.state.last_publish = self.learner.counters().env_steps;
+        self.state.last_mode = self.learner.phase().collect_mode().name().to_string();
         Ok(())
     }
 
@@ -432,11 +438,7 @@ impl Round {
             || (self.publish_on_mode_change && mode.name() != self.state.last_mode)
             || env_steps >= self.state.last_publish + self.cfg.train.publish_weights_every_env_steps
         {
-            let bundle = self.learner.publish()?;
-            placement.hand_over(&bundle, &self.learner)?;
-            self.acting = Some(bundle);
-            self.state.last_publish = env_steps;
-            self.state.last_mode = mode.name().to_string();
+            self.publish(placement)?;
         }
         self.stop_phase_clock();
         if env_steps >= self.next_log {
