@@ -60,6 +60,7 @@ pub fn write_back_update(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::dynamics::synthetic::random_transitions;
     use crate::dynamics::DynamicsConfig;
     use crate::replay::ReplaySettings;
     use crate::transition::{BatchDims, Skill, TransitionBatch, TransitionFlags, TransitionRecord};
@@ -67,20 +68,19 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use skild_envs::{EnvSpec, Graph, MAX_TASKS};
 
-    /// `len` random in-range transitions on two env streams, each graph the env's `graph(k)`.
+    /// `len` random in-range transitions ([`random_transitions`]) on two env streams, each
+    /// with the graph `graph(k)`.
     fn random_batch(spec: &EnvSpec, len: usize, graph: impl Fn(usize) -> Graph) -> TransitionBatch {
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let cards = spec.var_cardinalities();
+        let (obs, actions, next) = random_transitions(spec, len, 5);
+        let v = spec.num_vars();
         let mut batch = TransitionBatch::with_capacity(0, BatchDims::of(spec), len);
         for k in 0..len {
-            let obs: Vec<u8> = cards.iter().map(|&c| rng.random_range(0..c)).collect();
-            let next: Vec<u8> = cards.iter().map(|&c| rng.random_range(0..c)).collect();
             batch
                 .push(&TransitionRecord {
                     env: (k % 2) as u16,
-                    obs: &obs,
-                    next_obs: &next,
-                    action: rng.random_range(0..spec.num_actions() as u16),
+                    obs: &obs[k * v..(k + 1) * v],
+                    next_obs: &next[k * v..(k + 1) * v],
+                    action: u16::from(actions[k]),
                     skill: Skill::default(),
                     counter_before: 0,
                     counter_after: 0,
@@ -121,14 +121,17 @@ mod tests {
             .filter(|&s| replay.dynamics_tree().stored(s) != before[s])
             .count();
         assert!(changed > 0, "the sampled slots got new priorities");
-        // Every stored graph is now either the ingested identity or one the model inferred.
-        let inferred: Vec<Graph> = stats.inference.graphs.clone();
-        for s in 0..40 {
-            let g = replay.graph(s);
-            assert!(
-                g == Graph::identity(3) || inferred.contains(&g),
-                "slot {s}: {g:?}"
-            );
+        // The same step in its parts: each sampled slot holds the graph inferred for it (the
+        // last draw's, where a slot was drawn twice).
+        let b = replay.sample_dynamics(16, &mut rng).unwrap();
+        let stats = train_on_sample(&mut trainer, &b).unwrap();
+        write_back_update(&mut replay, &b.sampled, &stats).unwrap();
+        let mut last = std::collections::HashMap::new();
+        for (k, &slot) in b.sampled.slots.iter().enumerate() {
+            last.insert(slot, stats.inference.graphs[k]);
+        }
+        for (slot, inferred) in last {
+            assert_eq!(replay.graph(slot), inferred, "slot {slot}");
         }
     }
 
