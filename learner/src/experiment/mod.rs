@@ -3,19 +3,25 @@
 //!
 //! ```text
 //! <experiment>/plan.toml                 the plan, as given
+//! <experiment>/plan-name                 its name (the plan file's stem)
 //! <experiment>/runs/<job id>/            an ordinary run directory (checkpoints, metrics.csv)
 //! <experiment>/runs/<job id>/job.json    written when the job's run and evaluation finished
 //! <experiment>/runs/<job id>/eval.json   the job's `skild eval … --json` result
+//! <experiment>/runs/<job id>/attempts.jsonl  one line per attempt the runner made: its seconds
 //! <experiment>/logs/<job id>.log         the job's commands and their output
 //! ```
 //!
-//! `skild experiment run` skips jobs with a `job.json`, resumes those with a checkpoint and
-//! starts the rest; `skild report` reads `eval.json` and `metrics.csv` of finished jobs.
+//! `skild experiment run` skips jobs with a `job.json` (or, with `--store`, a record in the
+//! results store, [`store`]), resumes those with a checkpoint and starts the rest; `skild report`
+//! reads `eval.json` and `metrics.csv` of finished jobs, or the store's records.
 
 pub mod plan;
+pub mod readme;
 pub mod report;
+pub mod store;
 
 pub use plan::{is_flat, EnvPlan, EvalPlan, Job, JobKind, Plan, PlanError};
+pub use store::{JobResult, RecordedJob, ResolvedConfig, ResultStore, StoreError};
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -25,6 +31,8 @@ use std::path::{Path, PathBuf};
 pub const JOB_DONE_FILE: &str = "job.json";
 /// A job's evaluation result.
 pub const EVAL_FILE: &str = "eval.json";
+/// A job's attempts, one JSON line each.
+pub const ATTEMPTS_FILE: &str = "attempts.jsonl";
 
 /// Where a job stands on disk.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,6 +59,25 @@ impl ExperimentDir {
     /// The plan copy kept with the results.
     pub fn plan_file(&self) -> PathBuf {
         self.root.join("plan.toml")
+    }
+
+    /// The plan's name (its file stem, the store's folder of its records), kept beside the copy.
+    pub fn plan_name_file(&self) -> PathBuf {
+        self.root.join("plan-name")
+    }
+
+    /// The name of the plan kept here (the folder's name where none was kept).
+    pub fn plan_name(&self) -> String {
+        std::fs::read_to_string(self.plan_name_file())
+            .map(|t| t.trim().to_string())
+            .ok()
+            .filter(|n| !n.is_empty())
+            .or_else(|| {
+                self.root
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+            })
+            .unwrap_or_else(|| "experiment".into())
     }
 
     /// Run directory of a job.
@@ -82,6 +109,105 @@ impl ExperimentDir {
         let text = std::fs::read_to_string(self.run_dir(job).join(EVAL_FILE)).ok()?;
         serde_json::from_str(&text).ok()
     }
+
+    /// The `job.json` of a finished job.
+    pub fn done_record(&self, job: &Job) -> Option<JobRecord> {
+        let text = std::fs::read_to_string(self.run_dir(job).join(JOB_DONE_FILE)).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    /// Append one attempt of `job` (kept even when the attempt failed or was interrupted).
+    pub fn add_attempt(&self, job: &Job, attempt: &Attempt) -> std::io::Result<()> {
+        use std::io::Write as _;
+        let dir = self.run_dir(job);
+        std::fs::create_dir_all(&dir)?;
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.join(ATTEMPTS_FILE))?;
+        writeln!(
+            file,
+            "{}",
+            serde_json::to_string(attempt).expect("an attempt serialises")
+        )
+    }
+
+    /// Every attempt of `job` on record (unreadable lines are skipped).
+    pub fn attempts(&self, job: &Job) -> Vec<Attempt> {
+        std::fs::read_to_string(self.run_dir(job).join(ATTEMPTS_FILE))
+            .map(|t| {
+                t.lines()
+                    .filter_map(|l| serde_json::from_str(l).ok())
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// The results-store record of a job that finished here: its run's facts (run.json,
+    /// eval.json, the `test/…` curves of metrics.csv, the attempts) with the job's config.
+    pub fn result_of(
+        &self,
+        plan: &Plan,
+        job: &Job,
+        config: &ResolvedConfig,
+    ) -> Result<JobResult, StoreError> {
+        let dir = self.run_dir(job);
+        let damaged = |why: String| StoreError::Damaged {
+            path: dir.clone(),
+            why,
+        };
+        let eval = self
+            .eval(job)
+            .ok_or_else(|| damaged(format!("no readable {EVAL_FILE}")))?;
+        let info_path = dir.join(crate::run_dir::directory::RUN_INFO_FILE);
+        let info: crate::run_dir::RunInfo = std::fs::read_to_string(&info_path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .ok_or_else(|| damaged(format!("no readable {}", info_path.display())))?;
+        let mut trained_by = info.skild_version.clone();
+        for r in &info.resumes {
+            if !trained_by.contains(&r.skild_version) {
+                trained_by.push_str(&format!("; resumed by {}", r.skild_version));
+            }
+        }
+        let metrics = crate::run_dir::read_metrics_csv(&dir.join("metrics.csv"))
+            .map_err(|e| damaged(format!("metrics.csv: {e}")))?;
+        let curves = metrics
+            .names()
+            .filter(|n| n.starts_with("test/"))
+            .map(|n| {
+                let points: Vec<(u64, f64)> =
+                    metrics.get(n).iter().map(|p| (p.step, p.value)).collect();
+                (
+                    n.to_string(),
+                    store::thin_curve(&points, store::CURVE_POINTS),
+                )
+            })
+            .collect();
+        let attempts = self.attempts(job);
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs_f64())
+            .unwrap_or(0.0);
+        Ok(JobResult {
+            format: store::RECORD_FORMAT,
+            plan: plan.name.clone(),
+            job: RecordedJob::of(job),
+            steps: job.steps,
+            config_digest: config.digest.clone(),
+            config: config.keys.clone(),
+            trained_by,
+            recorded_by: crate::run_dir::run_info::SKILD_VERSION.to_string(),
+            cpu: store::cpu_model(),
+            finished_at: crate::run_dir::run_info::utc_rfc3339(now),
+            wall_seconds: attempts.iter().map(|a| a.seconds).sum(),
+            attempts: attempts.len(),
+            eval,
+            curves,
+            digest: String::new(),
+        }
+        .seal())
+    }
 }
 
 /// What a finished job records beside its run.
@@ -91,6 +217,19 @@ pub struct JobRecord {
     pub commands: Vec<Vec<String>>,
     /// Seconds from the job's start (or resume) to its end.
     pub seconds: f64,
+    /// Digest of the job's resolved config (what a results record must match).
+    #[serde(default)]
+    pub config_digest: Option<String>,
+}
+
+/// One attempt at a job: when it started, how long its commands ran, how it ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Attempt {
+    /// Start, seconds since the Unix epoch.
+    pub started_unix: f64,
+    pub seconds: f64,
+    /// `finished`, or the failure.
+    pub outcome: String,
 }
 
 /// The result `skild eval graphs|task --json FILE` writes.

@@ -24,6 +24,9 @@ pub enum PlanError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Plan {
+    /// The plan's name: its file stem (the results store's folder of its records).
+    #[serde(skip)]
+    pub name: String,
     /// One line on what the plan measures (the report's title).
     #[serde(default)]
     pub title: String,
@@ -38,6 +41,9 @@ pub struct Plan {
     /// so every task figure can be measured under more than one task-PPO setting.
     #[serde(default = "default_task_settings")]
     pub task_settings: BTreeMap<String, Vec<PathBuf>>,
+    /// Methods that run only some task settings: method → setting names (default: all).
+    #[serde(default)]
+    pub method_settings: BTreeMap<String, Vec<String>>,
     /// The envs with their budgets and tasks.
     pub env: Vec<EnvPlan>,
     /// Evaluation of every finished job.
@@ -55,11 +61,19 @@ fn default_task_settings() -> BTreeMap<String, Vec<PathBuf>> {
 pub struct EnvPlan {
     /// Env id.
     pub id: String,
+    /// The folder of this env's jobs (default: the env id); two `[[env]]` tables of one env
+    /// (for example ground-truth and learned graphs) need labels of their own.
+    #[serde(default)]
+    pub label: Option<String>,
+    /// The methods of this env (default: the plan's `methods`).
+    #[serde(default)]
+    pub methods: Option<Vec<String>>,
     /// `learned` or `ground-truth`.
     pub graphs: String,
     /// Reward-free skill steps of each skill method (K_pt).
     pub skill_steps: u64,
-    /// Task steps of each task phase and of each flat method's run (K_ft); may be left out
+    /// Task steps of each task phase (K_ft); a flat method's run gets `skill_steps +
+    /// task_steps` (K_pt + K_ft, the equal-budget protocol of baselines.md §4). May be left out
     /// when `tasks` is empty.
     #[serde(default)]
     pub task_steps: u64,
@@ -69,6 +83,23 @@ pub struct EnvPlan {
     /// Extra config files for this env's jobs (after the plan's `configs`).
     #[serde(default)]
     pub configs: Vec<PathBuf>,
+}
+
+impl EnvPlan {
+    /// The folder of this env's jobs under `runs/` and in the store.
+    pub fn label(&self) -> &str {
+        self.label.as_deref().unwrap_or(&self.id)
+    }
+
+    /// The methods this env runs.
+    pub fn methods<'a>(&'a self, plan: &'a Plan) -> &'a [String] {
+        self.methods.as_deref().unwrap_or(&plan.methods)
+    }
+
+    /// Env steps of a flat method's run: K_pt + K_ft.
+    pub fn flat_steps(&self) -> u64 {
+        self.skill_steps + self.task_steps
+    }
 }
 
 /// Evaluation settings (the same as `skild eval` flags).
@@ -110,9 +141,12 @@ pub enum JobKind {
 /// One run of the plan.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Job {
-    /// `env/method/s<seed>/skills` or `env/method/s<seed>/<task>-<setting>`: its run directory
-    /// under `<experiment>/runs/` and its name in logs.
+    /// `label/method/s<seed>/skills` or `label/method/s<seed>/<task>-<setting>` (the label is
+    /// the env id unless the plan gives one): its run directory under `<experiment>/runs/`, its
+    /// record under the store's plan folder and its name in logs.
     pub id: String,
+    /// The `[[env]]` label the job belongs to.
+    pub label: String,
     pub env: String,
     pub method: String,
     pub seed: u64,
@@ -164,10 +198,14 @@ impl Plan {
 
     /// Parse and check plan text (`path` names it in errors; paths stay as written).
     pub fn parse(text: &str, path: &Path) -> Result<Plan, PlanError> {
-        let plan: Plan = toml::from_str(text).map_err(|e| PlanError::Parse {
+        let mut plan: Plan = toml::from_str(text).map_err(|e| PlanError::Parse {
             path: path.to_path_buf(),
             msg: e.to_string(),
         })?;
+        plan.name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "plan".into());
         plan.check()?;
         Ok(plan)
     }
@@ -191,22 +229,56 @@ impl Plan {
         if self.task_settings.is_empty() {
             return invalid("task_settings", "name at least one setting".into());
         }
-        for (k, m) in self.methods.iter().enumerate() {
-            if let Err(why) = m.parse::<skild_core::config::Method>() {
-                return invalid(&format!("methods[{k}]"), why);
+        check_methods("methods", &self.methods)?;
+        for (method, settings) in &self.method_settings {
+            let key = format!("method_settings.{method}");
+            if !self.methods.contains(method)
+                && !self
+                    .env
+                    .iter()
+                    .any(|e| e.methods.as_ref().is_some_and(|m| m.contains(method)))
+            {
+                return invalid(&key, format!("{method:?} is not a method of the plan"));
+            }
+            if settings.is_empty() {
+                return invalid(&key, "name at least one task setting".into());
+            }
+            for s in settings {
+                if !self.task_settings.contains_key(s) {
+                    return invalid(
+                        &key,
+                        format!(
+                            "{s:?} is not a task setting: {:?}",
+                            self.task_settings.keys().collect::<Vec<_>>()
+                        ),
+                    );
+                }
             }
         }
-        let mut methods = self.methods.clone();
-        methods.sort();
-        methods.dedup();
-        if methods.len() != self.methods.len() {
-            return invalid("methods", "a method is listed twice".into());
-        }
+        let mut labels = std::collections::BTreeSet::new();
         for (k, env) in self.env.iter().enumerate() {
             let spec = skild_envs::spec_of(&env.id).map_err(|e| PlanError::Invalid {
                 key: format!("env[{k}].id"),
                 why: e.to_string(),
             })?;
+            if !labels.insert(env.label()) {
+                return invalid(
+                    &format!("env[{k}].label"),
+                    format!(
+                        "{:?} is the folder of another [[env]] too: give each a label of its own",
+                        env.label()
+                    ),
+                );
+            }
+            if env.label().is_empty() || env.label().contains(['/', '\\', '.']) {
+                return invalid(
+                    &format!("env[{k}].label"),
+                    format!("{:?}: a label is one folder name", env.label()),
+                );
+            }
+            if let Some(methods) = &env.methods {
+                check_methods(&format!("env[{k}].methods"), methods)?;
+            }
             if !matches!(env.graphs.as_str(), "learned" | "ground-truth") {
                 return invalid(
                     &format!("env[{k}].graphs"),
@@ -224,7 +296,7 @@ impl Plan {
             if env.task_steps == 0 && !env.tasks.is_empty() {
                 return invalid(&format!("env[{k}].task_steps"), "must be at least 1".into());
             }
-            if env.skill_steps == 0 && self.methods.iter().any(|m| !is_flat(m)) {
+            if env.skill_steps == 0 && env.methods(self).iter().any(|m| !is_flat(m)) {
                 return invalid(
                     &format!("env[{k}].skill_steps"),
                     "must be at least 1".into(),
@@ -234,20 +306,34 @@ impl Plan {
         Ok(())
     }
 
+    /// The task settings `method` runs under.
+    pub fn settings_of<'a>(&'a self, method: &str) -> Vec<&'a str> {
+        match self.method_settings.get(method) {
+            Some(only) => self
+                .task_settings
+                .keys()
+                .filter(|s| only.contains(s))
+                .map(String::as_str)
+                .collect(),
+            None => self.task_settings.keys().map(String::as_str).collect(),
+        }
+    }
+
     /// Every job of the plan, skill jobs before the task jobs that use them.
     pub fn jobs(&self) -> Vec<Job> {
         let mut jobs = Vec::new();
         for env in &self.env {
             let mut configs = self.configs.clone();
             configs.extend(env.configs.iter().cloned());
-            for method in &self.methods {
+            for method in env.methods(self) {
                 for &seed in &self.seeds {
-                    let base = format!("{}/{}/s{}", env.id, method, seed);
+                    let base = format!("{}/{}/s{}", env.label(), method, seed);
                     let skills = if is_flat(method) {
                         None
                     } else {
                         jobs.push(Job {
                             id: format!("{base}/skills"),
+                            label: env.label().to_string(),
                             env: env.id.clone(),
                             method: method.clone(),
                             seed,
@@ -258,20 +344,26 @@ impl Plan {
                         });
                         Some(jobs.len() - 1)
                     };
+                    let steps = if skills.is_some() {
+                        env.task_steps
+                    } else {
+                        env.flat_steps()
+                    };
                     for task in &env.tasks {
-                        for (setting, extra) in &self.task_settings {
+                        for setting in self.settings_of(method) {
                             let mut task_configs = configs.clone();
-                            task_configs.extend(extra.iter().cloned());
+                            task_configs.extend(self.task_settings[setting].iter().cloned());
                             jobs.push(Job {
                                 id: format!("{base}/{task}-{setting}"),
+                                label: env.label().to_string(),
                                 env: env.id.clone(),
                                 method: method.clone(),
                                 seed,
                                 graphs: env.graphs.clone(),
-                                steps: env.task_steps,
+                                steps,
                                 kind: JobKind::Task {
                                     task: task.clone(),
-                                    setting: setting.clone(),
+                                    setting: setting.to_string(),
                                     skills,
                                 },
                                 configs: task_configs,
@@ -283,6 +375,26 @@ impl Plan {
         }
         jobs
     }
+}
+
+/// Every name a known method, none twice.
+fn check_methods(key: &str, methods: &[String]) -> Result<(), PlanError> {
+    let invalid = |key: String, why: String| Err(PlanError::Invalid { key, why });
+    if methods.is_empty() {
+        return invalid(key.to_string(), "list at least one method".into());
+    }
+    for (k, m) in methods.iter().enumerate() {
+        if let Err(why) = m.parse::<skild_core::config::Method>() {
+            return invalid(format!("{key}[{k}]"), why);
+        }
+    }
+    let mut sorted = methods.to_vec();
+    sorted.sort();
+    sorted.dedup();
+    if sorted.len() != methods.len() {
+        return invalid(key.to_string(), "a method is listed twice".into());
+    }
+    Ok(())
 }
 
 /// Does `method` learn over primitive actions, so that it has task jobs only (baselines.md §4,

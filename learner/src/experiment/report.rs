@@ -1,6 +1,7 @@
 //! `skild report`: the tables and figures of an experiment, from its finished jobs' `eval.json`
 //! (written by `skild eval … --json`, so a table row is what `skild eval` printed for that
-//! checkpoint) and `metrics.csv`.
+//! checkpoint) and `metrics.csv`, or from the same facts in a results store's records: both
+//! sources become [`FinishedJob`]s, and one writer draws the report from them.
 //!
 //! - the visitation table in the paper's layout (Cleaning Car: the paper's rows, methods as
 //!   columns, mean ± std over seeds, the paper's figures beside ours);
@@ -8,6 +9,7 @@
 //! - final task success per task, setting and method;
 //! - one PNG per task and setting: test success against task steps, mean ± std band per method.
 
+use super::store::{thin_curve, JobResult, CURVE_POINTS};
 use super::{EvalResult, ExperimentDir, Job, JobKind, Plan};
 use crate::run_dir::metrics::TEST_SUCCESS;
 use crate::run_dir::read_metrics_csv;
@@ -27,8 +29,8 @@ pub enum ReportError {
     },
     #[error("drawing {path}: {msg}")]
     Plot { path: PathBuf, msg: String },
-    #[error("no job of the plan has finished in {0}: run `skild experiment run` first")]
-    Empty(PathBuf),
+    #[error("no job of plan {0} has finished: run `skild experiment run` first")]
+    Empty(String),
 }
 
 /// The paper's Cleaning Car visitation (% of 500 episodes after 10M reward-free steps;
@@ -54,20 +56,65 @@ pub struct ReportSummary {
     pub figures: Vec<PathBuf>,
 }
 
-/// mean ± std (population std over the seeds present) as text, with the seed count when
-/// fewer seeds than planned finished.
-fn mean_std(values: &[f64], planned: usize, digits: usize) -> String {
+/// mean ± std (population std over the seeds present) and the seed count, as text; one seed
+/// gives its value and `(n=1)`, never a std of 0.
+pub fn mean_std(values: &[f64], digits: usize) -> String {
     if values.is_empty() {
         return "–".into();
     }
     let n = values.len() as f64;
     let mean = values.iter().sum::<f64>() / n;
-    let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let mut s = format!("{mean:.digits$} ± {std:.digits$}");
-    if values.len() < planned {
-        let _ = write!(s, " (n={})", values.len());
+    if values.len() == 1 {
+        return format!("{mean:.digits$} (n=1)");
     }
-    s
+    let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+    format!("{mean:.digits$} ± {std:.digits$} (n={})", values.len())
+}
+
+/// One finished job with what the report reads of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FinishedJob {
+    pub job: Job,
+    pub eval: EvalResult,
+    /// `test/episode/success` against env steps, thinned as a record keeps it.
+    pub success: Vec<(u64, f64)>,
+}
+
+/// The plan's finished jobs in an experiment directory.
+pub fn finished_in_dir(exp: &ExperimentDir, plan: &Plan) -> Vec<FinishedJob> {
+    plan.jobs()
+        .into_iter()
+        .filter(|j| exp.state(j) == super::JobState::Done)
+        .filter_map(|job| {
+            let eval = exp.eval(&job)?;
+            let success = read_metrics_csv(&exp.run_dir(&job).join("metrics.csv"))
+                .map(|t| {
+                    let points: Vec<(u64, f64)> = t
+                        .get(TEST_SUCCESS)
+                        .iter()
+                        .map(|p| (p.step, p.value))
+                        .collect();
+                    thin_curve(&points, CURVE_POINTS)
+                })
+                .unwrap_or_default();
+            Some(FinishedJob { job, eval, success })
+        })
+        .collect()
+}
+
+/// The plan's jobs that have a record (records of jobs the plan no longer has are left out).
+pub fn finished_in_store(plan: &Plan, records: &[JobResult]) -> Vec<FinishedJob> {
+    plan.jobs()
+        .into_iter()
+        .filter_map(|job| {
+            let r = records.iter().find(|r| r.job.id == job.id)?;
+            Some(FinishedJob {
+                eval: r.eval.clone(),
+                success: r.curves.get(TEST_SUCCESS).cloned().unwrap_or_default(),
+                job,
+            })
+        })
+        .collect()
 }
 
 /// The row text in this code base's form (`agent, rag, action -> rag`, factor order).
@@ -79,8 +126,8 @@ fn canonical_row(text: &str, names: &[&str]) -> String {
 
 /// Write `report.md` and its figures to `out`.
 pub fn write_report(
-    exp: &ExperimentDir,
     plan: &Plan,
+    finished: &[FinishedJob],
     out: &Path,
 ) -> Result<ReportSummary, ReportError> {
     let io = |path: &Path| {
@@ -89,19 +136,14 @@ pub fn write_report(
     };
     std::fs::create_dir_all(out).map_err(io(out))?;
     let jobs = plan.jobs();
-    let finished: Vec<&Job> = jobs
-        .iter()
-        .filter(|j| exp.state(j) == super::JobState::Done)
-        .collect();
     if finished.is_empty() {
-        return Err(ReportError::Empty(exp.root.clone()));
+        return Err(ReportError::Empty(plan.name.clone()));
     }
     let mut summary = ReportSummary {
         finished_jobs: finished.len(),
         jobs: jobs.len(),
         figures: Vec::new(),
     };
-    let seeds = plan.seeds.len();
     let mut md = String::new();
     let title = if plan.title.is_empty() {
         "Experiment report"
@@ -111,9 +153,9 @@ pub fn write_report(
     let _ = writeln!(md, "# {title}\n");
     let _ = writeln!(
         md,
-        "Experiment `{}`: {} of {} jobs finished. Methods {}; seeds {:?}. Every figure is mean ± \
-         std over the seeds that finished (n = how many, where fewer than planned).\n",
-        exp.root.display(),
+        "Plan `{}`: {} of {} jobs finished. Methods {}; seeds {:?}. Every figure is the mean ± \
+         population std over the seeds that finished, with n = how many.\n",
+        plan.name,
         finished.len(),
         jobs.len(),
         plan.methods.join(", "),
@@ -122,23 +164,30 @@ pub fn write_report(
     for env in &plan.env {
         let spec = skild_envs::spec_of(&env.id).expect("plan envs were checked");
         let names = spec.factor_names();
-        let _ = writeln!(md, "## {}\n", env.id);
+        let _ = writeln!(md, "## {}\n", env.label());
         let _ = writeln!(
             md,
-            "Graphs: {}. Budgets: {} reward-free skill steps (K_pt), {} steps per task phase and \
-             per flat-method run (K_ft).\n",
-            env.graphs, env.skill_steps, env.task_steps
+            "Env {}, {} graphs. Budgets: {} reward-free skill steps (K_pt) and {} steps per task \
+             phase (K_ft) for a skill method; {} task steps (K_pt + K_ft) for a flat method.\n",
+            env.id,
+            env.graphs,
+            steps_text(env.skill_steps),
+            steps_text(env.task_steps),
+            steps_text(env.flat_steps())
         );
         // Visitation: method → one row → % map per finished seed.
         let mut per_seed: BTreeMap<&str, Vec<BTreeMap<String, f64>>> = BTreeMap::new();
         let mut episodes = 0;
-        for job in finished.iter().filter(|j| j.env == env.id && j.is_skills()) {
-            if let Some(EvalResult::Graphs(g)) = exp.eval(job) {
+        for f in finished
+            .iter()
+            .filter(|f| f.job.label == env.label() && f.job.is_skills())
+        {
+            if let EvalResult::Graphs(g) = &f.eval {
                 episodes = g.episodes;
                 per_seed
-                    .entry(job.method.as_str())
+                    .entry(f.job.method.as_str())
                     .or_default()
-                    .push(g.ground_truth);
+                    .push(g.ground_truth.clone());
             }
         }
         // A row a seed never induced counts 0 % for that seed.
@@ -186,7 +235,7 @@ pub fn write_report(
                         let cell = if v.is_empty() {
                             "0.0".to_string()
                         } else {
-                            mean_std(&v, seeds, 1)
+                            mean_std(&v, 1)
                         };
                         let _ = write!(md, " {cell} |");
                     }
@@ -211,7 +260,7 @@ pub fn write_report(
                 let _ = write!(md, "| {row} |");
                 for m in &methods {
                     let cell = match visits[m].get(row) {
-                        Some(v) => mean_std(v, seeds, 1),
+                        Some(v) => mean_std(v, 1),
                         None => "0.0".into(),
                     };
                     let _ = write!(md, " {cell} |");
@@ -231,41 +280,42 @@ pub fn write_report(
             plan.eval.task_episodes, plan.eval.seed, env.task_steps, env.skill_steps
         );
         let _ = write!(md, "| task | setting |");
-        for m in &plan.methods {
+        let methods = env.methods(plan);
+        for m in methods {
             let _ = write!(md, " {m} |");
         }
-        let _ = writeln!(md, "\n|---|---|{}", "---|".repeat(plan.methods.len()));
+        let _ = writeln!(md, "\n|---|---|{}", "---|".repeat(methods.len()));
         let mut figures = String::new();
         for task in &env.tasks {
             for setting in plan.task_settings.keys() {
                 let _ = write!(md, "| {task} | {setting} |");
                 let mut curves = Vec::new();
-                for method in &plan.methods {
-                    let of_cell: Vec<&&Job> = finished
+                for method in env.methods(plan) {
+                    let of_cell: Vec<&FinishedJob> = finished
                         .iter()
-                        .filter(|j| {
-                            j.env == env.id
-                                && &j.method == method
-                                && matches!(&j.kind, JobKind::Task { task: t, setting: s, .. } if t == task && s == setting)
+                        .filter(|f| {
+                            f.job.label == env.label()
+                                && &f.job.method == method
+                                && matches!(&f.job.kind, JobKind::Task { task: t, setting: s, .. } if t == task && s == setting)
                         })
                         .collect();
                     let success: Vec<f64> = of_cell
                         .iter()
-                        .filter_map(|j| match exp.eval(j) {
-                            Some(EvalResult::Task(t)) => Some(t.success),
+                        .filter_map(|f| match &f.eval {
+                            EvalResult::Task(t) => Some(t.success),
                             _ => None,
                         })
                         .collect();
-                    let _ = write!(md, " {} |", mean_std(&success, seeds, 2));
+                    let cell = if plan.settings_of(method).contains(&setting.as_str()) {
+                        mean_std(&success, 2)
+                    } else {
+                        "not run".to_string()
+                    };
+                    let _ = write!(md, " {cell} |");
                     let runs: Vec<Vec<(u64, f64)>> = of_cell
                         .iter()
-                        .filter_map(|j| read_metrics_csv(&exp.run_dir(j).join("metrics.csv")).ok())
-                        .map(|t| {
-                            t.get(TEST_SUCCESS)
-                                .iter()
-                                .map(|p| (p.step, p.value))
-                                .collect()
-                        })
+                        .filter(|f| !f.success.is_empty())
+                        .map(|f| f.success.clone())
                         .collect();
                     if !runs.is_empty() {
                         curves.push((method.clone(), band(&runs), runs.len()));
@@ -273,7 +323,7 @@ pub fn write_report(
                 }
                 let _ = writeln!(md);
                 if !curves.is_empty() {
-                    let file = format!("success-{}-{task}-{setting}.png", env.id);
+                    let file = format!("success-{}-{task}-{setting}.png", env.label());
                     let path = out.join(&file);
                     draw_bands(&path, &format!("{task} ({setting})"), &curves)?;
                     summary.figures.push(path);
@@ -297,6 +347,43 @@ pub fn write_report(
     let path = out.join("report.md");
     std::fs::write(&path, md).map_err(io(&path))?;
     Ok(summary)
+}
+
+/// Env steps as a reader writes them: 300k, 1M, 1.3M, 2500.
+pub fn steps_text(steps: u64) -> String {
+    let short = |v: f64, unit: &str| {
+        let t = format!("{v:.1}");
+        format!("{}{unit}", t.trim_end_matches(".0"))
+    };
+    if steps >= 1_000_000 && steps.is_multiple_of(100_000) {
+        short(steps as f64 / 1e6, "M")
+    } else if steps >= 10_000 && steps.is_multiple_of(1_000) {
+        short(steps as f64 / 1e3, "k")
+    } else {
+        steps.to_string()
+    }
+}
+
+/// An axis tick in env steps: 0, 250k, 1M, 1.5M.
+fn tick_text(x: f64) -> String {
+    let x = x.max(0.0);
+    if x >= 1e6 {
+        format!(
+            "{}M",
+            format!("{:.2}", x / 1e6)
+                .trim_end_matches('0')
+                .trim_end_matches('.')
+        )
+    } else if x >= 1e3 {
+        format!(
+            "{}k",
+            format!("{:.1}", x / 1e3)
+                .trim_end_matches('0')
+                .trim_end_matches('.')
+        )
+    } else {
+        format!("{x:.0}")
+    }
 }
 
 /// (step, mean, std) over runs at every step any run logged (a run counts where it has the step).
@@ -348,6 +435,7 @@ fn draw_bands(path: &Path, title: &str, curves: &[Curve]) -> Result<(), ReportEr
         chart
             .configure_mesh()
             .x_desc("task env steps")
+            .x_label_formatter(&|x| tick_text(*x))
             .y_desc("test success")
             .label_style(("sans-serif", 14))
             .draw()
@@ -401,10 +489,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn mean_std_is_over_the_seeds_present() {
-        assert_eq!(mean_std(&[1.0, 3.0], 2, 1), "2.0 ± 1.0");
-        assert_eq!(mean_std(&[0.5], 3, 2), "0.50 ± 0.00 (n=1)");
-        assert_eq!(mean_std(&[], 3, 2), "–");
+    fn mean_std_is_over_the_seeds_present_and_names_n() {
+        assert_eq!(mean_std(&[1.0, 3.0], 1), "2.0 ± 1.0 (n=2)");
+        assert_eq!(mean_std(&[0.5], 2), "0.50 (n=1)");
+        assert_eq!(mean_std(&[], 2), "–");
+    }
+
+    #[test]
+    fn steps_read_as_100k_and_1m() {
+        assert_eq!(steps_text(300_000), "300k");
+        assert_eq!(steps_text(1_000_000), "1M");
+        assert_eq!(steps_text(1_300_000), "1.3M");
+        assert_eq!(steps_text(2500), "2500");
+        assert_eq!(tick_text(100_000.0), "100k");
+        assert_eq!(tick_text(1_000_000.0), "1M");
+        assert_eq!(tick_text(1_250_000.0), "1.25M");
+        assert_eq!(tick_text(0.0), "0");
     }
 
     #[test]
