@@ -472,6 +472,55 @@ tasks = ["clean_car", "soak_rag"]
     }
 
     #[test]
+    fn envs_name_their_methods_and_labels_and_methods_their_settings() {
+        let text = format!(
+            "{PLAN}\n[method_settings]\nppo = [\"tuned\"]\n[[env]]\nid = \"cleaning_car\"\n\
+             label = \"cleaning_car-learned\"\ngraphs = \"learned\"\nmethods = [\"skild\"]\n\
+             skill_steps = 100\ntask_steps = 200\ntasks = [\"soak_rag\"]\n"
+        );
+        let plan = Plan::parse(&text, Path::new("dir/my-plan.toml")).unwrap();
+        assert_eq!(plan.name, "my-plan");
+        let jobs = plan.jobs();
+        // env 0: skild 2 × (1 + 2 × 2), ppo tuned only 2 × 2; env 1: skild 2 × (1 + 2).
+        assert_eq!(jobs.len(), 10 + 4 + 6);
+        let flat: Vec<&Job> = jobs.iter().filter(|j| j.method == "ppo").collect();
+        assert!(flat
+            .iter()
+            .all(|j| j.id.ends_with("-tuned") && j.steps == 1000 + 2000));
+        let learned: Vec<&Job> = jobs.iter().filter(|j| j.graphs == "learned").collect();
+        assert_eq!(learned.len(), 6);
+        assert!(learned
+            .iter()
+            .all(|j| j.id.starts_with("cleaning_car-learned/skild/")
+                && j.label == "cleaning_car-learned"));
+        let bad = |from: &str, to: &str| {
+            Plan::parse(&text.replace(from, to), Path::new("p.toml"))
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(bad("label = \"cleaning_car-learned\"", "").contains("env[1].label"));
+        assert!(bad("ppo = [\"tuned\"]", "ppo = [\"fast\"]").contains("method_settings.ppo"));
+        assert!(bad("ppo = [\"tuned\"]", "csd = [\"tuned\"]").contains("method_settings.csd"));
+        assert!(bad("methods = [\"skild\"]", "methods = [\"sklid\"]").contains("env[1].methods[0]"));
+    }
+
+    /// docs/experiments.md shows a shipped plan as it is.
+    #[test]
+    fn the_docs_plan_is_the_shipped_plan() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let docs = std::fs::read_to_string(root.join("docs/experiments.md")).unwrap();
+        let shown = docs
+            .split("```toml\n")
+            .nth(1)
+            .and_then(|t| t.split("```").next())
+            .expect("a toml block in docs/experiments.md");
+        let shipped =
+            std::fs::read_to_string(root.join("configs/experiments/printer-comparison.toml"))
+                .unwrap();
+        assert_eq!(shown, shipped);
+    }
+
+    #[test]
     fn bad_plans_are_named_by_key() {
         let bad = |from: &str, to: &str| {
             Plan::parse(&PLAN.replace(from, to), Path::new("p.toml"))
