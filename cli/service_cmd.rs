@@ -67,16 +67,19 @@ pub struct HealthArgs {
     /// How long to try to reach the server, in milliseconds.
     #[arg(long, default_value_t = 3000)]
     timeout_ms: u64,
+    #[command(flatten)]
+    tls: TlsArgs,
 }
 
 /// Ask a role's gRPC health service: exit 0 when it is SERVING, 1 otherwise (a container
 /// health check; the image has no shell or curl).
 pub fn health(args: HealthArgs) -> anyhow::Result<ExitCode> {
     let timeout = Duration::from_millis(args.timeout_ms);
+    let tls = args.tls.load()?;
     let reply = runtime()?.block_on(async {
         tokio::time::timeout(
             timeout,
-            skild_transport::grpc::probe::health(&args.addr, &args.service, timeout),
+            skild_transport::grpc::probe::health(&args.addr, &args.service, timeout, tls.as_ref()),
         )
         .await
     });

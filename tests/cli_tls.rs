@@ -178,8 +178,30 @@ fn roles_talk_over_mutual_tls_and_actors_without_a_valid_certificate_are_refused
         }
         std::thread::sleep(Duration::from_millis(300));
     }
+    // `skild health` (the containers' health check) takes the same flags.
+    let health = |tls: &[String]| {
+        skild_cmd()
+            .args(["health", "--addr", &stats, "--timeout-ms", "2000"])
+            .args(tls)
+            .output()
+            .unwrap()
+    };
+    let plain_health = health(&[]);
+    let tls_health = health(&operator);
     let plain = stats_json(&[]);
     if learner.0.try_wait().unwrap().is_none() {
+        assert!(
+            tls_health.status.success(),
+            "`skild health` with a certificate: {}{}",
+            String::from_utf8_lossy(&tls_health.stdout),
+            String::from_utf8_lossy(&tls_health.stderr)
+        );
+        assert!(String::from_utf8_lossy(&tls_health.stdout).contains("SERVING"));
+        assert_eq!(
+            plain_health.status.code(),
+            Some(1),
+            "plain `skild health` against the TLS learner must fail"
+        );
         assert_eq!(
             plain.status.code(),
             Some(1),

@@ -18,8 +18,9 @@ pub async fn health(
     addr: &str,
     service: &str,
     timeout: Duration,
+    tls: Option<&super::Tls>,
 ) -> Result<ServingStatus, ClientError> {
-    let channel = connect_channel(addr, timeout).await?;
+    let channel = super::stats::connect_channel_tls(addr, timeout, tls).await?;
     let reply = HealthClient::new(channel)
         .check(HealthCheckRequest {
             service: service.to_string(),
