@@ -192,7 +192,12 @@ pub fn actor(a: ActorArgs) -> Result<ExitCode> {
         TransportFlag::Grpc => ActorTransport::Grpc(a.learner),
         TransportFlag::Iceoryx => ActorTransport::Iceoryx(a.iceoryx_run),
     };
-    let _health = a.health_addr.map(health_server).transpose()?;
+    let tls = a.tls.load()?;
+    // With TLS every listener of the role is TLS, its health check included.
+    let _health = a
+        .health_addr
+        .map(|addr| health_server(addr, tls.clone()))
+        .transpose()?;
     let s = match run_actor_service(
         &cfg,
         &ActorServiceOptions {
@@ -200,7 +205,7 @@ pub fn actor(a: ActorArgs) -> Result<ExitCode> {
             transport,
             model_server: a.model_server,
             run_seed: cfg.train.seed,
-            tls: a.tls.load()?,
+            tls,
         },
         &flag,
     ) {
@@ -227,7 +232,10 @@ pub fn actor(a: ActorArgs) -> Result<ExitCode> {
 
 /// The standard server (gRPC health, reflection) on `addr`, on a runtime of its own, for as
 /// long as the returned runtime lives.
-fn health_server(addr: SocketAddr) -> Result<tokio::runtime::Runtime> {
+fn health_server(
+    addr: SocketAddr,
+    tls: Option<skild_transport::grpc::Tls>,
+) -> Result<tokio::runtime::Runtime> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .thread_name("actor-health")
@@ -235,7 +243,10 @@ fn health_server(addr: SocketAddr) -> Result<tokio::runtime::Runtime> {
         .build()?;
     let server = runtime
         .block_on(skild_transport::grpc::serve(
-            &skild_transport::grpc::ServeConfig::new(addr, None),
+            &skild_transport::grpc::ServeConfig {
+                tls,
+                ..skild_transport::grpc::ServeConfig::new(addr, None)
+            },
             skild_transport::grpc::ServiceSet::new(),
             skild_transport::grpc::StatsHub::new(),
             skild_transport::grpc::Shutdown::new(),

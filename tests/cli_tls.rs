@@ -5,53 +5,12 @@
 //! their transitions is stored; `skild stats` in plain text gets no answer.
 
 mod common;
+mod tls_support;
 
 use common::{free_port, scratch, skild_cmd, without_ansi, KillOnDrop};
-use rcgen::{
-    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, KeyPair,
-    KeyUsagePurpose,
-};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-struct Ca {
-    cert: rcgen::Certificate,
-    key: KeyPair,
-}
-
-impl Ca {
-    fn new(name: &str) -> Ca {
-        let key = KeyPair::generate().unwrap();
-        let mut p = CertificateParams::new(Vec::<String>::new()).unwrap();
-        p.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-        p.distinguished_name.push(DnType::CommonName, name);
-        p.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-        Ca {
-            cert: p.self_signed(&key).unwrap(),
-            key,
-        }
-    }
-
-    /// Write `<name>.pem` and `<name>.key` (valid for localhost and 127.0.0.1) into `dir`.
-    fn issue(&self, dir: &Path, name: &str) -> (PathBuf, PathBuf) {
-        let key = KeyPair::generate().unwrap();
-        let mut p =
-            CertificateParams::new(vec!["localhost".to_string(), "127.0.0.1".to_string()]).unwrap();
-        p.distinguished_name.push(DnType::CommonName, name);
-        p.extended_key_usages = vec![
-            ExtendedKeyUsagePurpose::ServerAuth,
-            ExtendedKeyUsagePurpose::ClientAuth,
-        ];
-        let cert = p.signed_by(&key, &self.cert, &self.key).unwrap();
-        let (c, k) = (
-            dir.join(format!("{name}.pem")),
-            dir.join(format!("{name}.key")),
-        );
-        std::fs::write(&c, cert.pem()).unwrap();
-        std::fs::write(&k, key.serialize_pem()).unwrap();
-        (c, k)
-    }
-}
+use tls_support::Ca;
 
 fn start(dir: &Path, log: &str, args: &[String]) -> KillOnDrop {
     let out = std::fs::File::create(dir.join(log)).unwrap();
@@ -85,8 +44,7 @@ fn roles_talk_over_mutual_tls_and_actors_without_a_valid_certificate_are_refused
     let dir = scratch("tls");
     std::fs::create_dir_all(&dir).unwrap();
     let ca = Ca::new("skild test CA");
-    let ca_pem = dir.join("ca.pem");
-    std::fs::write(&ca_pem, ca.cert.pem()).unwrap();
+    let ca_pem = ca.write_ca(&dir);
     let tls = |name: &str| {
         let (c, k) = ca.issue(&dir, name);
         tls_flags(&c, &k, &ca_pem)

@@ -4,9 +4,13 @@
 //! iceoryx2 in the learner's IPC namespace — every replica with its id leased from the learner.
 //! The tests query the learner's live stats from the host while it trains.
 //!
+//! With deploy/compose.tls.yaml layered over it, every role talks mutual TLS, every health
+//! check passes over TLS, the host reads the stats with a certificate and not without one.
+//!
 //! Without a running docker engine (or compose) they print `SKIPPED: <reason>` and pass.
 
 mod compose_support;
+mod tls_support;
 
 use compose_support::*;
 use std::time::{Duration, Instant};
@@ -105,4 +109,61 @@ fn compose_deployment_trains_with_grpc_and_iceoryx2_replicas_on_leased_ids() {
         d.stored,
         d.acknowledged
     );
+}
+
+#[test]
+fn compose_deployment_with_mutual_tls_turns_healthy_and_trains() {
+    if let Some(why) = skip_reason() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let _serial = one_at_a_time();
+    let image = Image::build(&format!("skild:test-compose-tls-{}", std::process::id()));
+    let certs =
+        std::env::temp_dir().join(format!("skild-test-compose-certs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&certs);
+    std::fs::create_dir_all(&certs).unwrap();
+    let ca = tls_support::Ca::new("skild compose CA");
+    ca.write_ca(&certs);
+    ca.issue_for(&certs, "skild", &["learner", "model-server"]);
+    let operator = ca.issue(&certs, "operator");
+    // The containers read the key as whatever user they run as.
+    for f in ["skild.key", "operator.key"] {
+        use std::os::unix::fs::PermissionsExt as _;
+        std::fs::set_permissions(certs.join(f), std::fs::Permissions::from_mode(0o644)).unwrap();
+    }
+    let dep = Deployment::new("composetls", &image, 10_000_000, 2)
+        .with_tls(&certs, (&operator.0, &operator.1));
+    dep.up(1, 1);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let healthy = |c: &String| inspect(c, "{{.State.Health.Status}}") == "healthy";
+    loop {
+        let all: Vec<String> = ["model-server", "learner", "actor", "actor-shm"]
+            .iter()
+            .flat_map(|s| dep.containers(s))
+            .collect();
+        if all.len() == 4 && all.iter().all(healthy) {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "not every container turned healthy over TLS in 120 s:\n{}",
+            dep.logs()
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    dep.wait_stats(
+        Duration::from_secs(120),
+        "two actors shipping over TLS",
+        |s| connected(s) == 2 && env_steps(s) >= 1600,
+    );
+    assert!(
+        stats_of(&dep.stats_addr()).is_none(),
+        "the learner answered stats in plain text"
+    );
+    let summary = dep.finish();
+    assert!(summary["env_steps"].as_u64().unwrap() >= 1600, "{summary}");
+    assert!(summary["gradient_steps"].as_u64().unwrap() > 0, "{summary}");
+    drop(dep);
+    let _ = std::fs::remove_dir_all(&certs);
 }

@@ -8,6 +8,7 @@
 //! is already part of a swarm (the test will not touch a swarm it did not make).
 
 mod compose_support;
+mod tls_support;
 
 use compose_support::*;
 use std::path::Path;
@@ -57,22 +58,23 @@ impl Drop for Swarm {
     }
 }
 
-#[test]
-fn stack_on_a_single_node_swarm_trains_and_follows_docker_service_scale() {
+/// A single-node swarm made by this test, the image built, the learner's node labelled; `None`
+/// (with the reason printed) where the test cannot or will not make one.
+fn start_swarm(name: &str) -> Option<(Swarm, Image, std::sync::MutexGuard<'static, ()>)> {
     if let Some(why) = docker_unavailable() {
         println!("SKIPPED: {why}");
-        return;
+        return None;
     }
+    let serial = one_at_a_time();
     let state = docker(&["info", "-f", "{{.Swarm.LocalNodeState}}"]);
     if state != "inactive" {
         println!(
             "SKIPPED: this engine is already in a swarm (state {state}); the test leaves it alone"
         );
-        return;
+        return None;
     }
-    let _serial = one_at_a_time();
     let pid = std::process::id();
-    let image = Image::build(&format!("skild:test-swarm-{pid}"));
+    let image = Image::build(&format!("skild:test-{name}-{pid}"));
     let gwbridge_existed = Command::new("docker")
         .args(["network", "inspect", "docker_gwbridge"])
         .stdout(Stdio::null())
@@ -80,17 +82,26 @@ fn stack_on_a_single_node_swarm_trains_and_follows_docker_service_scale() {
         .status()
         .is_ok_and(|s| s.success());
     let swarm = Swarm {
-        stack: format!("skildswarm{pid}"),
+        stack: format!("skild{name}{pid}"),
         gwbridge_existed,
     };
     docker(&["swarm", "init", "--advertise-addr", "127.0.0.1"]);
     let node = docker(&["info", "-f", "{{.Swarm.NodeID}}"]);
     docker(&["node", "update", "--label-add", "skild.learner=true", &node]);
+    Some((swarm, image, serial))
+}
 
+/// `docker stack deploy` of deploy/stack.yaml with `overlays` layered over it and `extra`
+/// settings, one actor, on the tiny config; returns the learner's stats address.
+fn deploy(swarm: &Swarm, image: &Image, overlays: &[&str], extra: &[(&str, String)]) -> String {
     let stats_port = free_port();
-    let deployed = Command::new("docker")
-        .args(["stack", "deploy", "--resolve-image", "never", "-c"])
-        .arg(Path::new(REPO).join("deploy/stack.yaml"))
+    let mut cmd = Command::new("docker");
+    cmd.args(["stack", "deploy", "--resolve-image", "never", "-c"])
+        .arg(Path::new(REPO).join("deploy/stack.yaml"));
+    for overlay in overlays {
+        cmd.arg("-c").arg(Path::new(REPO).join(overlay));
+    }
+    let deployed = cmd
         .arg(&swarm.stack)
         .envs([
             ("SKILD_IMAGE", image.tag.clone()),
@@ -109,6 +120,7 @@ fn stack_on_a_single_node_swarm_trains_and_follows_docker_service_scale() {
             ("SKILD_STATS_PORT", stats_port.to_string()),
             ("SKILD_METRICS_PORT", free_port().to_string()),
         ])
+        .envs(extra.iter().map(|(k, v)| (*k, v.clone())))
         .output()
         .unwrap();
     assert!(
@@ -116,24 +128,35 @@ fn stack_on_a_single_node_swarm_trains_and_follows_docker_service_scale() {
         "docker stack deploy failed:\n{}",
         String::from_utf8_lossy(&deployed.stderr)
     );
-    let addr = format!("127.0.0.1:{stats_port}");
-    let logs = || {
-        ["learner", "actor", "model-server"]
-            .iter()
-            .map(|s| {
-                let o = Command::new("docker")
-                    .args(["service", "logs", "--raw", &format!("{}_{s}", swarm.stack)])
-                    .output()
-                    .unwrap();
-                format!(
-                    "== {s}\n{}{}",
-                    String::from_utf8_lossy(&o.stdout),
-                    String::from_utf8_lossy(&o.stderr)
-                )
-            })
-            .collect::<Vec<_>>()
-            .join("\n")
+    format!("127.0.0.1:{stats_port}")
+}
+
+/// The logs of the stack's services.
+fn service_logs(swarm: &Swarm) -> String {
+    ["learner", "actor", "model-server"]
+        .iter()
+        .map(|s| {
+            let o = Command::new("docker")
+                .args(["service", "logs", "--raw", &format!("{}_{s}", swarm.stack)])
+                .output()
+                .unwrap();
+            format!(
+                "== {s}\n{}{}",
+                String::from_utf8_lossy(&o.stdout),
+                String::from_utf8_lossy(&o.stderr)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn stack_on_a_single_node_swarm_trains_and_follows_docker_service_scale() {
+    let Some((swarm, image, _serial)) = start_swarm("swarm") else {
+        return;
     };
+    let addr = deploy(&swarm, &image, &[], &[]);
+    let logs = || service_logs(&swarm);
     let first = wait_stats(
         &addr,
         Duration::from_secs(240),
@@ -186,4 +209,73 @@ fn stack_on_a_single_node_swarm_trains_and_follows_docker_service_scale() {
     drop(swarm);
     let after = docker(&["info", "-f", "{{.Swarm.LocalNodeState}}"]);
     assert_eq!(after, "inactive", "the swarm was not left");
+}
+
+/// deploy/stack.tls.yaml over the stack: the certificates travel as swarm secrets, every task
+/// turns healthy through `skild health` over TLS, the learner trains and answers stats to a
+/// client with a certificate only.
+#[test]
+fn stack_with_mutual_tls_turns_healthy_and_trains() {
+    let Some((swarm, image, _serial)) = start_swarm("swarmtls") else {
+        return;
+    };
+    let certs = std::env::temp_dir().join(format!("skild-test-swarm-certs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&certs);
+    std::fs::create_dir_all(&certs).unwrap();
+    let ca = tls_support::Ca::new("skild swarm CA");
+    let ca_pem = ca.write_ca(&certs);
+    ca.issue_for(&certs, "skild", &["learner", "model-server"]);
+    let (cert, key) = ca.issue(&certs, "operator");
+    let addr = deploy(
+        &swarm,
+        &image,
+        &["deploy/stack.tls.yaml"],
+        &[("SKILD_CERTS", certs.display().to_string())],
+    );
+    let logs = || service_logs(&swarm);
+    let flags: Vec<String> = [
+        "--tls-cert",
+        &cert.display().to_string(),
+        "--tls-key",
+        &key.display().to_string(),
+        "--tls-ca",
+        &ca_pem.display().to_string(),
+    ]
+    .map(String::from)
+    .to_vec();
+    wait_stats_with(
+        &addr,
+        &flags,
+        Duration::from_secs(240),
+        "the stack trains over TLS",
+        |s| connected(s) == 1 && env_steps(s) > 0,
+        logs,
+    );
+    assert!(
+        stats_of(&addr).is_none(),
+        "the learner answered stats in plain text"
+    );
+    // Every task's health check passes over TLS.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let statuses = docker(&[
+            "ps",
+            "--filter",
+            &format!("label=com.docker.stack.namespace={}", swarm.stack),
+            "--format",
+            "{{.Status}}",
+        ]);
+        let lines: Vec<&str> = statuses.lines().collect();
+        if lines.len() == 3 && lines.iter().all(|l| l.contains("(healthy)")) {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "not every task turned healthy over TLS: {statuses}\n{}",
+            logs()
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    drop(swarm);
+    let _ = std::fs::remove_dir_all(&certs);
 }

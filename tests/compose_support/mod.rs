@@ -119,6 +119,10 @@ pub struct Deployment {
     pub env: Vec<(String, String)>,
     pub runs: PathBuf,
     pub stats_port: u16,
+    /// Compose files layered over deploy/compose.yaml (relative to the repository).
+    pub overlays: Vec<&'static str>,
+    /// Extra `skild stats` flags (TLS) for the learner's stats from the host.
+    pub stats_flags: Vec<String>,
 }
 
 impl Deployment {
@@ -156,16 +160,38 @@ impl Deployment {
             env,
             runs,
             stats_port,
+            overlays: Vec::new(),
+            stats_flags: Vec::new(),
         }
+    }
+
+    /// The deployment with mutual TLS (deploy/compose.tls.yaml): the roles' certificate files
+    /// in `certs` (ca.pem, skild.pem, skild.key), and `operator` (certificate, key) for the
+    /// host's `skild stats`.
+    pub fn with_tls(mut self, certs: &Path, operator: (&Path, &Path)) -> Deployment {
+        self.overlays.push("deploy/compose.tls.yaml");
+        self.env
+            .push(("SKILD_CERTS".into(), certs.display().to_string()));
+        self.stats_flags = vec![
+            "--tls-cert".into(),
+            operator.0.display().to_string(),
+            "--tls-key".into(),
+            operator.1.display().to_string(),
+            "--tls-ca".into(),
+            certs.join("ca.pem").display().to_string(),
+        ];
+        self
     }
 
     pub fn command(&self, args: &[&str]) -> Command {
         let mut c = Command::new(self.compose[0]);
         c.args(&self.compose[1..])
             .args(["-p", &self.project, "-f"])
-            .arg(Path::new(REPO).join("deploy/compose.yaml"))
-            .args(args)
-            .envs(self.env.iter().map(|(k, v)| (k, v)));
+            .arg(Path::new(REPO).join("deploy/compose.yaml"));
+        for overlay in &self.overlays {
+            c.arg("-f").arg(Path::new(REPO).join(overlay));
+        }
+        c.args(args).envs(self.env.iter().map(|(k, v)| (k, v)));
         c
     }
 
@@ -216,7 +242,7 @@ impl Deployment {
 
     /// The learner's live stats, if it answers.
     pub fn stats(&self) -> Option<serde_json::Value> {
-        stats_of(&self.stats_addr())
+        stats_with(&self.stats_addr(), &self.stats_flags)
     }
 
     /// Poll the stats until `until` holds (returns that snapshot) or `within` passes.
@@ -226,7 +252,10 @@ impl Deployment {
         what: &str,
         until: impl Fn(&serde_json::Value) -> bool,
     ) -> serde_json::Value {
-        wait_stats(&self.stats_addr(), within, what, until, || self.logs())
+        let flags = &self.stats_flags;
+        wait_stats_with(&self.stats_addr(), flags, within, what, until, || {
+            self.logs()
+        })
     }
 
     /// Stop the learner (SIGTERM: it checkpoints and writes its summary), then the actors
@@ -263,8 +292,14 @@ impl Drop for Deployment {
 
 /// Stats of a learner at `addr` (`skild stats --json`), if it answers.
 pub fn stats_of(addr: &str) -> Option<serde_json::Value> {
+    stats_with(addr, &[])
+}
+
+/// The same with extra flags (TLS).
+pub fn stats_with(addr: &str, flags: &[String]) -> Option<serde_json::Value> {
     let out = Command::new(env!("CARGO_BIN_EXE_skild"))
         .args(["stats", "--addr", addr, "--json", "--timeout-ms", "1000"])
+        .args(flags)
         .output()
         .ok()?;
     if !out.status.success() {
@@ -280,10 +315,22 @@ pub fn wait_stats(
     until: impl Fn(&serde_json::Value) -> bool,
     logs: impl Fn() -> String,
 ) -> serde_json::Value {
+    wait_stats_with(addr, &[], within, what, until, logs)
+}
+
+/// [`wait_stats`] with extra `skild stats` flags (TLS).
+pub fn wait_stats_with(
+    addr: &str,
+    flags: &[String],
+    within: Duration,
+    what: &str,
+    until: impl Fn(&serde_json::Value) -> bool,
+    logs: impl Fn() -> String,
+) -> serde_json::Value {
     let deadline = Instant::now() + within;
     let mut last = None;
     while Instant::now() < deadline {
-        if let Some(s) = stats_of(addr) {
+        if let Some(s) = stats_with(addr, flags) {
             if until(&s) {
                 return s;
             }

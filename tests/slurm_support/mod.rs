@@ -63,7 +63,7 @@ impl Cluster {
         }
         let key = dir.join("munge/munge.key");
         let bytes: Vec<u8> = (0..1024u32)
-            .map(|i| (i * 2654435761u32 >> 13) as u8)
+            .map(|i| (i.wrapping_mul(2654435761u32) >> 13) as u8)
             .collect();
         std::fs::write(&key, bytes).unwrap();
         use std::os::unix::fs::PermissionsExt as _;
@@ -176,7 +176,7 @@ impl Cluster {
             .filter_map(|l| l.split_once('|'))
             .filter(|(j, _)| *j == id)
             .map(|(_, s)| s.to_string())
-            .last()
+            .next_back()
             .unwrap_or_default()
     }
 

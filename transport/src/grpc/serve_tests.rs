@@ -65,14 +65,16 @@ async fn health_reports_serving_for_server_and_stats() {
     let server = start(&hub).await;
     let addr = server.grpc_addr().to_string();
     assert_eq!(
-        health(&addr, "", WAIT).await.unwrap(),
+        health(&addr, "", WAIT, None).await.unwrap(),
         ServingStatus::Serving
     );
     assert_eq!(
-        health(&addr, "skild.v1.Stats", WAIT).await.unwrap(),
+        health(&addr, "skild.v1.Stats", WAIT, None).await.unwrap(),
         ServingStatus::Serving
     );
-    let unknown = health(&addr, "skild.v1.Nope", WAIT).await.unwrap_err();
+    let unknown = health(&addr, "skild.v1.Nope", WAIT, None)
+        .await
+        .unwrap_err();
     assert_eq!(unknown.status().unwrap().code(), tonic::Code::NotFound);
     server.shutdown().await.unwrap();
 }
