@@ -8,7 +8,7 @@ mod common;
 mod tls_support;
 
 use common::{free_port, scratch, skild_cmd, without_ansi, KillOnDrop};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 use tls_support::Ca;
 
