@@ -123,7 +123,14 @@ pub fn results_table(plans: &[(Plan, Vec<JobResult>)]) -> String {
             .map(|(name, files)| {
                 let files: Vec<String> = files
                     .iter()
-                    .map(|f| format!("`{}`", f.display().to_string().trim_start_matches("../")))
+                    .map(|f| {
+                        // Plans live in configs/experiments/; their files are relative to it.
+                        let f = f.display().to_string();
+                        match f.strip_prefix("../") {
+                            Some(rest) => format!("`configs/{rest}`"),
+                            None => format!("`{f}`"),
+                        }
+                    })
                     .collect();
                 if files.is_empty() {
                     format!("`{name}` = the spec's task PPO")
