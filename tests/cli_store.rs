@@ -244,3 +244,66 @@ fn the_readme_results_table_is_generated_from_the_results_store() {
         .unwrap();
     assert!(out.status.success(), "{}", text(&out));
 }
+
+/// A skill job with `eval_every` records each milestone as it passes it, and the report draws
+/// the rows against skill steps from the records as from the run.
+#[test]
+fn milestones_are_recorded_on_the_way_and_reported() {
+    let dir = scratch("store-milestones");
+    std::fs::create_dir_all(&dir).unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let plan = dir.join("tiny-milestones.toml");
+    std::fs::write(
+        &plan,
+        format!(
+            "configs = [\"{root}/tests/configs/tiny.toml\"]\nmethods = [\"skild\"]\nseeds = [0]\n\
+             [[env]]\nid = \"installing_printer\"\ngraphs = \"ground-truth\"\n\
+             skill_steps = 1800\neval_every = 600\n[eval]\ngraph_episodes = 4\nseed = 7\n"
+        ),
+    )
+    .unwrap();
+    let store = dir.join("results");
+    let out = run_ok(&mut experiment(&plan, &dir.join("exp"), &store));
+    let folder = store.join("tiny-milestones/installing_printer/skild/s0");
+    for (file, steps) in [
+        ("skills@600.json", 600),
+        ("skills@1200.json", 1200),
+        ("skills.json", 1800),
+    ] {
+        let r = json(&folder.join(file));
+        assert_eq!(r["steps"], steps, "{file}");
+        assert_eq!(r["eval"]["kind"], "graphs");
+        let last = r["curves"]["test/lower/reached_graph"]
+            .as_array()
+            .and_then(|c| c.last().cloned());
+        assert!(
+            last.is_none_or(|p| p[0].as_u64().unwrap() <= steps),
+            "{file}: a curve past its milestone"
+        );
+    }
+    assert!(out.contains("skills@600.json"), "{out}");
+    let (a, b) = (dir.join("report-dir"), dir.join("report-store"));
+    run_ok(
+        skild()
+            .arg("report")
+            .arg(dir.join("exp"))
+            .arg("--out")
+            .arg(&a),
+    );
+    run_ok(
+        skild()
+            .args(["report", "--store"])
+            .arg(&store)
+            .arg("--out")
+            .arg(&b),
+    );
+    let md = std::fs::read_to_string(b.join("report.md")).unwrap();
+    assert_eq!(std::fs::read_to_string(a.join("report.md")).unwrap(), md);
+    assert!(
+        md.contains("### Visitation against skill steps, skild"),
+        "{md}"
+    );
+    assert!(md.contains("| row | 600 | 1200 | 1800 |"), "{md}");
+    assert!(b.join("visitation-installing_printer-skild.png").is_file());
+    std::fs::remove_dir_all(&dir).ok();
+}

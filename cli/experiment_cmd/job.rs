@@ -7,7 +7,8 @@ use super::prepare::Prepared;
 use super::RunJobArgs;
 use anyhow::{bail, Context, Result};
 use skild_learner::experiment::{
-    Attempt, ExperimentDir, Job, JobKind, JobRecord, JobState, Plan, EVAL_FILE, JOB_DONE_FILE,
+    Attempt, ExperimentDir, Job, JobKind, JobRecord, JobState, Plan, ResolvedConfig, ResultStore,
+    StoreError, EVAL_FILE, JOB_DONE_FILE,
 };
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -20,11 +21,59 @@ pub fn skild_binary() -> Result<PathBuf> {
     std::env::current_exe().context("locating the skild binary for the jobs")
 }
 
-/// The job's commands, in order: train (or resume), then evaluate.
-pub fn job_commands(exp: &ExperimentDir, jobs: &[Job], job: &Job, plan: &Plan) -> Vec<Vec<String>> {
+/// A job's commands in order, and for each the milestone (env steps) it evaluates, if any.
+pub struct JobCommands {
+    pub commands: Vec<Vec<String>>,
+    pub milestones: Vec<Option<u64>>,
+}
+
+/// The job's commands: train (or resume) and evaluate, first at each milestone of a skill job
+/// that its run has not passed (`eval_every`), then at its end.
+pub fn job_commands(exp: &ExperimentDir, jobs: &[Job], job: &Job, plan: &Plan) -> JobCommands {
     let run_dir = exp.run_dir(job);
-    let d = run_dir.display().to_string();
-    let mut train: Vec<String> = if exp.state(job) == JobState::Started {
+    let current = exp.checkpoint_step(job);
+    let mut resume = exp.state(job) == JobState::Started;
+    let mut out = JobCommands {
+        commands: Vec::new(),
+        milestones: Vec::new(),
+    };
+    if job.is_skills() {
+        let env = plan
+            .env
+            .iter()
+            .find(|e| e.label() == job.label)
+            .expect("a job's env is in its plan");
+        for m in env.milestones() {
+            if current.is_some_and(|c| c >= m) {
+                continue;
+            }
+            out.commands.push(train_command(exp, jobs, job, resume, m));
+            out.milestones.push(None);
+            out.commands
+                .push(eval_command(plan, job, &exp.milestone_eval_file(job, m)));
+            out.milestones.push(Some(m));
+            resume = true;
+        }
+    }
+    out.commands
+        .push(train_command(exp, jobs, job, resume, job.steps));
+    out.milestones.push(None);
+    out.commands
+        .push(eval_command(plan, job, &run_dir.join(EVAL_FILE)));
+    out.milestones.push(None);
+    out
+}
+
+/// `skild train --local …` for the job to `steps` env steps, or `--resume` of its run.
+fn train_command(
+    exp: &ExperimentDir,
+    jobs: &[Job],
+    job: &Job,
+    resume: bool,
+    steps: u64,
+) -> Vec<String> {
+    let d = exp.run_dir(job).display().to_string();
+    let mut c: Vec<String> = if resume {
         ["train", "--local", "--run-dir", &d, "--resume"]
             .map(String::from)
             .to_vec()
@@ -60,37 +109,53 @@ pub fn job_commands(exp: &ExperimentDir, jobs: &[Job], job: &Job, plan: &Plan) -
         }
         c
     };
-    train.extend(["--steps".into(), job.steps.to_string(), "--no-bar".into()]);
-    let latest = run_dir.join("checkpoints").join("latest");
+    c.extend(["--steps".into(), steps.to_string(), "--no-bar".into()]);
+    c
+}
+
+/// `skild eval graphs|task` on the run's newest checkpoint, its result to `json`.
+fn eval_command(plan: &Plan, job: &Job, json: &Path) -> Vec<String> {
     let (what, episodes) = if job.is_skills() {
         ("graphs", plan.eval.graph_episodes)
     } else {
         ("task", plan.eval.task_episodes)
     };
-    let eval = vec![
+    let latest = PathBuf::from(&plan.name); // placeholder, replaced below
+    let _ = latest;
+    vec![
         "eval".into(),
         what.into(),
         "--checkpoint".into(),
-        latest.display().to_string(),
+        json.parent()
+            .expect("a run's files sit in its folder")
+            .join("checkpoints")
+            .join("latest")
+            .display()
+            .to_string(),
         "--episodes".into(),
         episodes.to_string(),
         "--seed".into(),
         plan.eval.seed.to_string(),
         "--json".into(),
-        run_dir.join(EVAL_FILE).display().to_string(),
-    ];
-    vec![train, eval]
+        json.display().to_string(),
+    ]
 }
 
-/// Run one job's commands with their output appended to its log; `Err` names the failing one.
-fn run_commands(bin: &Path, commands: &[Vec<String>], log: &Path) -> Result<()> {
+/// Run one job's commands with their output appended to its log, calling `after(k)` once
+/// command `k` succeeded; `Err` names the failing one.
+fn run_commands(
+    bin: &Path,
+    commands: &[Vec<String>],
+    log: &Path,
+    mut after: impl FnMut(usize) -> Result<()>,
+) -> Result<()> {
     std::fs::create_dir_all(log.parent().expect("log files sit in logs/"))?;
     let mut file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(log)
         .with_context(|| format!("opening {}", log.display()))?;
-    for args in commands {
+    for (k, args) in commands.iter().enumerate() {
         writeln!(file, "$ skild {}", args.join(" "))?;
         let mut child = Command::new(bin)
             .args(args)
@@ -109,6 +174,7 @@ fn run_commands(bin: &Path, commands: &[Vec<String>], log: &Path) -> Result<()> 
                 log.display()
             );
         }
+        after(k)?;
     }
     Ok(())
 }
@@ -116,21 +182,54 @@ fn run_commands(bin: &Path, commands: &[Vec<String>], log: &Path) -> Result<()> 
 /// The job's child process, for the signal handler of `run-job` to pass a stop on.
 static CHILD: AtomicI32 = AtomicI32::new(0);
 
-/// Run a job's commands, keep the attempt, write `job.json` when they all succeeded. Returns
-/// the attempt's seconds.
+/// Where a job's milestone evaluations go: the store, with what a record needs.
+#[derive(Clone)]
+pub struct MilestoneSink {
+    pub store: ResultStore,
+    pub plan: Plan,
+    pub config: ResolvedConfig,
+}
+
+impl MilestoneSink {
+    /// Record the milestone at `steps` (once: a record that exists stays as it is).
+    fn record(&self, exp: &ExperimentDir, job: &Job, steps: u64, seconds: f64) -> Result<()> {
+        let record = exp.milestone_result_of(&self.plan, job, &self.config, steps, seconds)?;
+        match self.store.write_new(&record) {
+            Ok(path) => println!("record   {}", path.display()),
+            Err(StoreError::Exists { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
+        Ok(())
+    }
+}
+
+/// Run a job's commands, record each milestone as its evaluation ends, keep the attempt, write
+/// `job.json` when they all succeeded. Returns the attempt's seconds.
 pub fn execute(
     bin: &Path,
     exp: &ExperimentDir,
     job: &Job,
-    commands: Vec<Vec<String>>,
+    commands: JobCommands,
     config_digest: String,
+    milestones: Option<MilestoneSink>,
 ) -> Result<f64> {
     let start = Instant::now();
     let started_unix = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs_f64())
         .unwrap_or(0.0);
-    let ran = run_commands(bin, &commands, &exp.log_file(job));
+    let JobCommands {
+        commands,
+        milestones: at,
+    } = commands;
+    let ran = run_commands(bin, &commands, &exp.log_file(job), |k| {
+        match (&milestones, at[k]) {
+            (Some(sink), Some(steps)) => {
+                sink.record(exp, job, steps, start.elapsed().as_secs_f64())
+            }
+            _ => Ok(()),
+        }
+    });
     let seconds = start.elapsed().as_secs_f64();
     let attempt = Attempt {
         started_unix,
@@ -193,12 +292,14 @@ pub fn run_one(a: &RunJobArgs) -> Result<ExitCode> {
         a.job,
         p.exp.log_file(&p.jobs[k]).display()
     );
+    let sink = p.milestone_sink(k);
     let seconds = execute(
         &bin,
         &p.exp,
         &p.jobs[k],
         commands,
         p.configs[k].digest.clone(),
+        sink,
     )?;
     if let Some(path) = p.record(k)? {
         println!("record   {}", path.display());

@@ -86,9 +86,10 @@ pub fn run_plan(a: &RunArgs) -> Result<ExitCode> {
             let commands = job_commands(&p.exp, &p.jobs, &p.jobs[k], &p.plan);
             let (tx, bin, exp, job) = (tx.clone(), bin.clone(), p.exp.clone(), p.jobs[k].clone());
             let digest = p.configs[k].digest.clone();
+            let sink = p.milestone_sink(k);
             println!("start    {} (log {})", job.id, exp.log_file(&job).display());
             std::thread::spawn(move || {
-                let result = execute(&bin, &exp, &job, commands, digest);
+                let result = execute(&bin, &exp, &job, commands, digest, sink);
                 let _ = tx.send((k, result));
             });
         }

@@ -119,6 +119,23 @@ impl Prepared {
         Ok(())
     }
 
+    /// What job `k` needs to record its milestones, when it has any and there is a store.
+    pub fn milestone_sink(&self, k: usize) -> Option<super::job::MilestoneSink> {
+        let store = self.store.clone()?;
+        let env = self
+            .plan
+            .env
+            .iter()
+            .find(|e| e.label() == self.jobs[k].label)?;
+        (self.jobs[k].is_skills() && !env.milestones().is_empty()).then(|| {
+            super::job::MilestoneSink {
+                store,
+                plan: self.plan.clone(),
+                config: self.configs[k].clone(),
+            }
+        })
+    }
+
     /// The skill job a task job runs on.
     pub fn needs(&self, k: usize) -> Option<usize> {
         match &self.jobs[k].kind {

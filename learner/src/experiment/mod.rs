@@ -143,6 +143,24 @@ impl ExperimentDir {
             .unwrap_or_default()
     }
 
+    /// The evaluation file of a skill job's milestone at `steps`.
+    pub fn milestone_eval_file(&self, job: &Job, steps: u64) -> PathBuf {
+        self.run_dir(job).join(format!("eval-{steps}.json"))
+    }
+
+    /// The evaluation of a skill job's milestone, if it has one.
+    pub fn milestone_eval(&self, job: &Job, steps: u64) -> Option<EvalResult> {
+        let text = std::fs::read_to_string(self.milestone_eval_file(job, steps)).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    /// The env steps of the run's newest checkpoint.
+    pub fn checkpoint_step(&self, job: &Job) -> Option<u64> {
+        std::fs::read_to_string(self.run_dir(job).join("checkpoints").join("latest"))
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+    }
+
     /// The results-store record of a job that finished here: its run's facts (run.json,
     /// eval.json, the `test/…` curves of metrics.csv, the attempts) with the job's config.
     pub fn result_of(
@@ -152,13 +170,53 @@ impl ExperimentDir {
         config: &ResolvedConfig,
     ) -> Result<JobResult, StoreError> {
         let dir = self.run_dir(job);
+        let eval = self.eval(job).ok_or_else(|| StoreError::Damaged {
+            path: dir.clone(),
+            why: format!("no readable {EVAL_FILE}"),
+        })?;
+        self.record_from_run(plan, job, config, eval, None, 0.0)
+    }
+
+    /// The record of a skill job's milestone at `steps`, while the job goes on: its own id
+    /// (`…/skills@300k`), the milestone's evaluation, the curves up to it, and the seconds of
+    /// the earlier attempts plus `seconds_now` of this one.
+    pub fn milestone_result_of(
+        &self,
+        plan: &Plan,
+        job: &Job,
+        config: &ResolvedConfig,
+        steps: u64,
+        seconds_now: f64,
+    ) -> Result<JobResult, StoreError> {
+        let eval = self
+            .milestone_eval(job, steps)
+            .ok_or_else(|| StoreError::Damaged {
+                path: self.milestone_eval_file(job, steps),
+                why: "not a readable evaluation".into(),
+            })?;
+        let mut at = job.clone();
+        at.id = job.milestone_id(steps);
+        at.steps = steps;
+        let mut record = self.record_from_run(plan, job, config, eval, Some(steps), seconds_now)?;
+        record.job = RecordedJob::of(&at);
+        record.steps = steps;
+        Ok(record.seal())
+    }
+
+    fn record_from_run(
+        &self,
+        plan: &Plan,
+        job: &Job,
+        config: &ResolvedConfig,
+        eval: EvalResult,
+        up_to: Option<u64>,
+        seconds_now: f64,
+    ) -> Result<JobResult, StoreError> {
+        let dir = self.run_dir(job);
         let damaged = |why: String| StoreError::Damaged {
             path: dir.clone(),
             why,
         };
-        let eval = self
-            .eval(job)
-            .ok_or_else(|| damaged(format!("no readable {EVAL_FILE}")))?;
         let info_path = dir.join(crate::run_dir::directory::RUN_INFO_FILE);
         let info: crate::run_dir::RunInfo = std::fs::read_to_string(&info_path)
             .ok()
@@ -176,8 +234,12 @@ impl ExperimentDir {
             .names()
             .filter(|n| n.starts_with("test/"))
             .map(|n| {
-                let points: Vec<(u64, f64)> =
-                    metrics.get(n).iter().map(|p| (p.step, p.value)).collect();
+                let points: Vec<(u64, f64)> = metrics
+                    .get(n)
+                    .iter()
+                    .filter(|p| up_to.is_none_or(|m| p.step <= m))
+                    .map(|p| (p.step, p.value))
+                    .collect();
                 (
                     n.to_string(),
                     store::thin_curve(&points, store::CURVE_POINTS),
@@ -200,7 +262,7 @@ impl ExperimentDir {
             recorded_by: crate::run_dir::run_info::SKILD_VERSION.to_string(),
             cpu: store::cpu_model(),
             finished_at: crate::run_dir::run_info::utc_rfc3339(now),
-            wall_seconds: attempts.iter().map(|a| a.seconds).sum(),
+            wall_seconds: attempts.iter().map(|a| a.seconds).sum::<f64>() + seconds_now,
             attempts: attempts.len(),
             eval,
             curves,

@@ -83,6 +83,10 @@ pub struct EnvPlan {
     /// Extra config files for this env's jobs (after the plan's `configs`).
     #[serde(default)]
     pub configs: Vec<PathBuf>,
+    /// Evaluate each skill job every this many env steps on its way to `skill_steps` as well
+    /// (0 = only at the end); each milestone gets a record of its own (`skills@300k`).
+    #[serde(default)]
+    pub eval_every: u64,
 }
 
 impl EnvPlan {
@@ -99,6 +103,17 @@ impl EnvPlan {
     /// Env steps of a flat method's run: K_pt + K_ft.
     pub fn flat_steps(&self) -> u64 {
         self.skill_steps + self.task_steps
+    }
+
+    /// The env steps at which a skill job is evaluated before its end (`eval_every`).
+    pub fn milestones(&self) -> Vec<u64> {
+        if self.eval_every == 0 {
+            return Vec::new();
+        }
+        (1..)
+            .map(|k| k * self.eval_every)
+            .take_while(|&m| m < self.skill_steps)
+            .collect()
     }
 }
 
@@ -158,6 +173,11 @@ pub struct Job {
 }
 
 impl Job {
+    /// The id of the job's milestone record at `steps` (`…/skills@300k`).
+    pub fn milestone_id(&self, steps: u64) -> String {
+        format!("{}@{}", self.id, super::report::steps_text(steps))
+    }
+
     /// Is this a skill job?
     pub fn is_skills(&self) -> bool {
         self.kind == JobKind::Skills

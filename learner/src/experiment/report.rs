@@ -78,6 +78,27 @@ pub struct FinishedJob {
     pub eval: EvalResult,
     /// `test/episode/success` against env steps, thinned as a record keeps it.
     pub success: Vec<(u64, f64)>,
+    /// A skill job's evaluations on its way (`eval_every`): env steps → row → % of episodes,
+    /// ground-truth graphs.
+    pub milestones: Vec<(u64, BTreeMap<String, f64>)>,
+}
+
+/// The ground-truth visitation of an evaluation (empty for a task evaluation).
+fn shares(eval: &EvalResult) -> Option<BTreeMap<String, f64>> {
+    match eval {
+        EvalResult::Graphs(g) => Some(g.ground_truth.clone()),
+        EvalResult::Task(_) => None,
+    }
+}
+
+/// The milestones of `plan`'s env of `job`.
+fn milestones_of(plan: &Plan, job: &Job) -> Vec<u64> {
+    plan.env
+        .iter()
+        .find(|e| e.label() == job.label)
+        .filter(|_| job.is_skills())
+        .map(|e| e.milestones())
+        .unwrap_or_default()
 }
 
 /// The plan's finished jobs in an experiment directory.
@@ -97,7 +118,16 @@ pub fn finished_in_dir(exp: &ExperimentDir, plan: &Plan) -> Vec<FinishedJob> {
                     thin_curve(&points, CURVE_POINTS)
                 })
                 .unwrap_or_default();
-            Some(FinishedJob { job, eval, success })
+            let milestones = milestones_of(plan, &job)
+                .into_iter()
+                .filter_map(|m| Some((m, shares(&exp.milestone_eval(&job, m)?)?)))
+                .collect();
+            Some(FinishedJob {
+                job,
+                eval,
+                success,
+                milestones,
+            })
         })
         .collect()
 }
@@ -108,9 +138,18 @@ pub fn finished_in_store(plan: &Plan, records: &[JobResult]) -> Vec<FinishedJob>
         .into_iter()
         .filter_map(|job| {
             let r = records.iter().find(|r| r.job.id == job.id)?;
+            let milestones = milestones_of(plan, &job)
+                .into_iter()
+                .filter_map(|m| {
+                    let id = job.milestone_id(m);
+                    let at = records.iter().find(|r| r.job.id == id)?;
+                    Some((m, shares(&at.eval)?))
+                })
+                .collect();
             Some(FinishedJob {
                 eval: r.eval.clone(),
                 success: r.curves.get(TEST_SUCCESS).cloned().unwrap_or_default(),
+                milestones,
                 job,
             })
         })
@@ -269,6 +308,9 @@ pub fn write_report(
             }
             let _ = writeln!(md);
         }
+        if !env.milestones().is_empty() {
+            write_milestones(&mut md, &mut summary, plan, env, finished, &names, out)?;
+        }
         if env.tasks.is_empty() {
             continue;
         }
@@ -384,6 +426,199 @@ fn tick_text(x: f64) -> String {
     } else {
         format!("{x:.0}")
     }
+}
+
+/// The rows a visitation-against-budget table follows: the paper's on Cleaning Car, else the
+/// seven rows most induced at the end.
+fn followed_rows(
+    env_id: &str,
+    runs: &[&FinishedJob],
+    names: &[&str],
+) -> Vec<(String, Option<f64>)> {
+    if env_id == "cleaning_car" {
+        return PAPER_CLEANING_CAR
+            .iter()
+            .map(|(row, paper)| (canonical_row(row, names), Some(paper[0])))
+            .collect();
+    }
+    let mut last: BTreeMap<String, f64> = BTreeMap::new();
+    for f in runs {
+        if let Some(g) = shares(&f.eval) {
+            for (row, v) in g {
+                *last.entry(row).or_default() += v;
+            }
+        }
+    }
+    let mut rows: Vec<(String, f64)> = last.into_iter().collect();
+    rows.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    rows.into_iter().take(7).map(|(r, _)| (r, None)).collect()
+}
+
+/// Visitation against skill steps (`eval_every`): per method, a table of the followed rows at
+/// each milestone and at the end (mean over seeds), and a figure with the paper's values.
+fn write_milestones(
+    md: &mut String,
+    summary: &mut ReportSummary,
+    plan: &Plan,
+    env: &super::EnvPlan,
+    finished: &[FinishedJob],
+    names: &[&str],
+    out: &Path,
+) -> Result<(), ReportError> {
+    let mut steps = env.milestones();
+    steps.push(env.skill_steps);
+    for method in env.methods(plan) {
+        let runs: Vec<&FinishedJob> = finished
+            .iter()
+            .filter(|f| f.job.label == env.label() && f.job.is_skills() && &f.job.method == method)
+            .collect();
+        if runs.is_empty() {
+            continue;
+        }
+        let rows = followed_rows(&env.id, &runs, names);
+        // row → step → shares over seeds.
+        let at = |row: &str, step: u64| -> Vec<f64> {
+            runs.iter()
+                .filter_map(|f| {
+                    let shares = if step == env.skill_steps {
+                        shares(&f.eval)
+                    } else {
+                        f.milestones
+                            .iter()
+                            .find(|(m, _)| *m == step)
+                            .map(|(_, s)| s.clone())
+                    }?;
+                    Some(shares.get(row).copied().unwrap_or(0.0))
+                })
+                .collect()
+        };
+        let _ = writeln!(md, "### Visitation against skill steps, {method}\n");
+        let _ = writeln!(
+            md,
+            "% of {} episodes of random skills (`skild eval graphs --seed {}`) at each {} skill \
+             steps, ground-truth graphs; mean over the seeds evaluated there.\n",
+            plan.eval.graph_episodes,
+            plan.eval.seed,
+            steps_text(env.eval_every)
+        );
+        let _ = write!(md, "| row |");
+        for s in &steps {
+            let _ = write!(md, " {} |", steps_text(*s));
+        }
+        let paper_col = rows.iter().any(|(_, p)| p.is_some());
+        if paper_col {
+            let _ = write!(md, " paper, 10M |");
+        }
+        let _ = writeln!(
+            md,
+            "\n|---|{}{}",
+            "---|".repeat(steps.len()),
+            if paper_col { "---|" } else { "" }
+        );
+        let mut lines: Vec<RowLine> = Vec::new();
+        for (row, paper) in &rows {
+            let _ = write!(md, "| {row} |");
+            let mut line = Vec::new();
+            for s in &steps {
+                let v = at(row, *s);
+                if v.is_empty() {
+                    let _ = write!(md, " – |");
+                } else {
+                    let mean = v.iter().sum::<f64>() / v.len() as f64;
+                    let _ = write!(md, " {mean:.1} |");
+                    line.push((*s, mean));
+                }
+            }
+            if let Some(p) = paper {
+                let _ = write!(md, " {p:.1} |");
+            }
+            let _ = writeln!(md);
+            lines.push((row.clone(), line, *paper));
+        }
+        let file = format!("visitation-{}-{method}.png", env.label());
+        let path = out.join(&file);
+        draw_rows(&path, &format!("{} visitation, {method}", env.id), &lines)?;
+        summary.figures.push(path);
+        let _ = writeln!(
+            md,
+            "\n![visitation against steps]({file})\n\n*% of episodes that induce each row \
+             against skill steps; dashed: the paper's SkiLD at 10M steps.*\n"
+        );
+    }
+    Ok(())
+}
+
+type RowLine = (String, Vec<(u64, f64)>, Option<f64>);
+
+/// One PNG: a line per row against env steps, and its paper value as a dashed line.
+fn draw_rows(path: &Path, title: &str, lines: &[RowLine]) -> Result<(), ReportError> {
+    let (w, h) = (800u32, 480u32);
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let err = |msg: String| ReportError::Plot {
+        path: path.to_path_buf(),
+        msg,
+    };
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+        let x1 = lines
+            .iter()
+            .flat_map(|(_, l, _)| l.iter().map(|p| p.0))
+            .max()
+            .unwrap_or(1)
+            .max(1) as f64;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0f64..x1 * 1.02, 0f64..100.0)
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc("skill env steps")
+            .y_desc("% of episodes")
+            .x_label_formatter(&|x| tick_text(*x))
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        for (i, (row, line, paper)) in lines.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            chart
+                .draw_series(LineSeries::new(
+                    line.iter().map(|p| (p.0 as f64, p.1)),
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| err(e.to_string()))?
+                .label(row.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                });
+            chart
+                .draw_series(
+                    line.iter()
+                        .map(|p| Circle::new((p.0 as f64, p.1), 3, color.filled())),
+                )
+                .map_err(|e| err(e.to_string()))?;
+            if let Some(p) = paper {
+                // Dashes: short segments along the paper's value.
+                let dashes = (0..40).map(|k| {
+                    let a = x1 * k as f64 / 40.0;
+                    PathElement::new(vec![(a, *p), (a + x1 / 80.0, *p)], color.stroke_width(1))
+                });
+                chart.draw_series(dashes).map_err(|e| err(e.to_string()))?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        root.present().map_err(|e| err(e.to_string()))?;
+    }
+    crate::run_dir::plot::write_png(path, w, h, &rgb).map_err(|e| err(e.to_string()))
 }
 
 /// (step, mean, std) over runs at every step any run logged (a run counts where it has the step).
