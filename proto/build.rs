@@ -14,6 +14,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         // Columns stay `bytes::Bytes`: a batch moves into and out of messages without copies.
         .bytes(".skild.v1")
+        // Undecodable bytes are the peer's fault: INVALID_ARGUMENT (src/codec.rs), not INTERNAL.
+        .codec_path("crate::codec::SkildCodec")
         .compile_fds(fds)?;
     Ok(())
 }

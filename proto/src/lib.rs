@@ -5,9 +5,12 @@
 //!   `skild.v1`: `TransitionIngest`, `ActorRegistry`, `ModelServer`, `Stats`.
 //! - [`FILE_DESCRIPTOR_SET`]: the encoded descriptor set, for tonic-reflection.
 //! - [`PROTOCOL_VERSION`] and [`check_version`]: the version every message carries.
+//! - [`codec`]: the codec of every method; bytes that are not the message are INVALID_ARGUMENT.
 //!
 //! The mapping between [`v1::TransitionBatch`] and the in-memory
 //! `skild_core::transition::TransitionBatch` lives in `skild-transport` (`wire.rs`), in one place.
+
+pub mod codec;
 
 /// Generated code of package `skild.v1` (see `skild.proto` for every field's units and guarantees).
 #[allow(missing_docs, clippy::all, clippy::pedantic)]

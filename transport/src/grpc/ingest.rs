@@ -271,11 +271,11 @@ impl IngestService {
     }
 }
 
-/// A message tonic could not decode (not protobuf, or over the size limit) is the actor's
-/// fault: INVALID_ARGUMENT naming the message, not INTERNAL.
+/// A message over the size limit is the actor's fault: INVALID_ARGUMENT naming the message.
+/// (Bytes that are not protobuf already are, in the codec: `skild_proto::codec`.)
 fn undecodable(status: Status) -> Status {
     match status.code() {
-        tonic::Code::Internal | tonic::Code::OutOfRange | tonic::Code::ResourceExhausted => {
+        tonic::Code::OutOfRange | tonic::Code::ResourceExhausted => {
             Status::invalid_argument(format!("ShipRequest: {}", status.message()))
         }
         _ => status,
