@@ -7,7 +7,12 @@
 //! (one atomic step), and only then is `latest` replaced (write `latest.tmp`, fsync, rename). A
 //! crash at any point leaves `latest` naming a complete checkpoint; half-written folders are
 //! hidden (`.tmp-*`) and removed by the next save. After each save the numbered folders beyond the
-//! newest K are deleted. The schedule (every `train.checkpoint_every_env_steps`, keep
+//! newest K are deleted.
+//!
+//! Every file of a checkpoint has a digest in `digests.txt` ([`super::digests`]), checked before
+//! anything is loaded. Resuming refuses a checkpoint with a damaged or missing file, naming it,
+//! and falls back to the newest intact one, saying so; a missing or dangling `latest` falls back
+//! the same way. The schedule (every `train.checkpoint_every_env_steps`, keep
 //! `train.keep_checkpoints`) is the config's (`shared/spec/skild.md` §1.1 "checkpoint").
 
 use std::fs::File;
@@ -20,6 +25,7 @@ use super::checkpoint_state::{
     config_changes, config_hash, config_mismatch, ConfigChange, StateFile, TrainingState,
     CHECKPOINT_FORMAT_VERSION,
 };
+use super::digests::{self, Digesting, FileDigest, DIGESTS_FILE};
 use super::error::{io_err, Result, RunDirError};
 use super::metrics::unix_now;
 
@@ -77,7 +83,7 @@ fn check_extra_name(name: &str) -> Result<()> {
     {
         return bad("use only ASCII letters, digits and _ - .");
     }
-    if [STATE_FILE, CONFIG_FILE, LATEST_FILE].contains(&name) {
+    if [STATE_FILE, CONFIG_FILE, LATEST_FILE, DIGESTS_FILE].contains(&name) {
         return bad("is the name of a checkpoint file");
     }
     Ok(())
@@ -124,6 +130,8 @@ impl CheckpointStore {
 
     /// Write a checkpoint atomically, point `latest` at it and prune old ones; returns its folder.
     /// Saving the same env step twice (e.g. Ctrl-C right after a periodic save) replaces it.
+    /// A save that fails (a full disk) removes what it wrote; `latest` still names the
+    /// checkpoint before it.
     pub fn save(
         &self,
         state: &TrainingState,
@@ -140,14 +148,29 @@ impl CheckpointStore {
             std::fs::remove_dir_all(&tmp).map_err(io_err("remove", &tmp))?;
         }
         std::fs::create_dir(&tmp).map_err(io_err("create", &tmp))?;
+        let written = self.write_folder(&tmp, &name, state, extras, config);
+        if written.is_err() && tmp.exists() {
+            let _ = std::fs::remove_dir_all(&tmp);
+        }
+        written
+    }
 
+    /// [`CheckpointStore::save`] once its temp folder `tmp` exists.
+    fn write_folder(
+        &self,
+        tmp: &Path,
+        name: &str,
+        state: &TrainingState,
+        extras: Vec<Extra<'_>>,
+        config: &SkildConfig,
+    ) -> Result<PathBuf> {
         let config_toml = config.to_toml();
-        write_synced(&tmp.join(CONFIG_FILE), |w| {
+        let mut files = vec![write_synced(tmp, CONFIG_FILE, |w| {
             w.write_all(config_toml.as_bytes())
-        })?;
+        })?];
         let mut extra_names = Vec::with_capacity(extras.len());
         for extra in extras {
-            write_synced(&tmp.join(&extra.name), extra.write)?;
+            files.push(write_synced(tmp, &extra.name, extra.write)?);
             extra_names.push(extra.name);
         }
         let state_file = StateFile {
@@ -155,32 +178,36 @@ impl CheckpointStore {
             config_hash: config_hash(&config_toml),
             wall_time: unix_now(),
             extras: extra_names,
+            digests: true,
             training: state.clone(),
         };
         let json = serde_json::to_vec_pretty(&state_file).expect("state serialises");
-        // state.json last: a folder without it was never finished.
-        write_synced(&tmp.join(STATE_FILE), |w| w.write_all(&json))?;
-        fsync_dir(&tmp)?;
+        // state.json after the parts: a folder without it was never finished.
+        files.push(write_synced(tmp, STATE_FILE, |w| w.write_all(&json))?);
+        let manifest = digests::render(&files);
+        write_synced(tmp, DIGESTS_FILE, |w| w.write_all(manifest.as_bytes()))?;
+        fsync_dir(tmp)?;
 
-        let folder = self.dir.join(&name);
+        let folder = self.dir.join(name);
         if folder.exists() {
             let old = self.dir.join(format!(".old-{name}-{}", std::process::id()));
             std::fs::rename(&folder, &old).map_err(io_err("rename", &folder))?;
-            std::fs::rename(&tmp, &folder).map_err(io_err("rename", &tmp))?;
+            std::fs::rename(tmp, &folder).map_err(io_err("rename", tmp))?;
             std::fs::remove_dir_all(&old).map_err(io_err("remove", &old))?;
         } else {
-            std::fs::rename(&tmp, &folder).map_err(io_err("rename", &tmp))?;
+            std::fs::rename(tmp, &folder).map_err(io_err("rename", tmp))?;
         }
         fsync_dir(&self.dir)?;
-        self.point_latest_at(&name)?;
-        self.prune(&name)?;
+        self.point_latest_at(name)?;
+        self.prune(name)?;
         Ok(folder)
     }
 
     /// Replace `latest` atomically with one naming `name`.
     fn point_latest_at(&self, name: &str) -> Result<()> {
-        let tmp = self.dir.join(format!("{LATEST_FILE}.tmp"));
-        write_synced(&tmp, |w| writeln!(w, "{name}"))?;
+        let tmp_name = format!("{LATEST_FILE}.tmp");
+        let tmp = self.dir.join(&tmp_name);
+        write_synced(&self.dir, &tmp_name, |w| writeln!(w, "{name}"))?;
         let latest = self.dir.join(LATEST_FILE);
         std::fs::rename(&tmp, &latest).map_err(io_err("rename", &tmp))?;
         fsync_dir(&self.dir)
@@ -213,7 +240,11 @@ impl CheckpointStore {
         let text = match std::fs::read_to_string(&latest) {
             Ok(text) => text,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                return Ok(self.numbered()?.pop().map(|(_, path)| path));
+                let newest = self.numbered()?.pop().map(|(_, path)| path);
+                if let Some(folder) = &newest {
+                    tracing::warn!(latest = %latest.display(), checkpoint = %folder.display(), "no `latest`; using the newest complete checkpoint");
+                }
+                return Ok(newest);
             }
             Err(e) => {
                 return Err(RunDirError::Io {
@@ -255,16 +286,51 @@ impl CheckpointStore {
         Ok(())
     }
 
-    /// Load the checkpoint `latest` names (see [`CheckpointStore::load`]); `None` if there is none.
+    /// Load the checkpoint `latest` names (see [`load_checkpoint`]); `None` if there is none.
+    /// A damaged one is refused, naming the file, and the newest intact one is loaded instead,
+    /// saying so; so is a missing or dangling `latest`. An error only when none is intact.
     pub fn load_latest(
         &self,
         config: &SkildConfig,
         allow_config_change: bool,
     ) -> Result<Option<LoadedCheckpoint>> {
-        match self.latest()? {
-            Some(folder) => load_checkpoint(&folder, config, allow_config_change).map(Some),
-            None => Ok(None),
+        let mut candidates: Vec<PathBuf> = Vec::new();
+        match self.latest() {
+            Ok(Some(folder)) => candidates.push(folder),
+            Ok(None) => return Ok(None),
+            Err(e @ RunDirError::Latest { .. }) => {
+                tracing::warn!(error = %e, "ignoring `latest`; trying the newest complete checkpoint");
+            }
+            Err(e) => return Err(e),
         }
+        for (_, folder) in self.numbered()?.into_iter().rev() {
+            if !candidates.contains(&folder) {
+                candidates.push(folder);
+            }
+        }
+        let mut refused = Vec::new();
+        for folder in candidates {
+            match load_checkpoint(&folder, config, allow_config_change) {
+                Ok(loaded) => {
+                    if !refused.is_empty() {
+                        tracing::warn!(checkpoint = %folder.display(), refused = refused.len(), "falling back to the newest intact checkpoint");
+                    }
+                    return Ok(Some(loaded));
+                }
+                Err(e) if e.is_damage() => {
+                    tracing::error!(checkpoint = %folder.display(), error = %e, "refusing a damaged checkpoint");
+                    refused.push(e.to_string());
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        if refused.is_empty() {
+            return Ok(None);
+        }
+        Err(RunDirError::NoIntactCheckpoint {
+            path: self.dir.clone(),
+            refused: refused.join("; "),
+        })
     }
 }
 
@@ -295,9 +361,32 @@ pub fn load_checkpoint(
     config: &SkildConfig,
     allow_config_change: bool,
 ) -> Result<LoadedCheckpoint> {
+    let verified = check_digests(folder)?;
     let state_path = folder.join(STATE_FILE);
     let text = std::fs::read_to_string(&state_path).map_err(io_err("read", &state_path))?;
     let state = StateFile::parse(&text, &state_path)?;
+    match (&verified, state.digests) {
+        (Some(files), _) => {
+            let listed = |n: &str| files.iter().any(|f| f.name == n);
+            for name in state.extras.iter().map(String::as_str).chain([CONFIG_FILE]) {
+                if !listed(name) {
+                    return Err(RunDirError::Damaged {
+                        path: folder.join(DIGESTS_FILE),
+                        why: format!("does not list `{name}`, which {STATE_FILE} names"),
+                    });
+                }
+            }
+        }
+        (None, true) => {
+            return Err(RunDirError::Damaged {
+                path: folder.join(DIGESTS_FILE),
+                why: format!("missing; {STATE_FILE} says the checkpoint has one"),
+            })
+        }
+        (None, false) => {
+            tracing::warn!(checkpoint = %folder.display(), "a checkpoint written without digests: its files are not checked")
+        }
+    }
 
     let current_toml = config.to_toml();
     let mut changes = Vec::new();
@@ -341,20 +430,42 @@ fn parse_folder_name(name: &str) -> Option<u64> {
     }
 }
 
-/// Create `path`, fill it with `write`, fsync it.
+/// Every file of `folder` checked against its `digests.txt`, which is returned; `None` when the
+/// folder has none (a checkpoint of an earlier build, or one whose manifest was lost).
+fn check_digests(folder: &Path) -> Result<Option<Vec<FileDigest>>> {
+    let manifest = folder.join(DIGESTS_FILE);
+    if !manifest.is_file() {
+        return Ok(None);
+    }
+    let files = digests::parse(&manifest)?;
+    for f in &files {
+        digests::check(folder, f)?;
+    }
+    Ok(Some(files))
+}
+
+/// Create `dir/name`, fill it with `write`, fsync it; its digest.
 fn write_synced(
-    path: &Path,
+    dir: &Path,
+    name: &str,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
-) -> Result<()> {
+) -> Result<FileDigest> {
+    let path = &dir.join(name);
     let file = File::create(path).map_err(io_err("create", path))?;
-    let mut out = BufWriter::new(file);
+    let mut out = Digesting::new(BufWriter::new(file));
     write(&mut out).map_err(io_err("write", path))?;
+    let (out, len, crc) = out.finish();
     let file = out.into_inner().map_err(|e| RunDirError::Io {
         op: "write",
         path: path.to_path_buf(),
         source: e.into_error(),
     })?;
-    file.sync_all().map_err(io_err("fsync", path))
+    file.sync_all().map_err(io_err("fsync", path))?;
+    Ok(FileDigest {
+        name: name.to_string(),
+        len,
+        crc,
+    })
 }
 
 /// fsync a directory so the renames and creations inside it survive a power loss.

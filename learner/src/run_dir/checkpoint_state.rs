@@ -39,6 +39,9 @@ pub(crate) struct StateFile {
     pub wall_time: f64,
     /// Names of the files of the run's parts in the folder.
     pub extras: Vec<String>,
+    /// Whether the folder has a `digests.txt` (false in checkpoints of earlier builds).
+    #[serde(default)]
+    pub digests: bool,
     /// The trainer's state.
     pub training: TrainingState,
 }

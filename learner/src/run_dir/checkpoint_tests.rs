@@ -8,6 +8,7 @@ use super::checkpoint::{
     checkpoint_folder_name, CheckpointStore, Extra, CONFIG_FILE, LATEST_FILE, STATE_FILE,
 };
 use super::checkpoint_state::{config_hash, TrainingState, CHECKPOINT_FORMAT_VERSION};
+use super::digests::DIGESTS_FILE;
 use super::test_dir::TestDir;
 
 fn state(env_step: u64) -> TrainingState {
@@ -59,6 +60,7 @@ fn save_then_load_restores_state_and_files() {
         names,
         [
             "config.toml",
+            "digests.txt",
             "graph_history.json",
             "replay.bin",
             "state.json"
@@ -80,6 +82,8 @@ fn another_format_version_is_refused() {
     );
     assert_ne!(bumped, text);
     std::fs::write(&path, bumped).unwrap();
+    // As another build would have written it: its own digests, which this one does not read.
+    std::fs::remove_file(folder.join(DIGESTS_FILE)).unwrap();
     let err = store.load_latest(&config, false).unwrap_err().to_string();
     assert!(
         err.contains(&format!("format version {}", CHECKPOINT_FORMAT_VERSION + 1))
@@ -138,7 +142,9 @@ fn a_checkpoint_from_before_a_key_existed_loads_without_the_override() {
     let mut state_json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&state_path).unwrap()).unwrap();
     state_json["config_hash"] = config_hash(&old_toml).into();
+    state_json.as_object_mut().unwrap().remove("digests");
     std::fs::write(&state_path, state_json.to_string()).unwrap();
+    std::fs::remove_file(folder.join(DIGESTS_FILE)).unwrap();
 
     let loaded = store.load_latest(&config, false).unwrap();
     assert!(loaded.unwrap().config_changes.is_empty());

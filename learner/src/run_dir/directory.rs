@@ -92,6 +92,7 @@ impl RunDir {
                 });
             }
         }
+        check_writable(root, &[])?;
         for dir in [TB_DIR, CHECKPOINTS_DIR, LOGS_DIR] {
             let path = root.join(dir);
             std::fs::create_dir_all(&path).map_err(io_err("create", &path))?;
@@ -132,6 +133,7 @@ impl RunDir {
                 });
             }
         }
+        check_writable(root, &[CHECKPOINTS_DIR, LOGS_DIR, TB_DIR])?;
         let config_path = root.join(RUN_CONFIG_FILE);
         let saved = std::fs::read_to_string(&config_path).map_err(io_err("read", &config_path))?;
         let changes = config_changes(&saved, &config.to_toml(), &config_path)?;
@@ -234,6 +236,24 @@ impl RunDir {
     pub fn read_metrics(&self) -> Result<MetricsTable> {
         read_metrics_csv(&self.metrics_path())
     }
+}
+
+/// Refuse a run directory that cannot be written (a read-only mount, say) before any training:
+/// create and delete a probe file in `root` (created if missing) and in each existing `sub`.
+fn check_writable(root: &Path, subs: &[&str]) -> Result<()> {
+    let not_writable = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| RunDirError::NotWritable { path, source }
+    };
+    std::fs::create_dir_all(root).map_err(not_writable(root))?;
+    let dirs = std::iter::once(root.to_path_buf()).chain(subs.iter().map(|s| root.join(s)));
+    for dir in dirs.filter(|d| d.is_dir()) {
+        let probe = dir.join(format!(".write-probe-{}", std::process::id()));
+        std::fs::write(&probe, b"")
+            .and_then(|()| std::fs::remove_file(&probe))
+            .map_err(not_writable(&dir))?;
+    }
+    Ok(())
 }
 
 /// Write `path` by writing a sibling temp file, fsyncing it and renaming it over `path`.

@@ -13,6 +13,18 @@ pub enum RunDirError {
         path: PathBuf,
         source: std::io::Error,
     },
+    /// The device under `path` is full.
+    #[error("no space left on the device of {path} ({op}); free space there, then --resume")]
+    NoSpace { op: &'static str, path: PathBuf },
+    /// The run directory (or a folder in it) cannot be written: checked before any training.
+    #[error(
+        "run directory {path} is not writable ({source}); a run writes its checkpoints, metrics \
+         and ingest log there: mount it read-write or choose another --run-dir"
+    )]
+    NotWritable {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// `--run-dir` points at an existing run and `--resume` was not given.
     #[error(
         "run directory {path} already holds a run ({marker} exists): pass --resume to continue it, \
@@ -82,6 +94,12 @@ pub enum RunDirError {
     /// An extra blob the checkpoint's state.json lists but whose file is gone.
     #[error("checkpoint {path}: extra `{name}` is listed in state.json but its file is missing")]
     ExtraMissing { path: PathBuf, name: String },
+    /// A checkpoint file that is not what was written: truncated, flipped bits, or missing.
+    #[error("damaged checkpoint file {path}: {why}")]
+    Damaged { path: PathBuf, why: String },
+    /// Every checkpoint of the run is damaged (each refusal was logged as it was found).
+    #[error("no intact checkpoint in {path}: {refused}")]
+    NoIntactCheckpoint { path: PathBuf, refused: String },
     /// The `latest` pointer names something that is not a complete checkpoint.
     #[error("{path}: {why}")]
     Latest { path: PathBuf, why: String },
@@ -93,6 +111,20 @@ pub enum RunDirError {
     Signal(String),
 }
 
+impl RunDirError {
+    /// A checkpoint file that is damaged or gone, as opposed to a config or version mismatch:
+    /// resuming falls back to an older checkpoint on these only.
+    pub fn is_damage(&self) -> bool {
+        matches!(
+            self,
+            RunDirError::Damaged { .. }
+                | RunDirError::ExtraMissing { .. }
+                | RunDirError::Json { .. }
+                | RunDirError::Toml { .. }
+        ) || matches!(self, RunDirError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound)
+    }
+}
+
 /// The run directory's result type.
 pub type Result<T, E = RunDirError> = std::result::Result<T, E>;
 
@@ -101,9 +133,25 @@ pub(crate) fn io_err<'p>(
     op: &'static str,
     path: &'p Path,
 ) -> impl FnOnce(std::io::Error) -> RunDirError + 'p {
-    move |source| RunDirError::Io {
-        op,
-        path: path.to_path_buf(),
-        source,
+    move |source| {
+        if is_no_space(&source) {
+            return RunDirError::NoSpace {
+                op,
+                path: path.to_path_buf(),
+            };
+        }
+        RunDirError::Io {
+            op,
+            path: path.to_path_buf(),
+            source,
+        }
     }
+}
+
+/// ENOSPC or EDQUOT: the device (or the user's quota on it) is full.
+pub fn is_no_space(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+    )
 }

@@ -8,6 +8,7 @@
 
 pub mod checkpoint;
 pub mod checkpoint_state;
+pub mod digests;
 pub mod directory;
 pub mod error;
 pub mod metrics;
@@ -18,6 +19,8 @@ pub mod run_info;
 pub mod shutdown;
 pub mod tensorboard;
 
+#[cfg(test)]
+mod checkpoint_damage_tests;
 #[cfg(test)]
 mod checkpoint_tests;
 #[cfg(test)]
