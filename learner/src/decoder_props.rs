@@ -20,6 +20,7 @@ fn state_json() -> String {
         config_hash: "0123456789abcdef".into(),
         wall_time: 1.7e9,
         extras: vec!["dynamics.safetensors".into(), "replay.bin".into()],
+        digests: true,
         training: TrainingState {
             env_step: 600,
             counters: [("dynamics_updates".to_string(), 12)].into(),
@@ -64,7 +65,7 @@ fn scratch() -> PathBuf {
 fn log_bytes() -> Vec<u8> {
     let dir = scratch().join("original");
     let _ = std::fs::remove_dir_all(&dir);
-    let (mut log, _) = IngestLog::open(&dir, 0).unwrap();
+    let (mut log, _) = IngestLog::open(&dir, 0, 1).unwrap();
     for seq in 1..=4 {
         log.append(&batch(seq)).unwrap();
     }
@@ -140,7 +141,7 @@ proptest! {
         std::fs::create_dir_all(dir.join(crate::ingest_log::INGEST_LOG_DIR)).unwrap();
         let file = dir.join(crate::ingest_log::INGEST_LOG_DIR).join("after-000000000000.bin");
         std::fs::write(&file, &bytes).unwrap();
-        match IngestLog::open(&dir, 0) {
+        match IngestLog::open(&dir, 0, 1) {
             Err(e) => prop_assert!(e.to_string().contains("after-000000000000.bin"), "{e}"),
             Ok((_, back)) => {
                 // Only whole, intact batches come back, in order, each one of those logged.

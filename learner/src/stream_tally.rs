@@ -101,8 +101,9 @@ impl StreamTally {
         }))
     }
 
-    /// Write the tally of the checkpoint at `env_steps` and delete the older ones.
-    pub fn save(&self, run_root: &Path, env_steps: u64) -> Result<(), TallyError> {
+    /// Write the tally of the checkpoint at `env_steps` and delete those beyond the newest
+    /// `keep` (the checkpoints kept, so a resume that falls back to an older one finds its tally).
+    pub fn save(&self, run_root: &Path, env_steps: u64, keep: usize) -> Result<(), TallyError> {
         let path = file_of(run_root, env_steps);
         let err = |p: &Path, e: std::io::Error| TallyError::File {
             path: p.to_path_buf(),
@@ -110,15 +111,35 @@ impl StreamTally {
         };
         let tmp = path.with_extension("tmp");
         let json = serde_json::to_vec(&self.streams()).expect("counts serialise");
-        std::fs::write(&tmp, json).map_err(|e| err(&tmp, e))?;
+        // Synced as its checkpoint is: a host crash after both keeps both.
+        std::fs::File::create(&tmp)
+            .and_then(|mut f| {
+                std::io::Write::write_all(&mut f, &json)?;
+                f.sync_all()
+            })
+            .map_err(|e| err(&tmp, e))?;
         std::fs::rename(&tmp, &path).map_err(|e| err(&path, e))?;
         let dir = run_root.join(INGEST_LOG_DIR);
+        std::fs::File::open(&dir)
+            .and_then(|d| d.sync_all())
+            .map_err(|e| err(&dir, e))?;
+        let mut saved = Vec::new();
         for entry in std::fs::read_dir(&dir).map_err(|e| err(&dir, e))? {
             let p = entry.map_err(|e| err(&dir, e))?.path();
-            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            if p != path && name.starts_with("streams-") && name.ends_with(".json") {
-                std::fs::remove_file(&p).map_err(|e| err(&p, e))?;
+            let step = p.file_name().and_then(|n| n.to_str()).and_then(|n| {
+                n.strip_prefix("streams-")?
+                    .strip_suffix(".json")?
+                    .parse::<u64>()
+                    .ok()
+            });
+            if let Some(step) = step {
+                saved.push((step, p));
             }
+        }
+        saved.sort();
+        let excess = saved.len().saturating_sub(keep.max(1));
+        for (_, p) in saved.into_iter().take(excess) {
+            std::fs::remove_file(&p).map_err(|e| err(&p, e))?;
         }
         Ok(())
     }
@@ -158,12 +179,13 @@ mod tests {
             t.add(&header(1, 9, seq), 4);
         }
         t.add(&header(0, 5, 1), 4);
-        t.save(dir.path(), 16).unwrap();
+        t.save(dir.path(), 8, 2).unwrap();
+        t.save(dir.path(), 16, 2).unwrap();
         t.add(&header(1, 9, 4), 4);
-        t.save(dir.path(), 20).unwrap();
+        t.save(dir.path(), 20, 2).unwrap();
         assert!(
-            !file_of(dir.path(), 16).exists(),
-            "older tallies are deleted"
+            !file_of(dir.path(), 8).exists() && file_of(dir.path(), 16).exists(),
+            "tallies beyond the newest 2 are deleted"
         );
         let mut back = StreamTally::load(dir.path(), 20).unwrap().unwrap();
         back.add(&header(1, 9, 5), 4);

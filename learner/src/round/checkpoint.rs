@@ -6,7 +6,8 @@ use std::path::PathBuf;
 use skild_core::config::SkildConfig;
 
 use crate::error::RunError;
-use crate::run_dir::{CheckpointStore, Extra, RunDir, TrainingState};
+use crate::run_dir::error::is_no_space;
+use crate::run_dir::{CheckpointStore, Extra, RunDir, RunDirError, TrainingState};
 use crate::skill_learner::SkillLearner;
 
 /// Save `learner` and the `files` (name, bytes) into a new checkpoint of `run`: the learner's
@@ -23,7 +24,18 @@ pub(super) fn save_learner_checkpoint(
         std::fs::remove_dir_all(&stage).map_err(|e| RunError::file(&stage, e))?;
     }
     std::fs::create_dir_all(&stage).map_err(|e| RunError::file(&stage, e))?;
-    learner.save(&stage)?;
+    if let Err(e) = learner.save(&stage) {
+        // A full disk: free what the stage took, and say so plainly.
+        std::fs::remove_dir_all(&stage).ok();
+        if no_space(&e) {
+            return Err(RunDirError::NoSpace {
+                op: "write",
+                path: stage,
+            }
+            .into());
+        }
+        return Err(e.into());
+    }
     let c = learner.counters();
     let counters = [
         ("dynamics_updates", c.dynamics_updates),
@@ -55,8 +67,25 @@ pub(super) fn save_learner_checkpoint(
         .collect();
     extras.extend(files.iter().map(|(name, bytes)| Extra::bytes(*name, bytes)));
     let store: CheckpointStore = run.checkpoints();
-    let folder = store.save(&state, extras, cfg)?;
+    let saved = store.save(&state, extras, cfg);
     std::fs::remove_dir_all(&stage).ok();
+    let folder = saved?;
     tracing::info!(env_steps = c.env_steps, folder = %folder.display(), "checkpoint");
     Ok(folder)
+}
+
+/// Is an I/O error of a full device somewhere in `e`'s chain of sources? The tensor writer
+/// keeps only the text of its I/O error, so the OS's words for ENOSPC and EDQUOT count too.
+fn no_space(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut next = Some(e);
+    while let Some(e) = next {
+        if e.downcast_ref::<std::io::Error>().is_some_and(is_no_space) {
+            return true;
+        }
+        next = e.source();
+    }
+    let text = e.to_string();
+    ["No space left on device", "Disk quota exceeded"]
+        .iter()
+        .any(|w| text.contains(w))
 }
