@@ -35,6 +35,9 @@ pub enum BenchCmd {
     Transport(TransportBenchArgs),
     /// Weight-broadcast latency from PublishWeights to receipt by N subscribers over loopback.
     Weights(WeightsBenchArgs),
+    /// Transitions/s the learner process acknowledges at `--durability process` and `host`
+    /// (ingest log, group commit), with 1, 4 and 16 gRPC actors, side by side.
+    Durability(DurabilityBenchArgs),
     /// Updates/s of every learner at the configured sizes, matmul FLOPs per env step against
     /// the matmul peak measured in the same run, and `train --local`'s env steps/s per phase.
     Learner(LearnerBenchArgs),
@@ -132,6 +135,24 @@ pub struct TransportBenchArgs {
     window: usize,
 }
 
+/// Flags of `skild bench durability`.
+#[derive(Args)]
+pub struct DurabilityBenchArgs {
+    /// Actor counts, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,4,16")]
+    actors: Vec<usize>,
+    /// Measured seconds per case.
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    /// Transitions per batch (envs per actor).
+    #[arg(long, default_value_t = 20)]
+    batch_len: usize,
+    /// Folder for the ingest logs: on the device a run directory would use (not a tmpfs, where
+    /// fsync costs nothing). Default: the system temp folder.
+    #[arg(long)]
+    dir: Option<std::path::PathBuf>,
+}
+
 /// Flags of `skild bench weights`.
 #[derive(Args)]
 pub struct WeightsBenchArgs {
@@ -155,6 +176,7 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
         BenchCmd::Dynamics(args) => dynamics(args),
         BenchCmd::Transport(args) => transport(args),
         BenchCmd::Weights(args) => weights(args),
+        BenchCmd::Durability(args) => durability(args),
         BenchCmd::Learner(args) => learner(args),
     }
 }
@@ -174,6 +196,7 @@ fn learner(args: LearnerBenchArgs) -> Result<ExitCode> {
         steps: None,
         seed: None,
         graphs: args.graphs,
+        durability: None,
         config: args.config,
     }
     .resolve(&SkildConfig::default())?;
@@ -368,6 +391,7 @@ fn flat_method_speed(args: &LearnerBenchArgs) -> Result<ExitCode> {
         steps: None,
         seed: None,
         graphs: args.graphs,
+        durability: None,
         config: args.config.clone(),
     };
     let flat = run.resolve(&SkildConfig::default())?;
@@ -533,6 +557,25 @@ fn transport(args: TransportBenchArgs) -> Result<ExitCode> {
     };
     let rows = transport::run(&config)?;
     print!("{}", transport::render(&rows));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `skild bench durability`: print the table of both settings.
+fn durability(args: DurabilityBenchArgs) -> Result<ExitCode> {
+    if args.actors.is_empty() || args.actors.contains(&0) || args.batch_len == 0 {
+        bail!("--actors and --batch-len must be at least 1");
+    }
+    if !(args.seconds.is_finite() && args.seconds > 0.0) {
+        bail!("--seconds {}: must be positive", args.seconds);
+    }
+    let config = skild_bench::durability::DurabilityConfig {
+        actors: args.actors,
+        seconds: args.seconds,
+        batch_len: args.batch_len,
+        dir: args.dir.unwrap_or_else(std::env::temp_dir),
+    };
+    let rows = skild_bench::durability::run(&config)?;
+    print!("{}", skild_bench::durability::render(&rows));
     Ok(ExitCode::SUCCESS)
 }
 

@@ -4,7 +4,7 @@
 use crate::config_args::ConfigArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
-use skild_core::config::{GraphSource, Method, Mode, SkildConfig};
+use skild_core::config::{Durability, GraphSource, Method, Mode, SkildConfig};
 use skild_core::replay::LowerReplay;
 use skild_learner::episode_recorder::EpisodeRecorder;
 use skild_learner::evaluation::{graph_visitation, run_episodes, EVAL_SEED_OFFSET};
@@ -50,8 +50,22 @@ pub struct RunConfigArgs {
     /// Where per-transition graphs come from.
     #[arg(long, value_enum)]
     pub graphs: Option<GraphsFlag>,
+    /// Learner process: acknowledge a batch once it is in the ingest log (`process`, survives a
+    /// crash of the learner) or once an fsync covers it (`host`, survives the loss of the
+    /// machine). Sets `train.durability`.
+    #[arg(long, value_enum)]
+    pub durability: Option<DurabilityFlag>,
     #[command(flatten)]
     pub config: ConfigArgs,
+}
+
+/// `--durability`.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum DurabilityFlag {
+    /// Acknowledged once written to the OS.
+    Process,
+    /// Acknowledged once fsynced.
+    Host,
 }
 
 /// `--method NAME` (the config's spelling, `skild-no-graph`).
@@ -80,6 +94,12 @@ impl RunConfigArgs {
         }
         if let Some(m) = self.method {
             cfg.train.method = m;
+        }
+        if let Some(d) = self.durability {
+            cfg.train.durability = match d {
+                DurabilityFlag::Process => Durability::Process,
+                DurabilityFlag::Host => Durability::Host,
+            };
         }
         if let Some(task) = &self.task {
             cfg.env.task = task.clone();

@@ -7,6 +7,8 @@
 //! - [`dynamics`]: dynamics updates/s and pCMI graphs/s (`skild bench dynamics`).
 //! - [`transport`]: one sender → one receiver over every transport, next to memcpy
 //!   (`skild bench transport`).
+//! - [`durability`]: acknowledged transitions/s at `train.durability = process` and `host`
+//!   (`skild bench durability`).
 //! - [`weights`]: weight-broadcast latency to N subscribers over loopback (`skild bench weights`).
 //! - [`learner`]: every learner's update speed, matmul FLOPs per env step against the measured
 //!   matmul peak (`skild bench learner`).
@@ -14,6 +16,7 @@
 //! - Criterion benches (`cargo bench -p skild-bench`): `env_step` (every env through `VecEnv`)
 //!   and `replay` (ingest and sampling of the lower replay at Cleaning Car's dimensions).
 
+pub mod durability;
 pub mod dynamics;
 pub mod env;
 pub mod flops;

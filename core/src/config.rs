@@ -62,6 +62,30 @@ impl GraphSource {
     }
 }
 
+/// When the learner process acknowledges a stored batch (the `acks`/`synchronous_commit` choice
+/// of Kafka and PostgreSQL).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Durability {
+    /// Once the batch is in the ingest log, written to the OS: an acknowledged batch survives a
+    /// crash of the learner process, not of the machine.
+    #[default]
+    Process,
+    /// Once an fsync of the ingest log covers the batch: it survives the loss of the machine.
+    /// The batches stored in one drain of the inboxes share one fsync (group commit).
+    Host,
+}
+
+impl Durability {
+    /// The config and CLI name (`process`, `host`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Durability::Process => "process",
+            Durability::Host => "host",
+        }
+    }
+}
+
 /// Which phase a run trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -235,6 +259,11 @@ pub struct TrainConfig {
     /// graphs re-inferred by the dynamics steps before it, not by the one beside it. `false`:
     /// all dynamics steps, then all skill steps.
     pub parallel_updates: bool,
+    /// Learner process: when a batch is acknowledged. `process`: once in the ingest log (a
+    /// crash of the learner loses nothing acknowledged, a crash of the host may); `host`: once
+    /// an fsync of the log covers it, shared by the batches of one drain (docs/deploy.md has
+    /// the cost).
+    pub durability: Durability,
 }
 
 impl Default for TrainConfig {
@@ -259,6 +288,7 @@ impl Default for TrainConfig {
             keep_checkpoints: 3,
             seed: 0,
             parallel_updates: true,
+            durability: Durability::Process,
         }
     }
 }

@@ -10,7 +10,7 @@ use crate::error::RunError;
 use crate::round::{Inbox, Placement, Round, RoundOptions};
 use crate::run_dir::ShutdownSignal;
 use crate::skill_learner::{LearnerError, SkillLearner};
-use skild_core::config::SkildConfig;
+use skild_core::config::{Durability, SkildConfig};
 use skild_core::transition::{BatchView, TransitionBatch};
 use skild_core::transport::BatchId;
 use skild_core::weights::WeightsBundle;
@@ -88,6 +88,10 @@ struct ServiceLedger {
     /// `None` once a restart found no tally for its checkpoint (counting on would mislead).
     tally: Option<StreamTally>,
     run_root: PathBuf,
+    /// Checkpoints kept: the ingest-log files and tallies kept with them.
+    keep: usize,
+    /// When a stored batch is acknowledged.
+    durability: Durability,
 }
 
 impl Placement for ServiceLedger {
@@ -107,7 +111,7 @@ impl Placement for ServiceLedger {
 
     fn checkpointed(&mut self, env_steps: u64) -> Result<(), RunError> {
         if let Some(t) = &self.tally {
-            t.save(&self.run_root, env_steps)
+            t.save(&self.run_root, env_steps, self.keep)
                 .map_err(|e| RunError::file(&self.run_root, e))?;
         }
         Ok(self.ingest_log.rotate(env_steps)?)
@@ -120,6 +124,15 @@ impl Placement for ServiceLedger {
             t.add(batch.header(), batch.len() as u64);
         }
         Ok(self.ingest_log.append(batch)?)
+    }
+
+    fn group_commit(&self) -> bool {
+        self.durability == Durability::Host
+    }
+
+    /// One fsync of the ingest log for every batch of the drain (`train.durability = host`).
+    fn commit(&mut self) -> Result<(), RunError> {
+        Ok(self.ingest_log.sync()?)
     }
 
     fn acknowledged(&mut self, actor_id: u32, transitions: u64) {
@@ -244,7 +257,8 @@ pub fn run_learner_service(
     )?;
     // Batches acknowledged after that checkpoint, before a crash: store them again.
     let env_steps = round.learner().counters().env_steps;
-    let (ingest_log, logged) = IngestLog::open(round.run_dir().root(), env_steps)?;
+    let keep = cfg.train.keep_checkpoints;
+    let (ingest_log, logged) = IngestLog::open(round.run_dir().root(), env_steps, keep)?;
     let run_root = round.run_dir().root().to_path_buf();
     let mut tally =
         StreamTally::load(&run_root, env_steps).map_err(|e| RunError::file(&run_root, e))?;
@@ -361,6 +375,8 @@ pub fn run_learner_service(
         pending: None,
         tally,
         run_root,
+        keep,
+        durability: cfg.train.durability,
     };
     round.start(&mut placement, true)?;
     link.send_pending(&mut placement)?;
@@ -556,13 +572,15 @@ mod tests {
             },
         )
         .unwrap();
-        let (log, _) = IngestLog::open(dir.path(), 0).unwrap();
+        let (log, _) = IngestLog::open(dir.path(), 0, 1).unwrap();
         let mut ledger = ServiceLedger {
             ingest_log: log,
             actors: BTreeMap::new(),
             pending: None,
             tally: Some(StreamTally::default()),
             run_root: dir.path().to_path_buf(),
+            keep: 1,
+            durability: Durability::Process,
         };
         let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
         let other = BatchDims {
@@ -583,7 +601,7 @@ mod tests {
         tx.poll_acks().unwrap();
         assert_eq!(tx.in_flight(), 0);
         drop(ledger);
-        let (_, logged) = IngestLog::open(dir.path(), 0).unwrap();
+        let (_, logged) = IngestLog::open(dir.path(), 0, 1).unwrap();
         assert_eq!(logged.len(), 1, "only the stored batch was logged");
         assert_eq!(logged[0].header().seq, 2);
     }

@@ -382,16 +382,38 @@ impl Round {
 
     /// Store what `inboxes` hold, in turn, until they are empty, a few gradient steps are owed
     /// or [`MAX_DRAIN_PASSES`] passes; each stored batch is acknowledged once the placement has
-    /// seen it ([`Placement::stored`]). Returns the batches taken.
+    /// seen it ([`Placement::stored`]). Under group commit ([`Placement::group_commit`]) the
+    /// acks of the drain wait for one [`Placement::commit`] that covers all its batches.
+    /// Returns the batches taken.
     pub fn drain(
         &mut self,
         inboxes: &mut [Inbox],
         placement: &mut dyn Placement,
     ) -> Result<usize, RunError> {
+        let group = placement.group_commit();
+        let mut held: Vec<(usize, BatchId, u64)> = Vec::new();
+        let taken = self.drain_into(inboxes, placement, group.then_some(&mut held))?;
+        if !held.is_empty() {
+            placement.commit()?;
+            for (i, id, transitions) in held {
+                inboxes[i].ack(id)?;
+                placement.acknowledged(id.actor_id, transitions);
+            }
+        }
+        Ok(taken)
+    }
+
+    /// [`Round::drain`]'s passes; the acks go into `held` when given, else out at once.
+    fn drain_into(
+        &mut self,
+        inboxes: &mut [Inbox],
+        placement: &mut dyn Placement,
+        mut held: Option<&mut Vec<(usize, BatchId, u64)>>,
+    ) -> Result<usize, RunError> {
         let mut taken = 0;
         for _ in 0..MAX_DRAIN_PASSES {
             let mut any = false;
-            for inbox in inboxes.iter_mut() {
+            for (i, inbox) in inboxes.iter_mut().enumerate() {
                 if self.learner.updates_owed() >= MAX_UPDATES_OWED_PER_ROUND {
                     return Ok(taken);
                 }
@@ -401,8 +423,13 @@ impl Round {
                 any = true;
                 taken += 1;
                 if let Some((id, transitions)) = outcome? {
-                    inbox.ack(id)?;
-                    placement.acknowledged(id.actor_id, transitions);
+                    match held.as_deref_mut() {
+                        Some(held) => held.push((i, id, transitions)),
+                        None => {
+                            inbox.ack(id)?;
+                            placement.acknowledged(id.actor_id, transitions);
+                        }
+                    }
                 }
             }
             if !any {

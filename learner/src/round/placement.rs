@@ -31,6 +31,15 @@ pub trait Placement {
     fn stored(&mut self, _batch: BatchView<'_>) -> Result<(), RunError> {
         Ok(())
     }
+    /// Hold the acks of a drain until one [`Placement::commit`] covers its batches (group
+    /// commit: `train.durability = host`)?
+    fn group_commit(&self) -> bool {
+        false
+    }
+    /// Make every batch [`Placement::stored`] so far durable (under group commit, before acks).
+    fn commit(&mut self) -> Result<(), RunError> {
+        Ok(())
+    }
     /// A stored batch of `transitions` from `actor_id` was acknowledged.
     fn acknowledged(&mut self, _actor_id: u32, _transitions: u64) {}
     /// The learner could not store a batch of `actor_id` (it wrote nothing). Fatal unless the
