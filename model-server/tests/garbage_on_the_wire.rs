@@ -232,10 +232,16 @@ async fn garbage_gets_invalid_argument_on_every_method_and_both_servers_keep_ser
         })
         .await
         .unwrap_err();
-    assert_eq!(none.code(), Code::NotFound, "no weights published: {none:?}");
+    assert_eq!(
+        none.code(),
+        Code::NotFound,
+        "no weights published: {none:?}"
+    );
 
     stop.trigger();
     model.stopped().await.unwrap();
     learner_stats.stopped().await.unwrap();
-    tokio::task::spawn_blocking(move || drop(ingest)).await.unwrap();
+    tokio::task::spawn_blocking(move || drop(ingest))
+        .await
+        .unwrap();
 }

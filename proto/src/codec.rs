@@ -86,7 +86,12 @@ mod tests {
         let why = JoinRequest::decode(&[0u8, 1][..]).unwrap_err().to_string();
         let s = undecodable(message_name::<JoinRequest>(), &why);
         assert_eq!(s.code(), tonic::Code::InvalidArgument);
-        assert!(s.message().starts_with("JoinRequest: not a valid message: "), "{}", s.message());
+        assert!(
+            s.message()
+                .starts_with("JoinRequest: not a valid message: "),
+            "{}",
+            s.message()
+        );
         assert!(s.message().contains(&why), "{}", s.message());
     }
 }
