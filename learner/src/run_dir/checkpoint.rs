@@ -1,6 +1,6 @@
-//! Checkpoints: `checkpoints/<env_step, 12 digits>/` with `state.json`, `config.toml` and the
-//! named files of the run's parts (learner, replay, acting weights, …), plus a `latest` pointer
-//! file. Every run directory — `train --local`, the learner process, `dynamics train` — uses
+//! Checkpoints: `checkpoints/<env_step, 12 digits>/` with `state.json`, `config.toml`,
+//! `digests.txt` and the named files of the run's parts (learner, replay, acting weights, …),
+//! plus a `latest` pointer file. Every run directory — `train --local`, the learner process, `dynamics train` — uses
 //! this one layout.
 //!
 //! A checkpoint is written into a hidden temp folder, every file fsynced, then renamed into place
