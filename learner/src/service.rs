@@ -605,4 +605,52 @@ mod tests {
         assert_eq!(logged.len(), 1, "only the stored batch was logged");
         assert_eq!(logged[0].header().seq, 2);
     }
+
+    /// `train.durability = host`: the acks of a drain wait for its one fsync, then all go out.
+    #[test]
+    fn under_host_durability_a_drain_is_acknowledged_after_its_commit() {
+        let dir = TestDir::new("service-host");
+        let cfg = SkildConfig::default();
+        let mut round = Round::open(
+            &cfg,
+            &RoundOptions {
+                run_dir: dir.path().join("run"),
+                resume: false,
+                resume_may_start_fresh: false,
+                allow_config_change: false,
+                skills: None,
+                command_line: vec![],
+                max_streams: 64,
+                progress_bar: Some(false),
+                publish_on_mode_change: true,
+                graph_eval: None,
+            },
+        )
+        .unwrap();
+        let (log, _) = IngestLog::open(dir.path(), 0, 1).unwrap();
+        let mut ledger = ServiceLedger {
+            ingest_log: log,
+            actors: BTreeMap::new(),
+            pending: None,
+            tally: Some(StreamTally::default()),
+            run_root: dir.path().to_path_buf(),
+            keep: 1,
+            durability: Durability::Host,
+        };
+        assert!(ledger.group_commit());
+        let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
+        let (connector, rx) = in_process(8);
+        let mut tx = connector.sender(1, SenderConfig::default());
+        for salt in 1..=3 {
+            tx.send(synthetic_batch(1, dims, 5, salt)).unwrap();
+        }
+        let mut inboxes = [Inbox::InProcess(rx)];
+        assert_eq!(round.drain(&mut inboxes, &mut ledger).unwrap(), 3);
+        assert_eq!(ledger.actors[&1].transitions, 15, "all three acknowledged");
+        tx.poll_acks().unwrap();
+        assert_eq!(tx.in_flight(), 0);
+        drop(ledger);
+        let (_, logged) = IngestLog::open(dir.path(), 0, 1).unwrap();
+        assert_eq!(logged.len(), 3);
+    }
 }
