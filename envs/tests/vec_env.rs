@@ -208,3 +208,59 @@ fn restart_at_an_episode_boundary_continues_the_same_episodes() {
         assert_eq!(a.graphs(), b.graphs(), "step {t}");
     }
 }
+
+/// A skipped env is not stepped (its observation, episode clock and reset seed stay), while the
+/// others step exactly as without a mask (gymnasium's next-step autoreset in the Python package).
+#[test]
+fn step_masked_leaves_skipped_envs_where_they_are() {
+    let mut masked = AnyVecEnv::new("thawing", 3, 5).unwrap();
+    let mut plain = AnyVecEnv::new("thawing", 3, 5).unwrap();
+    let (v, t) = (masked.spec().num_vars(), masked.spec().tasks.len());
+    let mut acts = Actions(3);
+    for step in 0..40 {
+        let actions = acts.batch(3, masked.spec().num_actions() as u32);
+        let before = masked.obs().to_vec();
+        masked.step_masked(&actions, &[false, true, false]).unwrap();
+        plain.step(&actions).unwrap();
+        for k in [0, 2] {
+            let row = k * v..(k + 1) * v;
+            assert_eq!(masked.next_obs()[row.clone()], plain.next_obs()[row], "step {step}");
+            assert_eq!(masked.graphs()[k], plain.graphs()[k], "step {step}");
+        }
+        assert_eq!(masked.obs()[v..2 * v], before[v..2 * v], "step {step}");
+        assert_eq!(masked.next_obs()[v..2 * v], before[v..2 * v]);
+        assert_eq!(masked.rewards()[t..2 * t], vec![0.0; t][..]);
+        assert!(!masked.done(1));
+        assert_eq!(masked.graphs()[1], skild_envs::Graph::identity(6));
+    }
+    let bad = masked.step_masked(&[0, 99, 0], &[false, true, false]);
+    assert!(matches!(bad, Err(EnvError::InvalidAction { action: 99, .. })), "{bad:?}");
+}
+
+/// Restoring one env's state puts it in every observation buffer, and it then steps as a single
+/// env restored to the same state.
+#[test]
+fn set_state_restores_one_env_of_the_batch() {
+    let mut donor = skild_envs::make_env("cleaning_car", 9).unwrap();
+    for a in [2, 2, 1, 2, 3] {
+        donor.step(a).unwrap();
+    }
+    let state = donor.get_state();
+    let mut venv = AnyVecEnv::new("cleaning_car", 2, 1).unwrap();
+    venv.set_state(1, &state).unwrap();
+    let v = venv.spec().num_vars();
+    let expected = observe_dyn(donor.as_ref());
+    assert_eq!(venv.obs()[v..], expected[..]);
+    assert_eq!(venv.prev_obs()[v..], expected[..]);
+    for a in [0u32, 2, 2, 4, 5, 6] {
+        venv.step(&[0, a]).unwrap();
+        let info = donor.step(a as usize).unwrap();
+        assert_eq!(venv.next_obs()[v..], observe_dyn(donor.as_ref())[..]);
+        assert_eq!(venv.graphs()[1], info.graph);
+    }
+    let broken = serde_json::json!({"width": "ten"});
+    assert!(matches!(
+        venv.set_state(0, &broken),
+        Err(EnvError::InvalidState { .. })
+    ));
+}

@@ -63,6 +63,21 @@ impl AnyVecEnv {
         each!(self, v => v.step(actions))
     }
 
+    /// See [`VecEnv::step_masked`].
+    pub fn step_masked(&mut self, actions: &[u32], skip: &[bool]) -> Result<(), EnvError> {
+        each!(self, v => v.step_masked(actions, skip))
+    }
+
+    /// See [`VecEnv::set_state`].
+    pub fn set_state(&mut self, k: usize, state: &serde_json::Value) -> Result<(), EnvError> {
+        each!(self, v => v.set_state(k, state))
+    }
+
+    /// See [`VecEnv::force_draws`].
+    pub fn force_draws(&mut self, k: usize, results: &[u8]) {
+        each!(self, v => v.force_draws(k, results))
+    }
+
     /// See [`VecEnv::current_episode_seed`].
     pub fn current_episode_seed(&self, k: usize) -> u64 {
         each!(self, v => v.current_episode_seed(k))

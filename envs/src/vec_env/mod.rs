@@ -167,6 +167,18 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
     /// (see the module doc for which buffer holds what). An invalid action id is an error and
     /// then no env has been stepped.
     pub fn step(&mut self, actions: &[u32]) -> Result<(), EnvError> {
+        self.step_inner(actions, None)
+    }
+
+    /// [`VecEnv::step`] for the envs whose `skip[k]` is false. A skipped env is not stepped:
+    /// its observation stays, its rewards and flags are zero and its graph the identity (what
+    /// gymnasium's next-step autoreset reports for an env that has just been reset).
+    pub fn step_masked(&mut self, actions: &[u32], skip: &[bool]) -> Result<(), EnvError> {
+        assert_eq!(skip.len(), self.envs.len(), "one skip flag per env");
+        self.step_inner(actions, Some(skip))
+    }
+
+    fn step_inner(&mut self, actions: &[u32], skip: Option<&[bool]>) -> Result<(), EnvError> {
         assert_eq!(actions.len(), self.envs.len(), "one action per env");
         let num_actions = self.spec.num_actions();
         if let Some(&a) = actions.iter().find(|&&a| a as usize >= num_actions) {
@@ -180,6 +192,10 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
         self.finished.clear();
         let (v, t) = (self.num_vars, self.num_tasks);
         for (k, &action) in actions.iter().enumerate() {
+            if skip.is_some_and(|skip| skip[k]) {
+                self.skip_env(k);
+                continue;
+            }
             // Borrow the result instead of moving it out with `?` (saves a 200-byte copy).
             let result = self.envs[k].step(action as usize);
             let info = match &result {
@@ -216,6 +232,36 @@ impl<E: FactoredEnv + Clone> VecEnv<E> {
             self.reset_env(self.finished[i].env);
         }
         Ok(())
+    }
+
+    /// A step of env k that leaves it where it is (see [`VecEnv::step_masked`]).
+    fn skip_env(&mut self, k: usize) {
+        let (v, t) = (self.num_vars, self.num_tasks);
+        self.next_obs[k * v..(k + 1) * v].copy_from_slice(&self.prev_obs[k * v..(k + 1) * v]);
+        self.rewards[k * t..(k + 1) * t].fill(0.0);
+        self.success[k * t..(k + 1) * t].fill(false);
+        self.terminated[k] = false;
+        self.truncated[k] = false;
+        self.graphs[k] = Graph::identity(self.spec.num_factors());
+    }
+
+    /// Restore env k to `state` (a trace's `initial_state`, [`FactoredEnv::get_state`]): its
+    /// observation buffers hold the restored state and its running episode starts there.
+    pub fn set_state(&mut self, k: usize, state: &serde_json::Value) -> Result<(), EnvError> {
+        self.envs[k].set_state(state)?;
+        let (v, t) = (self.num_vars, self.num_tasks);
+        self.envs[k].observe(&mut self.obs[k * v..(k + 1) * v]);
+        let row = k * v..(k + 1) * v;
+        self.prev_obs[row.clone()].copy_from_slice(&self.obs[row.clone()]);
+        self.next_obs[row.clone()].copy_from_slice(&self.obs[row]);
+        self.running_returns[k * t..(k + 1) * t].fill(0.0);
+        self.running_success[k * t..(k + 1) * t].fill(false);
+        Ok(())
+    }
+
+    /// Results to use, in order, for the random draws of env k's next step (trace replay).
+    pub fn force_draws(&mut self, k: usize, results: &[u8]) {
+        self.envs[k].force_draws(results);
     }
 
     /// Static spec of the env type.
