@@ -224,7 +224,11 @@ fn step_masked_leaves_skipped_envs_where_they_are() {
         plain.step(&actions).unwrap();
         for k in [0, 2] {
             let row = k * v..(k + 1) * v;
-            assert_eq!(masked.next_obs()[row.clone()], plain.next_obs()[row], "step {step}");
+            assert_eq!(
+                masked.next_obs()[row.clone()],
+                plain.next_obs()[row],
+                "step {step}"
+            );
             assert_eq!(masked.graphs()[k], plain.graphs()[k], "step {step}");
         }
         assert_eq!(masked.obs()[v..2 * v], before[v..2 * v], "step {step}");
@@ -234,7 +238,10 @@ fn step_masked_leaves_skipped_envs_where_they_are() {
         assert_eq!(masked.graphs()[1], skild_envs::Graph::identity(6));
     }
     let bad = masked.step_masked(&[0, 99, 0], &[false, true, false]);
-    assert!(matches!(bad, Err(EnvError::InvalidAction { action: 99, .. })), "{bad:?}");
+    assert!(
+        matches!(bad, Err(EnvError::InvalidAction { action: 99, .. })),
+        "{bad:?}"
+    );
 }
 
 /// Restoring one env's state puts it in every observation buffer, and it then steps as a single

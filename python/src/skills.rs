@@ -11,6 +11,7 @@ use pyo3::types::PyDict;
 use skild_actor::ActingPolicies;
 use skild_core::algo::goal::SkillGoal;
 use skild_core::config::{Method, SkildConfig};
+use skild_core::transition::TransitionBatch;
 use skild_core::weights::WeightsBundle;
 use skild_envs::{EnvSpec, GraphRow};
 use skild_learner::evaluation::graph_visitation;
@@ -126,7 +127,8 @@ impl NativeSkills {
             )));
         }
         let vars = self.compact(&obs.as_array().iter().copied().collect::<Vec<_>>(), b)?;
-        let (goals, counters) = self.goals(&skill.as_array().iter().copied().collect::<Vec<_>>())?;
+        let (goals, counters) =
+            self.goals(&skill.as_array().iter().copied().collect::<Vec<_>>())?;
         let mut out = vec![0u32; b];
         py.detach(|| {
             self.policies
@@ -146,55 +148,67 @@ impl NativeSkills {
         episodes: usize,
         seed: u64,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let spec = self.spec;
-        let (d, v) = (spec.flat_dim(), spec.num_vars());
-        let mut obs = Vec::new();
-        let (mut skill, mut action, mut episode, mut step) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut first_episode = 0i64;
-        let mut round_envs = 0i64;
-        let mut flat = vec![0f32; d];
+        let mut played = Played::default();
         py.detach(|| {
-            graph_visitation(&self.cfg, &self.bundle, episodes, seed, false, |actor, batch| {
-                let e = actor.num_envs() as i64;
-                for view in batch.iter() {
-                    let rec = view.record();
-                    if rec.step == 0 && rec.env == 0 {
-                        first_episode += round_envs;
-                        round_envs = e;
-                    }
-                    debug_assert_eq!(rec.obs.len(), v);
-                    spec.one_hot_into(rec.obs, &mut flat);
-                    obs.extend_from_slice(&flat);
-                    skill.extend([
-                        i64::from(rec.skill.factor),
-                        i64::from(rec.skill.parents),
-                        i64::from(rec.skill.z),
-                        i64::from(rec.counter_before),
-                    ]);
-                    action.push(i64::from(rec.action));
-                    episode.push(first_episode + i64::from(rec.env));
-                    step.push(i64::from(rec.step));
-                }
-            })
+            graph_visitation(
+                &self.cfg,
+                &self.bundle,
+                episodes,
+                seed,
+                false,
+                |actor, batch| played.see(self.spec, actor.num_envs(), batch),
+            )
         })
         .map_err(|e| self.err(e.to_string()))?;
-        let s = action.len();
+        let (s, d) = (played.action.len(), self.spec.flat_dim());
         let out = PyDict::new(py);
-        out.set_item(
-            "obs",
-            Array2::from_shape_vec((s, d), obs).expect("S × D").into_pyarray(py),
-        )?;
-        out.set_item(
-            "skill",
-            Array2::from_shape_vec((s, SKILL_COLUMNS), skill)
-                .expect("S × 4")
-                .into_pyarray(py),
-        )?;
-        out.set_item("action", Array1::from_vec(action).into_pyarray(py))?;
-        out.set_item("episode", Array1::from_vec(episode).into_pyarray(py))?;
-        out.set_item("step", Array1::from_vec(step).into_pyarray(py))?;
+        let obs = Array2::from_shape_vec((s, d), played.obs).expect("S × D");
+        out.set_item("obs", obs.into_pyarray(py))?;
+        let skill = Array2::from_shape_vec((s, SKILL_COLUMNS), played.skill).expect("S × 4");
+        out.set_item("skill", skill.into_pyarray(py))?;
+        out.set_item("action", Array1::from_vec(played.action).into_pyarray(py))?;
+        out.set_item("episode", Array1::from_vec(played.episode).into_pyarray(py))?;
+        out.set_item("step", Array1::from_vec(played.step).into_pyarray(py))?;
         Ok(out)
+    }
+}
+
+/// Every step of an evaluation's episodes, flat, in the order `--record` writes episodes (round
+/// by round, env slot order within a round).
+#[derive(Default)]
+struct Played {
+    obs: Vec<f32>,
+    skill: Vec<i64>,
+    action: Vec<i64>,
+    episode: Vec<i64>,
+    step: Vec<i64>,
+    /// Index of the current round's first episode, and that round's env count.
+    round_start: i64,
+    round_envs: i64,
+}
+
+impl Played {
+    fn see(&mut self, spec: &EnvSpec, num_envs: usize, batch: &TransitionBatch) {
+        let d = spec.flat_dim();
+        for view in batch.iter() {
+            let rec = view.record();
+            if rec.step == 0 && rec.env == 0 {
+                self.round_start += self.round_envs;
+                self.round_envs = num_envs as i64;
+            }
+            let at = self.obs.len();
+            self.obs.resize(at + d, 0.0);
+            spec.one_hot_into(rec.obs, &mut self.obs[at..]);
+            self.skill.extend([
+                i64::from(rec.skill.factor),
+                i64::from(rec.skill.parents),
+                i64::from(rec.skill.z),
+                i64::from(rec.counter_before),
+            ]);
+            self.action.push(i64::from(rec.action));
+            self.episode.push(self.round_start + i64::from(rec.env));
+            self.step.push(i64::from(rec.step));
+        }
     }
 }
 
@@ -241,7 +255,9 @@ impl NativeSkills {
                 if (0..max).contains(&value) {
                     Ok(())
                 } else {
-                    Err(self.err(format!("skill row {k}: {what} must be in 0..{max}, got {value}")))
+                    Err(self.err(format!(
+                        "skill row {k}: {what} must be in 0..{max}, got {value}"
+                    )))
                 }
             };
             check("factor", r[0], nets)?;

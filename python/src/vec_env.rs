@@ -230,7 +230,10 @@ impl NativeVecEnv {
             self.ended.copy_from_slice(&done);
             (self.flat(self.envs.next_obs()), None)
         } else {
-            let finals = done.iter().any(|&d| d).then(|| self.flat(self.envs.next_obs()));
+            let finals = done
+                .iter()
+                .any(|&d| d)
+                .then(|| self.flat(self.envs.next_obs()));
             (self.flat(self.envs.obs()), finals)
         };
         let task_rewards = self.envs.rewards().to_vec();
@@ -242,7 +245,8 @@ impl NativeVecEnv {
                 graph.extend((0..=n).map(|j| bits >> j & 1 == 1));
             }
         }
-        let shape = |v: Vec<_>, cols: usize| Array2::from_shape_vec((b, cols), v).expect("b × cols");
+        let shape =
+            |v: Vec<_>, cols: usize| Array2::from_shape_vec((b, cols), v).expect("b × cols");
         Ok(StepOut {
             obs,
             final_obs,
