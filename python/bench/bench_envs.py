@@ -7,10 +7,10 @@
 
 DIR holds a checkout of JiahengHu/mini-behavior-ihrl, PY a Python with its dependencies
 (minigrid, gym-minigrid, matplotlib, h5py). The reference envs are built with the settings
-recorded in ``../shared/traces/<env>.jsonl`` (``evaluate_graph`` on, as skild always computes
-the graph). Rounds alternate the three kinds; each figure is the median over rounds, and each
-ratio the median of the per-round ratios. Every step draws uniformly random actions from a
-pre-drawn pool, and resets are included.
+recorded in ``../shared/traces/<env>.jsonl`` (``evaluate_graph`` on: skild always computes the
+graph). Per env, each round runs the three kinds at every size; each figure is the median over
+rounds and each ratio the median of the per-round ratios. Actions are uniformly random from a
+pre-drawn pool; resets are included. Everything runs on one thread.
 """
 
 import argparse
@@ -61,14 +61,17 @@ def reference_worker():
     for line in sys.stdin:
         job = json.loads(line)
         gym_id, settings, num_actions = reference_settings(job["shared"], job["env"])
-        key = (job["env"], job["n"])
-        if key not in cache:
-            make = lambda: gym.make(gym_id, **settings)  # noqa: E731
+        # Built once per env and size (1024 reference envs take minutes and gigabytes), kept
+        # while the rounds of one env run.
+        if job["env"] not in cache:
             cache.clear()
-            venv = gym.vector.SyncVectorEnv([make] * job["n"])
-            venv.reset(seed=0)
-            cache[key] = venv
-        venv = cache[key]
+            cache[job["env"]] = {}
+        built = cache[job["env"]]
+        if job["n"] not in built:
+            make = lambda: gym.make(gym_id, **settings)  # noqa: E731
+            built[job["n"]] = gym.vector.SyncVectorEnv([make] * job["n"])
+            built[job["n"]].reset(seed=0)
+        venv = built[job["n"]]
         rate = timed_steps(venv.step, job["n"], num_actions, job["seconds"])
         print(json.dumps({"steps_per_s": rate}), flush=True)
 
@@ -105,8 +108,8 @@ def main():
         return json.loads(answer)["steps_per_s"]
 
     rates = {}  # (env, n, kind) -> [steps/s per round]
-    for r in range(args.rounds):
-        for env_id in args.envs:
+    for env_id in args.envs:
+        for r in range(args.rounds):
             a = skild_envs.env_layout(env_id).num_actions
             for n in args.sizes:
                 vec = skild_envs.make_vec(env_id, n, seed=r)
