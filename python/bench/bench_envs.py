@@ -3,14 +3,16 @@
 ``SyncVectorEnv``, run by a worker process in the reference's own Python environment).
 
     python python/bench/bench_envs.py --reference-dir DIR --reference-python PY \
-        [--envs cleaning_car ...] [--sizes 1 64 1024] [--seconds 2] [--rounds 3]
+        [--envs cleaning_car ...] [--sizes 1 64 1024] [--reference-sizes 1 64] [--seconds 2] \
+        [--rounds 3]
 
 DIR holds a checkout of JiahengHu/mini-behavior-ihrl, PY a Python with its dependencies
 (minigrid, gym-minigrid, matplotlib, h5py). The reference envs are built with the settings
 recorded in ``../shared/traces/<env>.jsonl`` (``evaluate_graph`` on: skild always computes the
 graph). Per env, each round runs the three kinds at every size; each figure is the median over
 rounds and each ratio the median of the per-round ratios. Actions are uniformly random from a
-pre-drawn pool; resets are included. Everything runs on one thread.
+pre-drawn pool; resets are included. Everything runs on one thread. The reference runs only at
+``--reference-sizes``: 1024 reference cleaning_car envs held over 18 GB while still being built.
 """
 
 import argparse
@@ -83,6 +85,7 @@ def main():
     p.add_argument("--shared", type=Path, default=REPO_ROOT.parent / "shared")
     p.add_argument("--envs", nargs="+", default=list(MINI_BEHAVIOR), choices=MINI_BEHAVIOR)
     p.add_argument("--sizes", nargs="+", type=int, default=[1, 64, 1024])
+    p.add_argument("--reference-sizes", nargs="+", type=int, default=[1, 64])
     p.add_argument("--seconds", type=float, default=2.0)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--json", type=Path, help="also write every measurement here")
@@ -119,8 +122,9 @@ def main():
                 kinds = {
                     "make_vec": lambda: timed_steps(vec.step, n, a, args.seconds, r),
                     "sync": lambda: timed_steps(sync.step, n, a, args.seconds, r),
-                    "reference": lambda: reference(env_id, n),
                 }
+                if n in args.reference_sizes:
+                    kinds["reference"] = lambda: reference(env_id, n)
                 for kind, run in kinds.items():
                     rates.setdefault((env_id, n, kind), []).append(run())
                     print(f"round {r} {env_id} x{n} {kind}: {rates[(env_id, n, kind)][-1]:,.0f} steps/s",
@@ -134,9 +138,12 @@ def main():
     print("|---|---|---|---|---|---|---|")
     for env_id in args.envs:
         for n in args.sizes:
-            v, s, ref = (rates[(env_id, n, k)] for k in ("make_vec", "sync", "reference"))
-            print(f"| {env_id} | {n} | {med(v):,.0f} | {med(s):,.0f} | {med(ref):,.0f} "
-                  f"| {med([x / y for x, y in zip(v, ref)]):,.0f}× | {med([x / y for x, y in zip(v, s)]):,.1f}× |")
+            v, s = rates[(env_id, n, "make_vec")], rates[(env_id, n, "sync")]
+            ref = rates.get((env_id, n, "reference"))
+            ref_rate = f"{med(ref):,.0f}" if ref else "not run"
+            ref_ratio = f"{med([x / y for x, y in zip(v, ref)]):,.0f}×" if ref else "–"
+            print(f"| {env_id} | {n} | {med(v):,.0f} | {med(s):,.0f} | {ref_rate} "
+                  f"| {ref_ratio} | {med([x / y for x, y in zip(v, s)]):,.1f}× |")
     if args.json:
         args.json.write_text(json.dumps([
             {"env": e, "envs": n, "kind": k, "steps_per_s": v} for (e, n, k), v in rates.items()
