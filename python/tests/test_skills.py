@@ -37,6 +37,12 @@ def test_act_gives_the_actions_of_the_evaluation(models_dir, name):
     played = skills.eval_graphs_episodes(EPISODES, SEED)
     steps = EPISODES * 300
     assert played["obs"].shape == (steps, 142) and played["skill"].shape == (steps, 4)
+    history = skills.history()
+    assert history.shape[1] == 2 and len(skills.history_text()) == len(history)
+    if skills.method == "skild":
+        # Random skills of `eval graphs` are rows of the set's history.
+        rows = {tuple(r) for r in history.tolist()}
+        assert {tuple(r) for r in played["skill"][:, :2].tolist()} <= rows
     # One batched call over every step of both episodes.
     actions = skills.act(played["obs"], played["skill"])
     np.testing.assert_array_equal(actions, played["action"])
