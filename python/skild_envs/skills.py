@@ -47,6 +47,11 @@ class Skills:
             )
         if obs.ndim == 1:
             obs, skill = obs[None], skill.reshape(1, -1)
+        if obs.ndim != 2 or skill.ndim != 2:
+            raise ValueError(
+                f"skills for {self.env_id}: obs must be (B, D) and skill (B, 4); "
+                f"got shapes {obs.shape} and {skill.shape}"
+            )
         return self._native.act(obs, np.ascontiguousarray(skill, dtype=np.int64))
 
     def eval_graphs_episodes(self, episodes, seed):

@@ -91,6 +91,8 @@ def test_bad_skills_and_observations_are_value_errors(models_dir):
         skills.act(obs, np.array([[0, 1, 99, 0], [0, 1, 0, 0]]))
     with pytest.raises(ValueError, match=r"skill must have shape \(2, 4\)"):
         skills.act(obs, good[:, :3])
+    with pytest.raises(ValueError, match=r"obs must be \(B, D\) and skill \(B, 4\); got shapes \(2, 1, 142\)"):
+        skills.act(obs[:, None], good)
     with pytest.raises(ValueError, match=r"obs must have shape \(B, 142\), got \(2, 58\)"):
         skills.act(obs[:, :58], good)
     with pytest.raises(ValueError, match=r"obs row 0 is not one-hot in variable 0"):
