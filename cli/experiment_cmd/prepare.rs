@@ -44,6 +44,7 @@ pub fn resolve_job_config(job: &Job) -> Result<ResolvedConfig> {
         task: job.task().map(str::to_string),
         steps: Some(job.steps),
         seed: Some(job.seed),
+        durability: None,
         graphs: Some(match job.graphs.as_str() {
             "learned" => GraphsFlag::Learned,
             _ => GraphsFlag::GroundTruth,
@@ -70,8 +71,9 @@ impl Prepared {
         let store = a.store.as_ref().map(ResultStore::new);
         let mut recorded = vec![None; jobs.len()];
         if let Some(store) = &store {
+            let defaults = ResolvedConfig::of(&SkildConfig::default());
             for (k, job) in jobs.iter().enumerate() {
-                recorded[k] = store.lookup(&plan.name, job, &configs[k])?;
+                recorded[k] = store.lookup(&plan.name, job, &configs[k], &defaults)?;
             }
         }
         Ok(Prepared {

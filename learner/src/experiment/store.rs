@@ -90,11 +90,35 @@ impl ResolvedConfig {
 
     /// The first key whose value differs from `other`'s (or that one of them lacks).
     pub fn first_difference(&self, other: &ResolvedConfig) -> Option<(String, String, String)> {
+        self.first_difference_but(other, |_, _| false)
+    }
+
+    /// The first difference from `now` that matters for a record made with `self`: a key added
+    /// to the config since then, at its default value (`defaults`), changes nothing the record
+    /// measured (a new key defaults to the old behaviour), so it is not one.
+    pub fn first_change_since(
+        &self,
+        now: &ResolvedConfig,
+        defaults: &ResolvedConfig,
+    ) -> Option<(String, String, String)> {
+        self.first_difference_but(now, |key, value| {
+            !self.keys.contains_key(key) && defaults.keys.get(key) == Some(value)
+        })
+    }
+
+    fn first_difference_but(
+        &self,
+        other: &ResolvedConfig,
+        new_key_is_fine: impl Fn(&str, &String) -> bool,
+    ) -> Option<(String, String, String)> {
         let absent = || "absent".to_string();
         let all: std::collections::BTreeSet<&String> =
             self.keys.keys().chain(other.keys.keys()).collect();
         all.into_iter().find_map(|k| {
             let (a, b) = (self.keys.get(k), other.keys.get(k));
+            if a.is_none() && b.is_some_and(|v| new_key_is_fine(k, v)) {
+                return None;
+            }
             (a != b).then(|| {
                 (
                     k.clone(),
@@ -316,12 +340,14 @@ impl ResultStore {
     }
 
     /// The record of `job`, if one exists, checked against the plan: the same plan, job and
-    /// resolved config. A record that disagrees is an error, never a reason to rerun.
+    /// resolved config (keys added to the config since, at their `defaults`, aside). A record
+    /// that disagrees is an error, never a reason to rerun.
     pub fn lookup(
         &self,
         plan: &str,
         job: &Job,
         config: &ResolvedConfig,
+        defaults: &ResolvedConfig,
     ) -> Result<Option<JobResult>, StoreError> {
         let path = self.record_path(plan, job);
         if !path.exists() {
@@ -338,22 +364,17 @@ impl ResultStore {
             });
         }
         if record.config_digest != config.digest {
-            let (key, recorded, now) = record
+            if let Some((key, recorded, now)) = record
                 .resolved_config()
-                .first_difference(config)
-                .unwrap_or_else(|| {
-                    (
-                        "config digest".into(),
-                        record.config_digest.clone(),
-                        config.digest.clone(),
-                    )
+                .first_change_since(config, defaults)
+            {
+                return Err(StoreError::ConfigChanged {
+                    path,
+                    key,
+                    recorded,
+                    now,
                 });
-            return Err(StoreError::ConfigChanged {
-                path,
-                key,
-                recorded,
-                now,
-            });
+            }
         }
         Ok(Some(record))
     }
@@ -588,14 +609,17 @@ mod tests {
         let rec = record(&cfg);
         let path = store.write_new(&rec).unwrap();
         assert!(path.ends_with("p/installing_printer/skild/s0/install_printer-spec.json"));
-        assert_eq!(store.lookup("p", &job(), &cfg).unwrap(), Some(rec.clone()));
+        assert_eq!(
+            store.lookup("p", &job(), &cfg, &cfg).unwrap(),
+            Some(rec.clone())
+        );
         assert!(matches!(
             store.write_new(&rec),
             Err(StoreError::Exists { .. })
         ));
         // A changed config is refused, naming the key.
         let err = store
-            .lookup("p", &job(), &config(1e-4))
+            .lookup("p", &job(), &config(1e-4), &config(1e-3))
             .unwrap_err()
             .to_string();
         assert!(
@@ -603,6 +627,29 @@ mod tests {
             "{err}"
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_key_added_since_at_its_default_is_no_change() {
+        let old = config(1e-3);
+        let mut now = old.clone();
+        now.keys
+            .insert("train.durability".into(), "\"process\"".into());
+        let mut defaults = now.clone();
+        defaults.keys.insert("upper.lr".into(), "0.5".into());
+        assert_eq!(old.first_change_since(&now, &defaults), None);
+        // At another value than its default, the new key is a change.
+        now.keys
+            .insert("train.durability".into(), "\"host\"".into());
+        let (key, recorded, value) = old.first_change_since(&now, &defaults).unwrap();
+        assert_eq!(
+            (key.as_str(), recorded.as_str(), value.as_str()),
+            ("train.durability", "absent", "\"host\"")
+        );
+        // A key the record has and the config lost is a change.
+        let mut lost = old.clone();
+        lost.keys.remove("upper.lr");
+        assert!(old.first_change_since(&lost, &defaults).is_some());
     }
 
     #[test]
@@ -619,7 +666,10 @@ mod tests {
         let text = std::fs::read_to_string(&path).unwrap();
         // Truncated.
         std::fs::write(&path, &text[..text.len() / 2]).unwrap();
-        let err = store.lookup("p", &job(), &cfg).unwrap_err().to_string();
+        let err = store
+            .lookup("p", &job(), &cfg, &cfg)
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("damaged") && err.contains(&path.display().to_string()),
             "{err}"
@@ -629,7 +679,10 @@ mod tests {
         assert_eq!(errors.len(), 1);
         // Edited by hand: valid JSON with another figure.
         std::fs::write(&path, text.replace("\"success\": 0.5", "\"success\": 0.9")).unwrap();
-        let err = store.lookup("p", &job(), &cfg).unwrap_err().to_string();
+        let err = store
+            .lookup("p", &job(), &cfg, &cfg)
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("digest") && err.contains(&path.display().to_string()),
             "{err}"
@@ -649,7 +702,10 @@ mod tests {
         let placed = store.record_path("p", &job());
         std::fs::create_dir_all(placed.parent().unwrap()).unwrap();
         std::fs::rename(written, &placed).unwrap();
-        let err = store.lookup("p", &job(), &cfg).unwrap_err().to_string();
+        let err = store
+            .lookup("p", &job(), &cfg, &cfg)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("belongs to plan q"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
     }
