@@ -13,7 +13,7 @@ mod compose_support;
 mod tls_support;
 
 use compose_support::*;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn skip_reason() -> Option<String> {
     docker_unavailable().or_else(|| {
@@ -35,23 +35,8 @@ fn compose_deployment_trains_with_grpc_and_iceoryx2_replicas_on_leased_ids() {
     let dep = Deployment::new("compose", &image, 10_000_000, 3);
     dep.up(2, 1);
     // Every role's health check passes through `skild health` inside its container.
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let healthy = |c: &String| inspect(c, "{{.State.Health.Status}}") == "healthy";
-    loop {
-        let all: Vec<String> = ["model-server", "learner", "actor", "actor-shm"]
-            .iter()
-            .flat_map(|s| dep.containers(s))
-            .collect();
-        if all.len() == 5 && all.iter().all(healthy) {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "not every container turned healthy in 120 s:\n{}",
-            dep.logs()
-        );
-        std::thread::sleep(Duration::from_millis(500));
-    }
+    let roles = ["model-server", "learner", "actor", "actor-shm"];
+    dep.wait_healthy(&roles, 5, Duration::from_secs(120));
     let live = dep.wait_stats(Duration::from_secs(120), "three actors shipping", |s| {
         connected(s) == 3 && env_steps(s) >= 2400
     });
@@ -135,23 +120,9 @@ fn compose_deployment_with_mutual_tls_turns_healthy_and_trains() {
     let dep = Deployment::new("composetls", &image, 10_000_000, 2)
         .with_tls(&certs, (&operator.0, &operator.1));
     dep.up(1, 1);
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let healthy = |c: &String| inspect(c, "{{.State.Health.Status}}") == "healthy";
-    loop {
-        let all: Vec<String> = ["model-server", "learner", "actor", "actor-shm"]
-            .iter()
-            .flat_map(|s| dep.containers(s))
-            .collect();
-        if all.len() == 4 && all.iter().all(healthy) {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "not every container turned healthy over TLS in 120 s:\n{}",
-            dep.logs()
-        );
-        std::thread::sleep(Duration::from_millis(500));
-    }
+    // Every health check runs `skild health` over TLS with the role's certificate.
+    let roles = ["model-server", "learner", "actor", "actor-shm"];
+    dep.wait_healthy(&roles, 4, Duration::from_secs(120));
     dep.wait_stats(
         Duration::from_secs(120),
         "two actors shipping over TLS",

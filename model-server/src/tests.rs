@@ -288,7 +288,7 @@ async fn health_and_reflection_cover_model_server_and_stats() {
     let addr = server.grpc_addr().to_string();
     for service in ["", "skild.v1.ModelServer", "skild.v1.Stats"] {
         assert_eq!(
-            health(&addr, service, WAIT).await.unwrap(),
+            health(&addr, service, WAIT, None).await.unwrap(),
             ServingStatus::Serving,
             "{service:?}"
         );

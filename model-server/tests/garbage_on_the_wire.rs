@@ -206,7 +206,7 @@ async fn garbage_gets_invalid_argument_on_every_method_and_both_servers_keep_ser
         (&model_addr, "skild.v1.Stats"),
     ] {
         assert_eq!(
-            health(addr, service, WAIT).await.unwrap(),
+            health(addr, service, WAIT, None).await.unwrap(),
             ServingStatus::Serving,
             "{addr} {service}"
         );

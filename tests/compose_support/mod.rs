@@ -269,6 +269,25 @@ impl Deployment {
         serde_json::from_str(&text).unwrap()
     }
 
+    /// Wait until `count` containers of `services` run and every one's health check (`skild
+    /// health` inside it) passes.
+    pub fn wait_healthy(&self, services: &[&str], count: usize, within: Duration) {
+        let deadline = Instant::now() + within;
+        let healthy = |c: &String| inspect(c, "{{.State.Health.Status}}") == "healthy";
+        loop {
+            let all: Vec<String> = services.iter().flat_map(|s| self.containers(s)).collect();
+            if all.len() == count && all.iter().all(healthy) {
+                return;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "not every container turned healthy in {within:?}:\n{}",
+                self.logs()
+            );
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+
     /// `docker logs` of every container of `service` that exists now.
     pub fn service_logs(&self, service: &str) -> String {
         self.containers(service)

@@ -13,6 +13,7 @@ use super::store::{thin_curve, JobResult, CURVE_POINTS};
 use super::{EvalResult, ExperimentDir, Job, JobKind, Plan};
 use crate::run_dir::metrics::TEST_SUCCESS;
 use crate::run_dir::read_metrics_csv;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use skild_envs::GraphRow;
 use std::collections::BTreeMap;
@@ -552,73 +553,34 @@ type RowLine = (String, Vec<(u64, f64)>, Option<f64>);
 
 /// One PNG: a line per row against env steps, and its paper value as a dashed line.
 fn draw_rows(path: &Path, title: &str, lines: &[RowLine]) -> Result<(), ReportError> {
-    let (w, h) = (800u32, 480u32);
-    let mut rgb = vec![0u8; (w * h * 3) as usize];
-    let err = |msg: String| ReportError::Plot {
-        path: path.to_path_buf(),
-        msg,
+    let x1 = lines
+        .iter()
+        .flat_map(|(_, l, _)| l.iter().map(|p| p.0))
+        .max()
+        .unwrap_or(1)
+        .max(1) as f64;
+    let frame = Frame {
+        title,
+        x_max: x1,
+        y: 0.0..100.0,
+        x_desc: "skill env steps",
+        y_desc: "% of episodes",
     };
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let x1 = lines
-            .iter()
-            .flat_map(|(_, l, _)| l.iter().map(|p| p.0))
-            .max()
-            .unwrap_or(1)
-            .max(1) as f64;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(56)
-            .build_cartesian_2d(0f64..x1 * 1.02, 0f64..100.0)
-            .map_err(|e| err(e.to_string()))?;
-        chart
-            .configure_mesh()
-            .x_desc("skill env steps")
-            .y_desc("% of episodes")
-            .x_label_formatter(&|x| tick_text(*x))
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
+    draw_png(path, &frame, |chart| {
         for (i, (row, line, paper)) in lines.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
-            chart
-                .draw_series(LineSeries::new(
-                    line.iter().map(|p| (p.0 as f64, p.1)),
-                    color.stroke_width(2),
-                ))
-                .map_err(|e| err(e.to_string()))?
-                .label(row.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
-            chart
-                .draw_series(
-                    line.iter()
-                        .map(|p| Circle::new((p.0 as f64, p.1), 3, color.filled())),
-                )
-                .map_err(|e| err(e.to_string()))?;
+            line_with_markers(chart, line, color, row)?;
             if let Some(p) = paper {
                 // Dashes: short segments along the paper's value.
                 let dashes = (0..40).map(|k| {
                     let a = x1 * k as f64 / 40.0;
                     PathElement::new(vec![(a, *p), (a + x1 / 80.0, *p)], color.stroke_width(1))
                 });
-                chart.draw_series(dashes).map_err(|e| err(e.to_string()))?;
+                chart.draw_series(dashes).map_err(|e| e.to_string())?;
             }
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
-        root.present().map_err(|e| err(e.to_string()))?;
-    }
-    crate::run_dir::plot::write_png(path, w, h, &rgb).map_err(|e| err(e.to_string()))
+        Ok(())
+    })
 }
 
 /// (step, mean, std) over runs at every step any run logged (a run counts where it has the step).
@@ -645,36 +607,20 @@ type Curve = (String, Vec<(u64, f64, f64)>, usize);
 
 /// One PNG: a mean line and a ± std band per method.
 fn draw_bands(path: &Path, title: &str, curves: &[Curve]) -> Result<(), ReportError> {
-    let (w, h) = (800u32, 480u32);
-    let mut rgb = vec![0u8; (w * h * 3) as usize];
-    let err = |msg: String| ReportError::Plot {
-        path: path.to_path_buf(),
-        msg,
+    let x1 = curves
+        .iter()
+        .flat_map(|(_, b, _)| b.iter().map(|p| p.0))
+        .max()
+        .unwrap_or(1)
+        .max(1) as f64;
+    let frame = Frame {
+        title,
+        x_max: x1,
+        y: -0.02..1.02,
+        x_desc: "task env steps",
+        y_desc: "test success",
     };
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let x1 = curves
-            .iter()
-            .flat_map(|(_, b, _)| b.iter().map(|p| p.0))
-            .max()
-            .unwrap_or(1)
-            .max(1) as f64;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(56)
-            .build_cartesian_2d(0f64..x1 * 1.02, -0.02f64..1.02)
-            .map_err(|e| err(e.to_string()))?;
-        chart
-            .configure_mesh()
-            .x_desc("task env steps")
-            .x_label_formatter(&|x| tick_text(*x))
-            .y_desc("test success")
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
+    draw_png(path, &frame, |chart| {
         for (i, (method, band, _)) in curves.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
             let upper = band.iter().map(|p| (p.0 as f64, (p.1 + p.2).min(1.0)));
@@ -688,35 +634,92 @@ fn draw_bands(path: &Path, title: &str, curves: &[Curve]) -> Result<(), ReportEr
                     outline,
                     color.mix(0.2).filled(),
                 )))
-                .map_err(|e| err(e.to_string()))?;
-            // Markers too, so a curve of one test still shows.
-            chart
-                .draw_series(
-                    band.iter()
-                        .map(|p| Circle::new((p.0 as f64, p.1), 3, color.filled())),
-                )
-                .map_err(|e| err(e.to_string()))?;
-            chart
-                .draw_series(LineSeries::new(
-                    band.iter().map(|p| (p.0 as f64, p.1)),
-                    color.stroke_width(2),
-                ))
-                .map_err(|e| err(e.to_string()))?
-                .label(method.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
+                .map_err(|e| e.to_string())?;
+            let mean: Vec<(u64, f64)> = band.iter().map(|p| (p.0, p.1)).collect();
+            line_with_markers(chart, &mean, color, method)?;
         }
+        Ok(())
+    })
+}
+
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// What every report figure shares: a title, env steps on x from 0, a y range, axis names.
+struct Frame<'a> {
+    title: &'a str,
+    x_max: f64,
+    y: std::ops::Range<f64>,
+    x_desc: &'a str,
+    y_desc: &'a str,
+}
+
+/// An 800×480 PNG: the frame, then `draw`'s series, then their legend.
+fn draw_png(
+    path: &Path,
+    frame: &Frame,
+    draw: impl FnOnce(&mut Chart) -> Result<(), String>,
+) -> Result<(), ReportError> {
+    let (w, h) = (800u32, 480u32);
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let err = |msg: String| ReportError::Plot {
+        path: path.to_path_buf(),
+        msg,
+    };
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(frame.title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0f64..frame.x_max * 1.02, frame.y.clone())
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc(frame.x_desc)
+            .x_label_formatter(&|x| tick_text(*x))
+            .y_desc(frame.y_desc)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        draw(&mut chart).map_err(err)?;
         chart
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
-            .label_font(("sans-serif", 14))
+            .label_font(("sans-serif", 13))
             .draw()
             .map_err(|e| err(e.to_string()))?;
         root.present().map_err(|e| err(e.to_string()))?;
     }
     crate::run_dir::plot::write_png(path, w, h, &rgb).map_err(|e| err(e.to_string()))
+}
+
+/// A labelled line with a marker at each point (so a line of one point still shows).
+fn line_with_markers(
+    chart: &mut Chart,
+    points: &[(u64, f64)],
+    color: RGBAColor,
+    label: &str,
+) -> Result<(), String> {
+    chart
+        .draw_series(
+            points
+                .iter()
+                .map(|p| Circle::new((p.0 as f64, p.1), 3, color.filled())),
+        )
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(LineSeries::new(
+            points.iter().map(|p| (p.0 as f64, p.1)),
+            color.stroke_width(2),
+        ))
+        .map_err(|e| e.to_string())?
+        .label(label.to_string())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+    Ok(())
 }
 
 #[cfg(test)]
