@@ -248,10 +248,11 @@ pub fn write_report(
             .collect();
         if !visits.is_empty() {
             let methods: Vec<&str> = visits.keys().copied().collect();
-            let caption = format!(
+            let caption =
+                format!(
                 "{} episodes of random skills per seed (`skild eval graphs --episodes {} --seed \
                  {}`), ground-truth graphs, after {} skill steps",
-                episodes, plan.eval.graph_episodes, plan.eval.seed, env.skill_steps
+                episodes, plan.eval.graph_episodes, plan.eval.seed, steps_text(env.skill_steps)
             );
             if env.id == "cleaning_car" {
                 let _ = writeln!(md, "### Visitation, the paper's rows\n");
@@ -320,7 +321,7 @@ pub fn write_report(
             md,
             "Success rate of the final task policy over {} episodes (`skild eval task --seed {}`), \
              after {} task steps; skill methods on frozen skills of {} steps.\n",
-            plan.eval.task_episodes, plan.eval.seed, env.task_steps, env.skill_steps
+            plan.eval.task_episodes, plan.eval.seed, steps_text(env.task_steps), steps_text(env.skill_steps)
         );
         let _ = write!(md, "| task | setting |");
         let methods = env.methods(plan);
@@ -380,7 +381,8 @@ pub fn write_report(
                         "![{task} {setting}]({file})\n\n*{task}, task setting {setting}: test \
                          success (`{TEST_SUCCESS}`) against task steps, mean ± std band over \
                          seeds ({legend}); {} task steps, skills of {} steps.*\n",
-                        env.task_steps, env.skill_steps
+                        steps_text(env.task_steps),
+                        steps_text(env.skill_steps)
                     );
                 }
             }
