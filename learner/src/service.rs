@@ -552,12 +552,14 @@ mod tests {
     use skild_core::transport::{in_process, SenderConfig, TransitionSender};
     use skild_envs::spec_of;
 
-    #[test]
-    fn a_batch_the_learner_cannot_store_is_refused_and_not_logged() {
-        let dir = TestDir::new("service-refuse");
-        let cfg = SkildConfig::default();
-        let mut round = Round::open(
-            &cfg,
+    /// A fresh round in `dir` and the learner service's ledger over an ingest log there.
+    fn round_and_ledger(
+        dir: &TestDir,
+        cfg: &SkildConfig,
+        durability: Durability,
+    ) -> (Round, ServiceLedger) {
+        let round = Round::open(
+            cfg,
             &RoundOptions {
                 run_dir: dir.path().join("run"),
                 resume: false,
@@ -573,15 +575,23 @@ mod tests {
         )
         .unwrap();
         let (log, _) = IngestLog::open(dir.path(), 0, 1).unwrap();
-        let mut ledger = ServiceLedger {
+        let ledger = ServiceLedger {
             ingest_log: log,
             actors: BTreeMap::new(),
             pending: None,
             tally: Some(StreamTally::default()),
             run_root: dir.path().to_path_buf(),
             keep: 1,
-            durability: Durability::Process,
+            durability,
         };
+        (round, ledger)
+    }
+
+    #[test]
+    fn a_batch_the_learner_cannot_store_is_refused_and_not_logged() {
+        let dir = TestDir::new("service-refuse");
+        let cfg = SkildConfig::default();
+        let (mut round, mut ledger) = round_and_ledger(&dir, &cfg, Durability::Process);
         let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
         let other = BatchDims {
             num_factors: dims.num_factors + 1,
@@ -611,32 +621,7 @@ mod tests {
     fn under_host_durability_a_drain_is_acknowledged_after_its_commit() {
         let dir = TestDir::new("service-host");
         let cfg = SkildConfig::default();
-        let mut round = Round::open(
-            &cfg,
-            &RoundOptions {
-                run_dir: dir.path().join("run"),
-                resume: false,
-                resume_may_start_fresh: false,
-                allow_config_change: false,
-                skills: None,
-                command_line: vec![],
-                max_streams: 64,
-                progress_bar: Some(false),
-                publish_on_mode_change: true,
-                graph_eval: None,
-            },
-        )
-        .unwrap();
-        let (log, _) = IngestLog::open(dir.path(), 0, 1).unwrap();
-        let mut ledger = ServiceLedger {
-            ingest_log: log,
-            actors: BTreeMap::new(),
-            pending: None,
-            tally: Some(StreamTally::default()),
-            run_root: dir.path().to_path_buf(),
-            keep: 1,
-            durability: Durability::Host,
-        };
+        let (mut round, mut ledger) = round_and_ledger(&dir, &cfg, Durability::Host);
         assert!(ledger.group_commit());
         let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
         let (connector, rx) = in_process(8);

@@ -555,12 +555,7 @@ type RowLine = (String, Vec<(u64, f64)>, Option<f64>);
 
 /// One PNG: a line per row against env steps, and its paper value as a dashed line.
 fn draw_rows(path: &Path, title: &str, lines: &[RowLine]) -> Result<(), ReportError> {
-    let x1 = lines
-        .iter()
-        .flat_map(|(_, l, _)| l.iter().map(|p| p.0))
-        .max()
-        .unwrap_or(1)
-        .max(1) as f64;
+    let x1 = last_step(lines.iter().flat_map(|(_, l, _)| l.iter().map(|p| p.0)));
     let frame = Frame {
         title,
         x_max: x1,
@@ -609,12 +604,7 @@ type Curve = (String, Vec<(u64, f64, f64)>, usize);
 
 /// One PNG: a mean line and a ± std band per method.
 fn draw_bands(path: &Path, title: &str, curves: &[Curve]) -> Result<(), ReportError> {
-    let x1 = curves
-        .iter()
-        .flat_map(|(_, b, _)| b.iter().map(|p| p.0))
-        .max()
-        .unwrap_or(1)
-        .max(1) as f64;
+    let x1 = last_step(curves.iter().flat_map(|(_, b, _)| b.iter().map(|p| p.0)));
     let frame = Frame {
         title,
         x_max: x1,
@@ -642,6 +632,11 @@ fn draw_bands(path: &Path, title: &str, curves: &[Curve]) -> Result<(), ReportEr
         }
         Ok(())
     })
+}
+
+/// The largest env step of a figure's points (at least 1), the end of its x axis.
+fn last_step(steps: impl Iterator<Item = u64>) -> f64 {
+    steps.max().unwrap_or(1).max(1) as f64
 }
 
 type Chart<'a, 'b> =
