@@ -11,6 +11,7 @@ use skild_bench::weights::{self, WeightsBenchConfig, WeightsBenchRow};
 use skild_core::config::{GraphSource, Method, SkildConfig};
 use skild_envs::spec_of;
 use skild_learner::local_run::{run_local, LocalRunOptions, PhaseSpeed};
+use skild_learner::round::RunOptions;
 use skild_learner::run_dir::ShutdownSignal;
 use skild_learner::schedule::Phase;
 use std::process::ExitCode;
@@ -496,11 +497,13 @@ fn end_to_end(cfg: &SkildConfig, steps: u64) -> Result<Vec<PhaseSpeed>> {
     let summary = run_local(
         &c,
         &LocalRunOptions {
-            run_dir: dir.clone(),
-            resume: false,
-            allow_config_change: false,
+            run: RunOptions {
+                run_dir: dir.clone(),
+                resume: false,
+                allow_config_change: false,
+                command_line: std::env::args().collect(),
+            },
             skills: None,
-            command_line: std::env::args().collect(),
             progress_bar: Some(false),
             graph_eval: None,
         },

@@ -3,7 +3,7 @@
 
 use anyhow::Result;
 use clap::Args;
-use skild_core::config::{KeyOverride, SkildConfig};
+use skild_core::config::{KeyOverride, Method, SkildConfig};
 use std::path::PathBuf;
 
 /// Config files and single-key overrides, applied over a base config in that order.
@@ -32,6 +32,17 @@ impl ConfigArgs {
 
     /// The files, then the overrides, over `base`, validated.
     pub fn resolve(&self, base: &SkildConfig) -> Result<SkildConfig> {
-        Ok(SkildConfig::layered(base, &self.files, &self.sets)?)
+        self.resolve_for(base, None)
+    }
+
+    /// As [`ConfigArgs::resolve`] for a run of `method` (a `--method` flag): a file naming
+    /// another method, or a `--set`, may not change `method`'s own section.
+    pub fn resolve_for(&self, base: &SkildConfig, method: Option<Method>) -> Result<SkildConfig> {
+        Ok(SkildConfig::layered_for(
+            base,
+            &self.files,
+            &self.sets,
+            method,
+        )?)
     }
 }

@@ -15,6 +15,7 @@ use skild_core::replay::{LowerReplay, ReplaySettings};
 use skild_envs::spec_of;
 use skild_learner::local_run::{run_local, LocalRunOptions};
 use skild_learner::round::GraphEvalOptions;
+use skild_learner::round::RunOptions;
 use skild_learner::run_dir::{load_checkpoint, ShutdownSignal, RUN_CONFIG_FILE};
 use skild_learner::skill_learner::{DYNAMICS_FILE, REPLAY_FILE};
 use std::path::{Path, PathBuf};
@@ -241,12 +242,14 @@ fn train(args: TrainArgs) -> Result<ExitCode> {
     let summary = run_local(
         &cfg,
         &LocalRunOptions {
-            run_dir: args.run_dir.clone(),
-            resume: args.resume,
-            // The budget (and with it the evaluation interval) may change on resume.
-            allow_config_change: args.resume,
+            run: RunOptions {
+                run_dir: args.run_dir.clone(),
+                resume: args.resume,
+                // The budget (and with it the evaluation interval) may change on resume.
+                allow_config_change: args.resume,
+                command_line: std::env::args().collect(),
+            },
             skills: None,
-            command_line: std::env::args().collect(),
             progress_bar: None,
             graph_eval: Some(GraphEvalOptions {
                 transitions: args.eval_transitions,

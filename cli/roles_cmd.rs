@@ -11,6 +11,7 @@ use skild_actor::service::{
     run_actor_service, ActorServiceError, ActorServiceOptions, ActorTransport,
 };
 use skild_core::config::SkildConfig;
+use skild_learner::round::RunOptions;
 use skild_learner::run_dir::ShutdownSignal;
 use skild_learner::service::{run_learner_service, LearnerServiceOptions};
 use skild_transport::grpc::ClientError;
@@ -78,16 +79,18 @@ pub fn learner(a: LearnerArgs) -> Result<ExitCode> {
     let s = run_learner_service(
         &cfg,
         &LearnerServiceOptions {
-            run_dir: a.run_dir,
-            resume,
-            allow_config_change,
+            run: RunOptions {
+                run_dir: a.run_dir,
+                resume,
+                allow_config_change,
+                command_line: std::env::args().collect(),
+            },
             ingest_addr: a.ingest_addr,
             stats_addr: a.stats_addr,
             metrics_addr: a.metrics_addr,
             shm_run: a.iceoryx_run,
             model_server: a.model_server,
             max_streams: a.streams,
-            command_line: std::env::args().collect(),
             tls: a.tls.load()?,
         },
         &stop,

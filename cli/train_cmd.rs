@@ -10,6 +10,7 @@ use skild_learner::episode_recorder::EpisodeRecorder;
 use skild_learner::evaluation::{graph_visitation, run_episodes, EVAL_SEED_OFFSET};
 use skild_learner::experiment::{EvalResult, GraphEval, TaskEval};
 use skild_learner::local_run::{run_local, task_index, LocalRunOptions};
+use skild_learner::round::RunOptions;
 use skild_learner::run_dir::{load_checkpoint, plot_run, ShutdownSignal};
 use skild_learner::skill_learner::{SkillLearner, REPLAY_FILE};
 use skild_learner::skill_set::{SkillSet, SKILLS_FILE};
@@ -77,7 +78,7 @@ pub fn parse_method(name: &str) -> Result<Method, String> {
 impl RunConfigArgs {
     /// `--config` files and `--set` overrides over `base`, then the dedicated flags, validated.
     pub fn resolve(&self, base: &SkildConfig) -> Result<SkildConfig> {
-        let mut cfg = self.config.resolve(base)?;
+        let mut cfg = self.config.resolve_for(base, self.method)?;
         if let Some(env) = &self.env {
             cfg.env.id = env.clone();
         }
@@ -222,11 +223,13 @@ pub fn train(a: TrainArgs) -> Result<ExitCode> {
     let summary = run_local(
         &cfg,
         &LocalRunOptions {
-            run_dir: run_dir.clone(),
-            resume: a.resume,
-            allow_config_change: allow_change,
+            run: RunOptions {
+                run_dir: run_dir.clone(),
+                resume: a.resume,
+                allow_config_change: allow_change,
+                command_line: std::env::args().collect(),
+            },
             skills,
-            command_line: std::env::args().collect(),
             progress_bar: if a.no_bar { Some(false) } else { None },
             graph_eval: None,
         },

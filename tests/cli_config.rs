@@ -95,3 +95,54 @@ fn config_show_errors_name_the_bad_key_or_file() {
         "{msg}"
     );
 }
+
+#[test]
+fn a_method_section_given_to_another_method_is_refused_naming_both() {
+    let out = skild(&[
+        "config",
+        "show",
+        "--set",
+        "train.method=diayn",
+        "--set",
+        "csd.hidden=64",
+    ]);
+    assert!(!out.status.success());
+    let msg = text(&out);
+    for word in ["--set csd.hidden=64", "method csd", "train.method is diayn"] {
+        assert!(msg.contains(word), "{word}: {msg}");
+    }
+    // The method from `train --method`, refused before a run directory is made.
+    let run_dir = std::env::temp_dir().join(format!("skild-foreign-{}", std::process::id()));
+    let out = skild_cmd()
+        .args([
+            "train",
+            "--local",
+            "--method",
+            "coins",
+            "--set",
+            "dusdi.penalty_scale=2.0",
+        ])
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let msg = text(&out);
+    for word in [
+        "dusdi.penalty_scale",
+        "method dusdi",
+        "train.method is coins",
+    ] {
+        assert!(msg.contains(word), "{word}: {msg}");
+    }
+    assert!(!run_dir.exists());
+    // A shared overlay that names no method sizes every method.
+    run_ok(skild_cmd().args([
+        "config",
+        "show",
+        "--config",
+        &format!("{REPO}/tests/configs/tiny.toml"),
+        "--set",
+        "train.method=diayn",
+    ]));
+}

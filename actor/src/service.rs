@@ -6,8 +6,9 @@
 use crate::identity::{resolve, ActorIdentity, IdentityError};
 use crate::rollout::{ActorSettings, CollectMode, RolloutError, SkillActor};
 use skild_core::config::SkildConfig;
-use skild_core::transition::TransitionBatch;
-use skild_core::transport::{SenderConfig, TransitionSender, TransportError, TrySendError};
+use skild_core::transport::{
+    send_blocking, SendPatience, SenderConfig, TransitionSender, TransportError,
+};
 use skild_core::weights::{WeightsBundle, WeightsError};
 use skild_model_server::client::{SubscriberConfig, WeightsSubscriber};
 use skild_transport::grpc::registry::LeaseKeeper;
@@ -176,9 +177,15 @@ pub fn run_actor_service(
         let mut batch = actor.new_batch();
         actor.step(mode, false, &mut batch).map_err(rollout)?;
         let n = batch.len() as u64;
-        match send_until_stopped(sender.as_mut(), batch, &halt) {
-            Ok(true) => {}
-            Ok(false) => break,
+        // Waits while the window is full (backpressure), giving up when stopped; a broken link
+        // is reconnected for up to the outage budget, then every unacknowledged batch is resent.
+        let patience = SendPatience {
+            outage: LEARNER_OUTAGE_BUDGET,
+            stop: &halt,
+        };
+        match send_blocking(sender.as_mut(), batch, &patience) {
+            Ok(Some(_)) => {}
+            Ok(None) => break,
             Err(e) => {
                 tracing::info!(actor = id, error = %e, "learner unreachable; stopping");
                 break;
@@ -287,84 +294,3 @@ fn connect_with_retry(
 
 /// How long an actor keeps trying to reach a learner that went away (crashed, restarting).
 const LEARNER_OUTAGE_BUDGET: Duration = Duration::from_secs(60);
-
-/// Ship `batch`, waiting while the window is full (backpressure) but giving up when `stop` is
-/// set; a window that sees no ack for a while reconnects and resends. A broken link is
-/// reconnected for up to [`LEARNER_OUTAGE_BUDGET`], then every unacknowledged batch is resent.
-/// Ok(false) = stopped.
-fn send_until_stopped(
-    sender: &mut dyn TransitionSender,
-    mut batch: TransitionBatch,
-    stop: &dyn Fn() -> bool,
-) -> Result<bool, TransportError> {
-    let mut stalled = Instant::now();
-    loop {
-        match sender.try_send(batch) {
-            Ok(_) => return Ok(true),
-            Err(TrySendError::Transport(e)) => return Err(e),
-            Err(TrySendError::Link { batch: back, error }) => {
-                batch = *back;
-                if !reconnect_until_back(sender, stop, error)? {
-                    return Ok(false);
-                }
-            }
-            Err(TrySendError::Full { batch: back, .. }) => {
-                batch = *back;
-                if stop() {
-                    return Ok(false);
-                }
-                let before = sender.in_flight();
-                if let Err(error) = sender.poll_acks() {
-                    if !reconnect_until_back(sender, stop, error)? {
-                        return Ok(false);
-                    }
-                } else if sender.in_flight() < before {
-                    stalled = Instant::now();
-                } else if stalled.elapsed() > Duration::from_secs(5) {
-                    if let Err(error) = sender.reconnect() {
-                        if !reconnect_until_back(sender, stop, error)? {
-                            return Ok(false);
-                        }
-                    }
-                    stalled = Instant::now();
-                }
-                std::thread::sleep(Duration::from_millis(1));
-            }
-        }
-    }
-}
-
-/// Reconnect with backoff until the learner answers (Ok(true), the unacknowledged batches
-/// resent), `stop` is set (Ok(false)) or [`LEARNER_OUTAGE_BUDGET`] passes (the last error).
-fn reconnect_until_back(
-    sender: &mut dyn TransitionSender,
-    stop: &dyn Fn() -> bool,
-    first_error: TransportError,
-) -> Result<bool, TransportError> {
-    if matches!(first_error, TransportError::Protocol { .. }) {
-        // The learner refused a batch as invalid: resending it would be refused again.
-        return Err(first_error);
-    }
-    tracing::warn!(error = %first_error, "link to the learner failed; reconnecting");
-    let started = Instant::now();
-    let mut delay = Duration::from_millis(100);
-    let mut last = first_error;
-    while started.elapsed() < LEARNER_OUTAGE_BUDGET {
-        if stop() {
-            return Ok(false);
-        }
-        match sender.reconnect() {
-            Ok(resent) => {
-                tracing::info!(
-                    resent,
-                    "reconnected to the learner; resent what it had not acknowledged"
-                );
-                return Ok(true);
-            }
-            Err(e) => last = e,
-        }
-        std::thread::sleep(delay);
-        delay = (delay * 2).min(Duration::from_secs(2));
-    }
-    Err(last)
-}

@@ -523,6 +523,17 @@ impl SkildConfig {
         files: &[PathBuf],
         sets: &[KeyOverride],
     ) -> Result<Self, ConfigError> {
+        Self::layered_for(base, files, sets, None)
+    }
+
+    /// As [`SkildConfig::layered`] for a run of `method` (a `--method` flag applied after the
+    /// layers): a layer's key of another method's own section is an error.
+    pub fn layered_for(
+        base: &SkildConfig,
+        files: &[PathBuf],
+        sets: &[KeyOverride],
+        method: Option<Method>,
+    ) -> Result<Self, ConfigError> {
         let mut layers = LayeredConfig::over(base);
         for path in files {
             layers.file(path)?;
@@ -530,7 +541,7 @@ impl SkildConfig {
         for set in sets {
             layers.set(set)?;
         }
-        layers.build()
+        layers.build_for(method)
     }
 
     /// The resolved config as TOML (what runs store as `config.toml`).

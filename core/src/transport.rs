@@ -17,11 +17,14 @@
 //! - [`window`]: the sender's bounded buffer of unacknowledged batches.
 //! - [`ledger`]: the receiver's per-stream dedup and ack state.
 //! - [`in_process`]: the bounded in-process channel (`skild train --local`, tests).
+//! - [`blocking_send`]: the one blocking send loop (backpressure, reconnect, resend).
 
+pub mod blocking_send;
 pub mod in_process;
 pub mod ledger;
 pub mod window;
 
+pub use blocking_send::{send_blocking, SendPatience};
 pub use in_process::{in_process, InProcessConnector, InProcessReceiver, InProcessSender};
 pub use ledger::{Admission, ReceiveLedger};
 pub use window::{AckProgress, SendWindow};
@@ -134,8 +137,22 @@ impl Default for SenderConfig {
 /// Actor side of a transport.
 pub trait TransitionSender: Send {
     /// Stamp the next seq on `batch`, keep it until acked, and ship it. Blocks while the window
-    /// is full (processing acks; reconnecting after `ack_timeout` without progress).
-    fn send(&mut self, batch: TransitionBatch) -> Result<u64, TransportError>;
+    /// is full (processing acks; reconnecting after `ack_timeout` without progress); a broken
+    /// link is reconnected for up to `ack_timeout` ([`send_blocking`]).
+    fn send(&mut self, batch: TransitionBatch) -> Result<u64, TransportError> {
+        let patience = SendPatience {
+            outage: self.ack_timeout(),
+            stop: &|| false,
+        };
+        let seq = send_blocking(self, batch, &patience)?;
+        Ok(seq.expect("a send that is never stopped ships its batch or fails"))
+    }
+    /// Wait up to `wait` for acks (or room in the window) and take them in.
+    fn wait_for_acks(&mut self, wait: Duration) -> Result<(), TransportError>;
+    /// The highest acknowledged seq taken in so far.
+    fn acked_through(&self) -> u64;
+    /// How long a full window may see no ack before the link is taken to be stuck.
+    fn ack_timeout(&self) -> Duration;
     /// As `send`, but returns [`TrySendError::Full`] instead of blocking.
     fn try_send(&mut self, batch: TransitionBatch) -> Result<u64, TrySendError>;
     /// Take in the acks that arrived; returns the highest acknowledged seq.

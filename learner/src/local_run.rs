@@ -15,6 +15,7 @@ use skild_core::transport::{in_process, SenderConfig, TransitionSender};
 use skild_core::weights::WeightsBundle;
 
 use crate::error::RunError;
+use crate::round::RunOptions;
 use crate::round::{read_json, GraphEvalOptions, Inbox, Placement, Round, RoundOptions};
 use crate::run_dir::ShutdownSignal;
 use crate::skill_learner::SkillLearner;
@@ -27,16 +28,10 @@ pub const ACTOR_STATE_FILE: &str = "actor.json";
 /// How to run.
 #[derive(Debug, Clone)]
 pub struct LocalRunOptions {
-    /// Run directory.
-    pub run_dir: PathBuf,
-    /// Continue the run in `run_dir`.
-    pub resume: bool,
-    /// Accept config changes on resume (logged).
-    pub allow_config_change: bool,
+    /// The run.
+    pub run: RunOptions,
     /// Task phase: the skill-phase checkpoint folder whose skills are frozen.
     pub skills: Option<PathBuf>,
-    /// The command line (run.json).
-    pub command_line: Vec<String>,
     /// Progress bar (true) or periodic log lines (false); `None` = bar on a terminal.
     pub progress_bar: Option<bool>,
     /// Held-out graph evaluation during the dynamics warm-up (`dynamics train`).
@@ -74,12 +69,9 @@ pub fn run_local(
     let mut round = Round::open(
         cfg,
         &RoundOptions {
-            run_dir: opts.run_dir.clone(),
-            resume: opts.resume,
+            run: opts.run.clone(),
             resume_may_start_fresh: false,
-            allow_config_change: opts.allow_config_change,
             skills: opts.skills.clone(),
-            command_line: opts.command_line.clone(),
             max_streams: num_envs,
             progress_bar: opts.progress_bar,
             publish_on_mode_change: false,

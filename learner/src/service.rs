@@ -7,7 +7,7 @@
 //! hold.
 
 use crate::error::RunError;
-use crate::round::{Inbox, Placement, Round, RoundOptions};
+use crate::round::{Inbox, Placement, Round, RoundOptions, RunOptions};
 use crate::run_dir::ShutdownSignal;
 use crate::skill_learner::{LearnerError, SkillLearner};
 use skild_core::config::{Durability, SkildConfig};
@@ -33,12 +33,8 @@ use crate::stream_tally::{StreamCount, StreamTally};
 /// Where the learner listens and publishes.
 #[derive(Debug, Clone)]
 pub struct LearnerServiceOptions {
-    /// Run directory (checkpoints, metrics).
-    pub run_dir: PathBuf,
-    /// Continue the run from its latest checkpoint.
-    pub resume: bool,
-    /// On resume, accept a config that differs from the run's (logged in run.json).
-    pub allow_config_change: bool,
+    /// The run (checkpoints, metrics); on resume a config change is logged in run.json.
+    pub run: RunOptions,
     /// gRPC transition ingest.
     pub ingest_addr: SocketAddr,
     /// Stats + health + reflection.
@@ -51,8 +47,6 @@ pub struct LearnerServiceOptions {
     pub model_server: String,
     /// Env streams expected (actors × envs per actor).
     pub max_streams: usize,
-    /// Command line for run.json.
-    pub command_line: Vec<String>,
     /// Mutual TLS on the ingest and Stats addresses and to the model server (`None` = plain).
     pub tls: Option<Tls>,
 }
@@ -154,8 +148,8 @@ impl Placement for ServiceLedger {
 /// Sends the ledger's pending weights to the model server. A model server that is down does
 /// not stop the learner: the newest weights wait and are sent when it answers again (a newer
 /// version replaces an unsent one; actors keep acting on the weights they have meanwhile).
-struct ModelServerLink<'a> {
-    runtime: &'a tokio::runtime::Runtime,
+struct ModelServerLink<'rt> {
+    runtime: &'rt tokio::runtime::Runtime,
     publisher: WeightsPublisher,
     addr: String,
     /// Weights not yet accepted by the model server.
@@ -169,7 +163,36 @@ struct ModelServerLink<'a> {
 /// Wait between tries to reach a model server that is down.
 const MODEL_SERVER_RETRY: Duration = Duration::from_secs(2);
 
-impl ModelServerLink<'_> {
+impl<'rt> ModelServerLink<'rt> {
+    /// Connect to the model server and continue after the newest version it serves.
+    fn connect(
+        runtime: &'rt tokio::runtime::Runtime,
+        opts: &LearnerServiceOptions,
+        round: &mut Round,
+    ) -> Result<Self, RunError> {
+        let model_err = |e: &dyn std::fmt::Display| RunError::ModelServer {
+            addr: opts.model_server.clone(),
+            msg: e.to_string(),
+        };
+        let mut publisher = runtime
+            .block_on(async { WeightsPublisher::new_tls(&opts.model_server, opts.tls.as_ref()) })
+            .map_err(|e| model_err(&e))?;
+        let newest = runtime
+            .block_on(newest_served_version(&mut publisher))
+            .map_err(|e| model_err(&e))?;
+        round.learner_mut().continue_weight_versions_after(newest);
+        // One quick attempt per try: the round goes on while the model server is away.
+        publisher.attempts = 2;
+        Ok(ModelServerLink {
+            runtime,
+            publisher,
+            addr: opts.model_server.clone(),
+            unsent: None,
+            down_since: None,
+            next_try: Instant::now(),
+        })
+    }
+
     fn send_pending(&mut self, ledger: &mut ServiceLedger) -> Result<(), RunError> {
         if let Some(w) = ledger.pending.take() {
             self.unsent = Some(w);
@@ -227,67 +250,220 @@ pub fn run_learner_service(
     opts: &LearnerServiceOptions,
     stop: &ShutdownSignal,
 ) -> Result<LearnerSummary, RunError> {
-    let service_err = |what: &'static str| {
-        move |e: std::io::Error| RunError::Service {
-            what,
-            msg: e.to_string(),
-        }
-    };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .thread_name("learner-io")
         .enable_all()
         .build()
-        .map_err(service_err("tokio runtime"))?;
-    let mut round = Round::open(
-        cfg,
-        &RoundOptions {
-            run_dir: opts.run_dir.clone(),
-            resume: opts.resume,
-            // A learner restarted before its first checkpoint starts its run again.
-            resume_may_start_fresh: true,
-            allow_config_change: opts.allow_config_change,
-            skills: None,
-            command_line: opts.command_line.clone(),
-            max_streams: opts.max_streams,
-            progress_bar: Some(false),
-            publish_on_mode_change: true,
-            graph_eval: None,
-        },
-    )?;
-    // Batches acknowledged after that checkpoint, before a crash: store them again.
-    let env_steps = round.learner().counters().env_steps;
-    let keep = cfg.train.keep_checkpoints;
-    let (ingest_log, logged) = IngestLog::open(round.run_dir().root(), env_steps, keep)?;
-    let run_root = round.run_dir().root().to_path_buf();
-    let mut tally =
-        StreamTally::load(&run_root, env_steps).map_err(|e| RunError::file(&run_root, e))?;
-    if tally.is_none() {
-        tracing::warn!(env_steps, "no stream tally for the checkpoint resumed from; the summary will not list the actor processes");
-    }
-    let mut actors: BTreeMap<u32, ActorIngest> = BTreeMap::new();
-    // Newest logged batch of each actor: what the receive ledgers start from (below).
-    let mut newest_logged: BTreeMap<u32, BatchId> = BTreeMap::new();
-    if !logged.is_empty() {
-        let transitions: usize = logged.iter().map(TransitionBatch::len).sum();
-        for b in &logged {
-            round.store(b.as_view())?;
-            if let Some(t) = &mut tally {
-                t.add(b.header(), b.len() as u64);
-            }
-            actors
-                .entry(b.header().actor_id)
-                .or_default()
-                .stored(b.len() as u64);
-            newest_logged.insert(b.header().actor_id, BatchId::of(b.header()));
+        .map_err(|e| RunError::Service {
+            what: "tokio runtime",
+            msg: e.to_string(),
+        })?;
+    LearnerProcess::start(cfg, opts, &runtime)?.run(stop)
+}
+
+/// The learner process once set up: its round, inboxes, servers and model-server link.
+struct LearnerProcess<'rt> {
+    runtime: &'rt tokio::runtime::Runtime,
+    round: Round,
+    inboxes: Vec<Inbox>,
+    placement: ServiceLedger,
+    link: ModelServerLink<'rt>,
+    hub: StatsHub,
+    server_stop: Shutdown,
+    server: skild_transport::grpc::serve::RunningServer,
+}
+
+impl<'rt> LearnerProcess<'rt> {
+    /// Open the round, store again what the ingest log holds past its checkpoint, bind the
+    /// inboxes and servers, reach the model server, and publish the first weights.
+    fn start(
+        cfg: &SkildConfig,
+        opts: &LearnerServiceOptions,
+        runtime: &'rt tokio::runtime::Runtime,
+    ) -> Result<Self, RunError> {
+        let mut round = Round::open(
+            cfg,
+            &RoundOptions {
+                run: opts.run.clone(),
+                // A learner restarted before its first checkpoint starts its run again.
+                resume_may_start_fresh: true,
+                skills: None,
+                max_streams: opts.max_streams,
+                progress_bar: Some(false),
+                publish_on_mode_change: true,
+                graph_eval: None,
+            },
+        )?;
+        let env_steps = round.learner().counters().env_steps;
+        let keep = cfg.train.keep_checkpoints;
+        let (ingest_log, logged) = IngestLog::open(round.run_dir().root(), env_steps, keep)?;
+        let run_root = round.run_dir().root().to_path_buf();
+        let mut tally =
+            StreamTally::load(&run_root, env_steps).map_err(|e| RunError::file(&run_root, e))?;
+        if tally.is_none() {
+            tracing::warn!(env_steps, "no stream tally for the checkpoint resumed from; the summary will not list the actor processes");
         }
-        tracing::info!(
-            batches = logged.len(),
-            transitions,
-            env_steps = round.learner().counters().env_steps,
-            "stored again the batches acknowledged after the checkpoint"
+        let StoredAgain {
+            actors,
+            newest_logged,
+        } = store_logged(&mut round, &logged, &mut tally)?;
+        let inboxes = open_inboxes(cfg, opts, &round, &newest_logged)?;
+        let hub = StatsHub::new();
+        let server_stop = Shutdown::new();
+        let server = runtime
+            .block_on(serve(
+                &ServeConfig::new(opts.stats_addr, opts.metrics_addr).with_tls(opts.tls.clone()),
+                ServiceSet::new(),
+                hub.clone(),
+                server_stop.clone(),
+            ))
+            .map_err(|e| RunError::Service {
+                what: "stats server",
+                msg: e.to_string(),
+            })?;
+        println!(
+            "learner: ingest {} (gRPC){}, stats {}{}",
+            grpc_of(&inboxes).local_addr(),
+            opts.shm_run
+                .as_ref()
+                .map(|r| format!(", iceoryx2 run `{r}`"))
+                .unwrap_or_default(),
+            server.grpc_addr(),
+            server
+                .metrics_addr()
+                .map(|a| format!(", metrics http://{a}/metrics"))
+                .unwrap_or_default()
         );
+        let link = ModelServerLink::connect(runtime, opts, &mut round)?;
+        let placement = ServiceLedger {
+            ingest_log,
+            actors,
+            pending: None,
+            tally,
+            run_root,
+            keep,
+            durability: cfg.train.durability,
+        };
+        let mut process = LearnerProcess {
+            runtime,
+            round,
+            inboxes,
+            placement,
+            link,
+            hub,
+            server_stop,
+            server,
+        };
+        process.round.start(&mut process.placement, true)?;
+        process.link.send_pending(&mut process.placement)?;
+        Ok(process)
     }
+
+    /// Rounds until the run ends or `stop`; then the summary (also `learner_summary.json`) and
+    /// the servers stopped.
+    fn run(mut self, stop: &ShutdownSignal) -> Result<LearnerSummary, RunError> {
+        let started = Instant::now();
+        let mut last_stats = Instant::now() - Duration::from_secs(1);
+        let summary = loop {
+            if let Some(summary) = self.round.begin(&mut self.placement, stop)? {
+                break summary;
+            }
+            let got = self.round.drain(&mut self.inboxes, &mut self.placement)?;
+            let gradient_steps = self.round.learn(&mut self.placement)?;
+            self.link.send_pending(&mut self.placement)?;
+            if last_stats.elapsed() >= Duration::from_millis(500) {
+                last_stats = Instant::now();
+                self.publish_stats(started);
+            }
+            if got == 0 && gradient_steps == 0 {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        };
+        self.publish_stats(started);
+        let placement = &self.placement;
+        let learner_summary = LearnerSummary {
+            env_steps: summary.env_steps,
+            transitions_per_actor: placement
+                .actors
+                .iter()
+                .map(|(&id, a)| (id, a.transitions))
+                .collect(),
+            gradient_steps: summary.gradient_steps,
+            weights_version: summary.weights_version,
+            interrupted: summary.interrupted,
+            streams: placement.tally.as_ref().map(StreamTally::streams),
+        };
+        let path = self.round.run_dir().root().join("learner_summary.json");
+        let json = serde_json::to_vec_pretty(&learner_summary).expect("summary serialises");
+        std::fs::write(&path, json).map_err(|e| RunError::file(&path, e))?;
+        self.server_stop.trigger();
+        self.runtime.block_on(self.server.stopped()).ok();
+        for inbox in self.inboxes {
+            if let Inbox::Grpc(rx) = inbox {
+                rx.shutdown();
+            }
+        }
+        Ok(learner_summary)
+    }
+
+    fn publish_stats(&self, started: Instant) {
+        let actors = &self.placement.actors;
+        self.hub
+            .publish(snapshot(&self.round, &self.inboxes, actors, started));
+    }
+}
+
+/// What the ingest log held past the checkpoint, once stored again.
+#[derive(Default)]
+struct StoredAgain {
+    /// What each actor delivered.
+    actors: BTreeMap<u32, ActorIngest>,
+    /// The newest logged batch of each actor: where the receive ledgers start from.
+    newest_logged: BTreeMap<u32, BatchId>,
+}
+
+/// Store again the batches the ingest log acknowledged after the checkpoint (before a crash).
+fn store_logged(
+    round: &mut Round,
+    logged: &[TransitionBatch],
+    tally: &mut Option<StreamTally>,
+) -> Result<StoredAgain, RunError> {
+    let mut again = StoredAgain::default();
+    if logged.is_empty() {
+        return Ok(again);
+    }
+    let transitions: usize = logged.iter().map(TransitionBatch::len).sum();
+    for b in logged {
+        round.store(b.as_view())?;
+        if let Some(t) = tally {
+            t.add(b.header(), b.len() as u64);
+        }
+        let actor = b.header().actor_id;
+        again
+            .actors
+            .entry(actor)
+            .or_default()
+            .stored(b.len() as u64);
+        again.newest_logged.insert(actor, BatchId::of(b.header()));
+    }
+    tracing::info!(
+        batches = logged.len(),
+        transitions,
+        env_steps = round.learner().counters().env_steps,
+        "stored again the batches acknowledged after the checkpoint"
+    );
+    Ok(again)
+}
+
+/// The gRPC ingest (with the actor registry) and, for same-host actors, the iceoryx2 inbox;
+/// what the log holds counts as delivered in both.
+fn open_inboxes(
+    cfg: &SkildConfig,
+    opts: &LearnerServiceOptions,
+    round: &Round,
+    newest_logged: &BTreeMap<u32, BatchId>,
+) -> Result<Vec<Inbox>, RunError> {
     // Actors started without an id get one here; a restarted learner keeps the leases of
     // the actors still alive, so none of them shares an id with a newcomer.
     let id_capacity = (opts.max_streams / cfg.env.num_envs.max(1)).max(1) as u32;
@@ -311,8 +487,8 @@ pub fn run_learner_service(
     if let Some(name) = &opts.shm_run {
         inboxes.push(Inbox::Shm(ShmReceiver::bind(&ShmConfig::new(name))?));
     }
-    // What the log holds counts as delivered: resends of it are dropped as duplicates, and a
-    // reconnecting actor learns they were acknowledged (exactly once across a restart).
+    // Resends of what the log holds are dropped as duplicates, and a reconnecting actor
+    // learns they were acknowledged (exactly once across a restart).
     for &id in newest_logged.values() {
         for inbox in &mut inboxes {
             match inbox {
@@ -322,105 +498,7 @@ pub fn run_learner_service(
             }
         }
     }
-    let hub = StatsHub::new();
-    let server_stop = Shutdown::new();
-    let server = runtime
-        .block_on(serve(
-            &ServeConfig::new(opts.stats_addr, opts.metrics_addr).with_tls(opts.tls.clone()),
-            ServiceSet::new(),
-            hub.clone(),
-            server_stop.clone(),
-        ))
-        .map_err(|e| RunError::Service {
-            what: "stats server",
-            msg: e.to_string(),
-        })?;
-    println!(
-        "learner: ingest {} (gRPC){}, stats {}{}",
-        grpc_of(&inboxes).local_addr(),
-        opts.shm_run
-            .as_ref()
-            .map(|r| format!(", iceoryx2 run `{r}`"))
-            .unwrap_or_default(),
-        server.grpc_addr(),
-        server
-            .metrics_addr()
-            .map(|a| format!(", metrics http://{a}/metrics"))
-            .unwrap_or_default()
-    );
-    let model_err = |e: &dyn std::fmt::Display| RunError::ModelServer {
-        addr: opts.model_server.clone(),
-        msg: e.to_string(),
-    };
-    let mut publisher = runtime
-        .block_on(async { WeightsPublisher::new_tls(&opts.model_server, opts.tls.as_ref()) })
-        .map_err(|e| model_err(&e))?;
-    let newest = runtime
-        .block_on(newest_served_version(&mut publisher))
-        .map_err(|e| model_err(&e))?;
-    round.learner_mut().continue_weight_versions_after(newest);
-    // One quick attempt per try: the round goes on while the model server is away.
-    publisher.attempts = 2;
-    let mut link = ModelServerLink {
-        runtime: &runtime,
-        publisher,
-        addr: opts.model_server.clone(),
-        unsent: None,
-        down_since: None,
-        next_try: Instant::now(),
-    };
-    let mut placement = ServiceLedger {
-        ingest_log,
-        actors,
-        pending: None,
-        tally,
-        run_root,
-        keep,
-        durability: cfg.train.durability,
-    };
-    round.start(&mut placement, true)?;
-    link.send_pending(&mut placement)?;
-    let started = Instant::now();
-    let mut last_stats = Instant::now() - Duration::from_secs(1);
-    let summary = loop {
-        if let Some(summary) = round.begin(&mut placement, stop)? {
-            break summary;
-        }
-        let got = round.drain(&mut inboxes, &mut placement)?;
-        let gradient_steps = round.learn(&mut placement)?;
-        link.send_pending(&mut placement)?;
-        if last_stats.elapsed() >= Duration::from_millis(500) {
-            last_stats = Instant::now();
-            hub.publish(snapshot(&round, &inboxes, &placement.actors, started));
-        }
-        if got == 0 && gradient_steps == 0 {
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    };
-    hub.publish(snapshot(&round, &inboxes, &placement.actors, started));
-    let learner_summary = LearnerSummary {
-        env_steps: summary.env_steps,
-        transitions_per_actor: placement
-            .actors
-            .iter()
-            .map(|(&id, a)| (id, a.transitions))
-            .collect(),
-        gradient_steps: summary.gradient_steps,
-        weights_version: summary.weights_version,
-        interrupted: summary.interrupted,
-        streams: placement.tally.as_ref().map(StreamTally::streams),
-    };
-    let path = round.run_dir().root().join("learner_summary.json");
-    let json = serde_json::to_vec_pretty(&learner_summary).expect("summary serialises");
-    std::fs::write(&path, json).map_err(|e| RunError::file(&path, e))?;
-    server_stop.trigger();
-    runtime.block_on(server.stopped()).ok();
-    for inbox in inboxes {
-        if let Inbox::Grpc(rx) = inbox {
-            rx.shutdown();
-        }
-    }
-    Ok(learner_summary)
+    Ok(inboxes)
 }
 
 /// The gRPC inbox (always the first).
@@ -561,12 +639,14 @@ mod tests {
         let round = Round::open(
             cfg,
             &RoundOptions {
-                run_dir: dir.path().join("run"),
-                resume: false,
+                run: RunOptions {
+                    run_dir: dir.path().join("run"),
+                    resume: false,
+                    allow_config_change: false,
+                    command_line: vec![],
+                },
                 resume_may_start_fresh: false,
-                allow_config_change: false,
                 skills: None,
-                command_line: vec![],
                 max_streams: 64,
                 progress_bar: Some(false),
                 publish_on_mode_change: true,

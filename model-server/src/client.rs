@@ -95,8 +95,8 @@ impl WeightsPublisher {
             })?
             .connect_timeout(Duration::from_secs(5))
             .tcp_nodelay(true)
-            .initial_stream_window_size(skild_transport::grpc::serve::STREAM_WINDOW)
-            .initial_connection_window_size(skild_transport::grpc::serve::CONNECTION_WINDOW);
+            .initial_stream_window_size(skild_transport::grpc::flow::STREAM_WINDOW)
+            .initial_connection_window_size(skild_transport::grpc::flow::CONNECTION_WINDOW);
         Ok(WeightsPublisher {
             client: model_client(endpoint.connect_lazy(), DEFAULT_MAX_WEIGHTS_BYTES),
             addr: addr.to_string(),

@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use skild_actor::ActingPolicies;
 use skild_core::algo::goal::SkillGoal;
-use skild_core::config::{Method, SkildConfig};
+use skild_core::config::SkildConfig;
 use skild_core::transition::TransitionBatch;
 use skild_core::weights::WeightsBundle;
 use skild_envs::{EnvSpec, GraphRow};
@@ -271,11 +271,11 @@ impl NativeSkills {
                 },
                 z: r[2] as usize,
             });
-            // As the actor: COInS's nets do not see the reached counter.
-            counters.push(if self.cfg.train.method == Method::Coins {
-                0
-            } else {
+            // As the actor: a method whose nets do not see the reached counter (COInS) gets 0.
+            counters.push(if self.cfg.train.method.spec().counter_in_goal() {
                 r[3] as u8
+            } else {
+                0
             });
         }
         Ok((goals, counters))

@@ -16,7 +16,7 @@
 use iceoryx2::prelude::*;
 use skild_core::transition::{BatchDims, BatchHeader, BatchView, TransitionBatch};
 use skild_core::transport::{
-    AckProgress, Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
+    Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
     TransitionSender, TransportError, TrySendError,
 };
 use skild_proto::PROTOCOL_VERSION;
@@ -329,27 +329,20 @@ impl TransitionSender for ShmSender {
         Ok(seq)
     }
 
-    fn send(&mut self, batch: TransitionBatch) -> Result<u64, TransportError> {
-        let mut batch = batch;
-        let mut progress = AckProgress::new(self.window.acked_through());
-        loop {
-            match self.try_send(batch) {
-                Ok(seq) => return Ok(seq),
-                Err(TrySendError::Transport(e) | TrySendError::Link { error: e, .. }) => {
-                    return Err(e)
-                }
-                Err(TrySendError::Full { batch: b, .. }) => batch = *b,
-            }
-            let deadline = Instant::now() + Duration::from_millis(20);
-            poll_until(Some(deadline), || {
-                self.take_acks()?;
-                Ok(self.window.has_room().then_some(()))
-            })?;
-            if progress.stalled(self.window.acked_through(), self.sender.ack_timeout) {
-                self.reconnect()?;
-                progress.restart();
-            }
-        }
+    fn wait_for_acks(&mut self, wait: Duration) -> Result<(), TransportError> {
+        poll_until(Some(Instant::now() + wait), || {
+            self.take_acks()?;
+            Ok(self.window.has_room().then_some(()))
+        })?;
+        Ok(())
+    }
+
+    fn acked_through(&self) -> u64 {
+        self.window.acked_through()
+    }
+
+    fn ack_timeout(&self) -> Duration {
+        self.sender.ack_timeout
     }
 
     fn poll_acks(&mut self) -> Result<u64, TransportError> {

@@ -1,8 +1,15 @@
 //! A config built in layers: a base (the defaults, or a run's saved config), TOML files merged
 //! over it key by key in order, then single-key `--set` overrides. Each layer is type-checked
 //! as it is applied, so an unknown key or a bad value is reported with the layer it came from.
+//!
+//! A method's own section (`[csd]`, `[coins]`, `[elden]`, `[dusdi]`) may be changed by a file
+//! that names no method (a shared overlay such as the tests' tiny config, which sizes every
+//! method) but not by a file that names another method nor by a `--set` under another method:
+//! such a key would silently do nothing. [`LayeredConfig::build_for`] checks it; a resolved
+//! config (every section present, as a run stores it) carries every method's section by
+//! construction and is exempt, and so are the configs runs read back ([`LayeredConfig::build`]).
 
-use super::{ConfigError, SkildConfig};
+use super::{ConfigError, Method, SkildConfig};
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
@@ -56,6 +63,18 @@ fn parse_value(raw: &str) -> toml::Value {
 #[derive(Debug, Clone)]
 pub struct LayeredConfig {
     doc: toml::Table,
+    /// The defaults, to tell a changed key of a method's section from a restated one.
+    defaults: toml::Table,
+    /// Keys of a method's own section changed by a layer that names a method, or by `--set`.
+    method_keys: Vec<MethodKey>,
+}
+
+/// A changed key of one method's own section, and the layer that changed it.
+#[derive(Debug, Clone)]
+struct MethodKey {
+    layer: String,
+    key: String,
+    owner: Method,
 }
 
 impl LayeredConfig {
@@ -63,6 +82,8 @@ impl LayeredConfig {
     pub fn over(base: &SkildConfig) -> Self {
         LayeredConfig {
             doc: base.to_value(),
+            defaults: SkildConfig::default().to_value(),
+            method_keys: Vec::new(),
         }
     }
 
@@ -83,11 +104,49 @@ impl LayeredConfig {
                 path: label.to_string(),
                 msg: e.to_string(),
             })?;
+        let names_method = table
+            .get("train")
+            .and_then(toml::Value::as_table)
+            .is_some_and(|t| t.contains_key("method"));
+        let resolved = self
+            .defaults
+            .keys()
+            .all(|section| table.contains_key(section));
+        let changed = if names_method && !resolved {
+            self.changed_method_keys(&table, label)
+        } else {
+            Vec::new()
+        };
         let mut next = self.doc.clone();
         merge(&mut next, table);
         typed(&next, label, None)?;
         self.doc = next;
+        self.method_keys.extend(changed);
         Ok(self)
+    }
+
+    /// The keys of methods' own sections in `table` whose values differ from the defaults.
+    fn changed_method_keys(&self, table: &toml::Table, layer: &str) -> Vec<MethodKey> {
+        let mut changed = Vec::new();
+        for (section, value) in table {
+            let (Some(owner), Some(keys)) = (section_owner(section), value.as_table()) else {
+                continue;
+            };
+            for (key, value) in keys {
+                if self.default_of(section, key) != Some(value) {
+                    changed.push(MethodKey {
+                        layer: layer.to_string(),
+                        key: format!("{section}.{key}"),
+                        owner,
+                    });
+                }
+            }
+        }
+        changed
+    }
+
+    fn default_of(&self, section: &str, key: &str) -> Option<&toml::Value> {
+        self.defaults.get(section)?.as_table()?.get(key)
     }
 
     /// Set one key over the layers so far.
@@ -115,15 +174,56 @@ impl LayeredConfig {
         table.insert(last.to_string(), o.value.clone());
         typed(&next, &label, Some(&o.key))?;
         self.doc = next;
+        if let [section, key] = parts.as_slice() {
+            if let Some(owner) = section_owner(section) {
+                if self.default_of(section, key) != Some(&o.value) {
+                    self.method_keys.push(MethodKey {
+                        layer: label,
+                        key: format!("{section}.{key}"),
+                        owner,
+                    });
+                }
+            }
+        }
         Ok(self)
     }
 
-    /// The config of all layers, validated.
+    /// The config of all layers, validated (a saved config read back: no method-section check).
     pub fn build(&self) -> Result<SkildConfig, ConfigError> {
         let cfg = typed(&self.doc, "layers", None)?;
         cfg.validate()?;
         Ok(cfg)
     }
+
+    /// The config of a command's layers for a run of `method` when a flag sets it after them
+    /// (`--method`), else of the layers' own `train.method`, validated: a key of another
+    /// method's section that a layer changed is an error naming the key, both methods and the
+    /// layer.
+    pub fn build_for(&self, method: Option<Method>) -> Result<SkildConfig, ConfigError> {
+        let cfg = typed(&self.doc, "layers", None)?;
+        let method = method.unwrap_or(cfg.train.method);
+        if let Some(k) = self.method_keys.iter().find(|k| k.owner != method) {
+            return Err(ConfigError::Key {
+                layer: k.layer.clone(),
+                key: k.key.clone(),
+                msg: format!(
+                    "belongs to method {}'s own section, but train.method is {}: only {} reads it",
+                    k.owner.name(),
+                    method.name(),
+                    k.owner.name()
+                ),
+            });
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// The method whose own section `section` is, if it is one.
+fn section_owner(section: &str) -> Option<Method> {
+    Method::ALL
+        .into_iter()
+        .find(|m| m.spec().config_section() == Some(section))
 }
 
 /// Merge `over` into `base` key by key: tables merge, any other value replaces.
@@ -176,6 +276,49 @@ mod tests {
             let err = bad.parse::<KeyOverride>().unwrap_err().to_string();
             assert!(err.contains(bad), "{bad}: {err}");
         }
+    }
+
+    #[test]
+    fn a_method_section_goes_only_to_its_method() {
+        let layers = |text: &str, sets: &[&str]| {
+            let mut l = LayeredConfig::over(&SkildConfig::default());
+            l.text(text, "a.toml").unwrap();
+            for s in sets {
+                l.set(&set(s)).unwrap();
+            }
+            l
+        };
+        // A file naming another method.
+        let foreign = layers("[train]\nmethod = \"diayn\"\n[csd]\nhidden = 32\n", &[]);
+        // Read back as a saved config, it is taken as is.
+        assert_eq!(foreign.build().unwrap().csd.hidden, 32);
+        let err = foreign.build_for(None).unwrap_err().to_string();
+        for word in ["a.toml", "csd.hidden", "csd", "diayn"] {
+            assert!(err.contains(word), "{word}: {err}");
+        }
+        // A `--set` under another method, the method from a flag.
+        let l = layers("", &["coins.success_window=5"]);
+        let err = l.build_for(Some(Method::Csd)).unwrap_err().to_string();
+        for word in ["--set coins.success_window=5", "coins", "csd"] {
+            assert!(err.contains(word), "{word}: {err}");
+        }
+        assert_eq!(
+            l.build_for(Some(Method::Coins))
+                .unwrap()
+                .coins
+                .success_window,
+            5
+        );
+        // A shared overlay (no method named) sizes every method; restating a default is no change.
+        let shared = layers("[csd]\nhidden = 32\n", &["train.method=diayn"]);
+        assert_eq!(shared.build_for(None).unwrap().csd.hidden, 32);
+        let default_hidden = SkildConfig::default().csd.hidden;
+        let restated = format!("[train]\nmethod = \"skild\"\n[csd]\nhidden = {default_hidden}\n");
+        assert!(layers(&restated, &[]).build_for(None).is_ok());
+        // A resolved config (a run's config.toml) names its method and holds every section.
+        let mut run = SkildConfig::default();
+        run.csd.hidden = 32;
+        assert_eq!(layers(&run.to_toml(), &[]).build_for(None).unwrap(), run);
     }
 
     #[test]

@@ -19,7 +19,7 @@ use super::uncertainty::{dependency_graph, dependency_scores, graph_disagreement
 use super::EldenConfig;
 use crate::nets::adam::Adam;
 use crate::nets::{sorted_vars, SeededInit};
-use crate::updates::tensor_file::{self, TensorFile};
+use crate::updates::tensor_file::{self, TensorFile, TensorWriter};
 use crate::updates::UpdateError;
 
 /// Most rows per forward pass when deriving graphs (bounds the (G, rows, D + A) tensors).
@@ -397,13 +397,12 @@ impl DependencyEnsemble {
 
     /// Save weights, Adam state, the update counter and the schedule's debt to one file.
     pub fn save(&self, path: &Path) -> Result<(), UpdateError> {
-        let mut t = tensor_file::var_tensors("weights.", &sorted_vars(&self.varmap));
-        for (name, s) in self.adam.state()? {
-            t.push((format!("adam.{name}"), s));
-        }
-        t.push(("meta.updates".into(), tensor_file::counter(self.updates)?));
-        t.push(("meta.debt".into(), tensor_file::f64s(&[self.debt])?));
-        tensor_file::write(path, t)
+        TensorWriter::default()
+            .vars("weights.", &sorted_vars(&self.varmap))
+            .adam("adam.", &self.adam)?
+            .counter("meta.updates", self.updates)?
+            .tensor("meta.debt", tensor_file::f64s(&[self.debt])?)
+            .write(path)
     }
 
     /// Restore a file written by [`DependencyEnsemble::save`]; on error nothing changes.
@@ -413,9 +412,7 @@ impl DependencyEnsemble {
         let weights = f.vars("weights.", &vars)?;
         let updates = f.counters("meta.updates", 1)?[0];
         let debt = f.f64s("meta.debt", 1)?[0];
-        self.adam
-            .load_state(&f.section("adam."))
-            .map_err(|e| f.adam_error(e))?;
+        f.load_adam("adam.", &mut self.adam)?;
         tensor_file::set_vars(&vars, &weights)?;
         self.updates = updates;
         self.debt = debt;

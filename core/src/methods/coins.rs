@@ -25,6 +25,10 @@ impl MethodSpec for Coins {
         "COInS (Chuck et al. 2024): a chain of factors by interaction tests, one goal skill per level"
     }
 
+    fn config_section(&self) -> Option<&'static str> {
+        Some("coins")
+    }
+
     fn relabel(&self) -> Relabel {
         Relabel::Goal
     }

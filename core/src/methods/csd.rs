@@ -22,6 +22,10 @@ impl MethodSpec for Csd {
         "CSD (Park et al. 2023): DIAYN's skills, reward (φ(s') − φ(s))ᵀ(z − 1/K) under −log q(s' | s)"
     }
 
+    fn config_section(&self) -> Option<&'static str> {
+        Some("csd")
+    }
+
     fn skill_nets(&self, _factors: usize) -> usize {
         1
     }

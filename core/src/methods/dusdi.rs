@@ -51,6 +51,10 @@ impl MethodSpec for Dusdi {
         "DUSDi (Hu et al. 2024): one z_i per factor, rewarded for moving factor i only"
     }
 
+    fn config_section(&self) -> Option<&'static str> {
+        Some("dusdi")
+    }
+
     fn skill_nets(&self, _factors: usize) -> usize {
         1
     }

@@ -17,6 +17,10 @@ impl MethodSpec for Elden {
         "ELDEN (Wang et al. 2023): flat PPO plus the dependency-uncertainty bonus"
     }
 
+    fn config_section(&self) -> Option<&'static str> {
+        Some("elden")
+    }
+
     fn is_flat(&self) -> bool {
         true
     }

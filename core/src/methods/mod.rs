@@ -328,6 +328,12 @@ pub trait MethodSpec: Sync {
         false
     }
 
+    /// The config section only this method reads (`csd` for `[csd]`), if it has one. A config
+    /// file that names another method, or a `--set` under another method, may not change it.
+    fn config_section(&self) -> Option<&'static str> {
+        None
+    }
+
     /// Keys of the method's own config section whose values are invalid.
     fn check(&self, _sections: &MethodSections<'_>) -> Result<(), Conflict> {
         Ok(())

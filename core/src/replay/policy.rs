@@ -15,6 +15,7 @@ use crate::algo::her::{relabel, HerConfig, HerRelabelling, HerSlots, RelabelledG
 use crate::algo::nstep::{discounted_sum, nstep_windows, NstepWindow};
 use crate::algo::pser::{graph_count_weight, PserState, TD_MEAN_WINDOW};
 use crate::methods::Relabel;
+use crate::replay::ring::Rings;
 use crate::replay::running_window::RunningWindow;
 use crate::transition::TransitionFlags;
 use rand::Rng;
@@ -92,9 +93,61 @@ impl PolicyBatch {
     }
 }
 
+/// The sampled slots' neighbourhoods (HER horizon back and forward) copied out of the replay:
+/// what relabelling and the n-step windows run on, in local slots.
+struct Neighbourhood {
+    local: LocalSegments,
+    /// Local slot of each sample.
+    samples: Vec<usize>,
+    graphs: Vec<skild_envs::Graph>,
+    option_choice: Vec<usize>,
+    /// Stored desired goal of each local slot.
+    desired: Vec<SkillGoal>,
+}
+
+impl Neighbourhood {
+    fn her_slots<'a>(&'a self, rings: &'a Rings<'a>) -> HerSlots<'a> {
+        HerSlots {
+            rings,
+            graphs: &self.graphs,
+            option_choice: &self.option_choice,
+            desired: &self.desired,
+        }
+    }
+}
+
+/// What relabelling decided for one batch, in local slots.
+struct Relabelled {
+    /// HER's groups and overrides (graph and factor-only relabelling).
+    her: HerRelabelling,
+    /// COInS: one hindsight goal per sample, carried by its whole window (`None`: stored goal).
+    sample_goals: Vec<Option<SkillGoal>>,
+    /// Clean form: the Q input's counter (before the step) of relabelled window steps.
+    counter_before: HashMap<usize, f32>,
+}
+
+impl Relabelled {
+    /// Every sample keeps its stored goal.
+    fn none(samples: usize) -> Self {
+        Relabelled {
+            her: HerRelabelling::default(),
+            sample_goals: vec![None; samples],
+            counter_before: HashMap::new(),
+        }
+    }
+}
+
+/// The steps of a batch's n-step windows and where each sample's window starts.
+struct WindowSteps {
+    steps: Vec<PolicyStep>,
+    windows: Vec<NstepWindow>,
+    sample_steps: Vec<usize>,
+}
+
 impl LowerReplay {
-    /// Sample `batch` slots for factor policy `i` (P ∝ prio_i^0.4), relabel with HER, and build
-    /// the n-step windows. HER's priority raises are written into tree i.
+    /// Sample `batch` slots for factor policy `i` (P ∝ prio_i^0.4), relabel them by the
+    /// method's [`Relabel`] mode, and build the n-step windows. HER's priority raises are
+    /// written into tree i.
     pub fn sample_policy<R: Rng + ?Sized>(
         &mut self,
         i: usize,
@@ -116,17 +169,45 @@ impl LowerReplay {
         }
         let weights = self.policy_trees[i].is_weights(&slots);
         self.refresh_valid();
-        let her_cfg = self.settings.her;
-        let (n_step, gamma) = (self.settings.n_step, self.settings.gamma);
-        let rings = self.rings();
-        let local =
-            LocalSegments::around(&rings, &slots, her_cfg.horizon, her_cfg.horizon.max(n_step));
-        let lrings = local.rings();
-        let sample_local: Vec<usize> = slots
+        let nb = self.neighbourhood(&slots);
+        let mut draw = || rng.random::<f64>();
+        let relabelled = match self.settings.relabel {
+            Relabel::Off => Relabelled::none(nb.samples.len()),
+            Relabel::Graph => self.relabel_graphs(&nb, i, &mut draw),
+            Relabel::FactorOnly => self.relabel_factor_only(&nb, i, &mut draw),
+            Relabel::Goal => self.relabel_goals(&nb, i, &mut draw),
+        };
+        let WindowSteps {
+            steps,
+            windows,
+            sample_steps,
+        } = self.window_steps(&nb, i, &relabelled);
+        let her = her_to_global(&relabelled.her, &nb.local);
+        let (raise_slots, raise_prios): (Vec<usize>, Vec<f64>) =
+            her.priority_updates.iter().copied().unzip();
+        self.policy_trees[i].update(&raise_slots, &raise_prios);
+        Ok(PolicyBatch {
+            factor: i,
+            sampled: self.stamp(slots),
+            weights,
+            sample_steps,
+            steps,
+            windows,
+            her,
+            gamma: self.settings.gamma,
+        })
+    }
+
+    /// Copy the neighbourhoods of `slots` (HER horizon back, horizon or n forward).
+    fn neighbourhood(&self, slots: &[usize]) -> Neighbourhood {
+        let n = self.num_factors();
+        let her = self.settings.her;
+        let forward = her.horizon.max(self.settings.n_step);
+        let local = LocalSegments::around(&self.rings(), slots, her.horizon, forward);
+        let samples = slots
             .iter()
             .map(|&s| local.local(s).expect("samples are copied"))
             .collect();
-
         let pad = SkillGoal {
             row: GraphRow {
                 factor: 0,
@@ -134,117 +215,153 @@ impl LowerReplay {
             },
             z: 0,
         };
-        let graphs = local.gather(skild_envs::Graph::empty(n), |g| {
-            graph_at(&self.cols.graph, n, g)
-        });
-        let option_choice = local.gather(0, |g| self.cols.skill_factor[g] as usize);
-        let desired = local.gather(pad, |g| self.stored_goal(g));
+        Neighbourhood {
+            graphs: local.gather(skild_envs::Graph::empty(n), |g| {
+                graph_at(&self.cols.graph, n, g)
+            }),
+            option_choice: local.gather(0, |g| self.cols.skill_factor[g] as usize),
+            desired: local.gather(pad, |g| self.stored_goal(g)),
+            samples,
+            local,
+        }
+    }
+
+    /// SkiLD's HER (spec §3.4): executions relabelled to graphs they induced, PSER-aware, and
+    /// in the clean form the relabelled windows' counters recomputed for their new goal.
+    fn relabel_graphs(
+        &self,
+        nb: &Neighbourhood,
+        i: usize,
+        draw: &mut dyn FnMut() -> f64,
+    ) -> Relabelled {
+        let rings = nb.local.rings();
         let pser_local = (self.pser[i].mean() != 0.0).then(|| {
             // HER reads only e and μ_i of the PSER state.
             let mut td_mean = RunningWindow::new(2, 1);
             td_mean.mean[0] = self.pser[i].mean();
             PserState {
-                td_error: local.gather(0.0, |g| self.pser[i].td_error[g]),
+                td_error: nb.local.gather(0.0, |g| self.pser[i].td_error[g]),
                 td_mean,
             }
         });
-        let her_slots = HerSlots {
-            rings: &lrings,
-            graphs: &graphs,
-            option_choice: &option_choice,
-            desired: &desired,
-        };
-        let mut draw = || rng.random::<f64>();
-        let mode = self.settings.relabel;
-        // COInS: one hindsight goal per sample, carried by its whole window.
-        let sample_goals: Vec<Option<SkillGoal>> = if mode == Relabel::Goal {
-            sample_local
-                .iter()
-                .map(|&l| {
-                    self.hindsight_goal(&lrings, &local, l, desired[l], i, her_cfg, &mut draw)
-                })
-                .collect()
-        } else {
-            vec![None; sample_local.len()]
-        };
-        let mut her_local = match mode {
-            Relabel::Off | Relabel::Goal => HerRelabelling::default(),
-            Relabel::Graph => relabel(
-                &her_slots,
-                &sample_local,
-                i,
-                &self.valid,
-                pser_local.as_ref(),
-                &her_cfg,
-                &mut draw,
-            ),
-            Relabel::FactorOnly => {
-                // No coin: only other factors' skills are relabelled, to (i, no parents, z).
-                let factor_only = HerConfig {
-                    future_k: 1.0,
-                    ..her_cfg
-                };
-                let mut h = relabel(
-                    &her_slots,
-                    &sample_local,
-                    i,
-                    &self.valid,
-                    None,
-                    &factor_only,
-                    &mut draw,
-                );
-                for group in &mut h.groups {
-                    group.goal.row.parents = 0;
-                }
-                h
-            }
-        };
-        // Clean form: the whole relabelled window gets counters for its new goal, the Q input's
-        // counter (before the step) included.
-        let mut counter_before_of: HashMap<usize, f32> = HashMap::new();
-        if self.settings.her_recompute_all_counters && mode == Relabel::Graph {
-            for (s, before, after) in window_counters(&her_local, &lrings, &graphs, i) {
-                her_local.counter_overrides.push((s, after));
-                counter_before_of.insert(s, before);
+        let mut her = relabel(
+            &nb.her_slots(&rings),
+            &nb.samples,
+            i,
+            &self.valid,
+            pser_local.as_ref(),
+            &self.settings.her,
+            draw,
+        );
+        let mut counter_before = HashMap::new();
+        // Clean form: the whole relabelled window gets counters for its new goal, the Q
+        // input's counter (before the step) included.
+        if self.settings.her_recompute_all_counters {
+            for (s, before, after) in window_counters(&her, &rings, &nb.graphs, i) {
+                her.counter_overrides.push((s, after));
+                counter_before.insert(s, before);
             }
         }
+        Relabelled {
+            her,
+            counter_before,
+            ..Relabelled::none(nb.samples.len())
+        }
+    }
 
-        // Temporary overrides for this batch (later writes win, as sequential rewriting).
-        let goal_of: HashMap<usize, SkillGoal> = her_local.goal_overrides().collect();
-        let counter_of: HashMap<usize, f32> = her_local.counter_overrides.iter().copied().collect();
-        let count_idx_of: HashMap<usize, u32> =
-            her_local.count_idx_overrides.iter().copied().collect();
-        let terminated_local = local.gather(false, |g| self.flags(g).terminated);
-        let windows_local = nstep_windows(
-            &lrings,
-            &vec![0.0; local.num_slots()],
-            &terminated_local,
-            &sample_local,
-            n_step,
-            gamma,
+    /// Without graphs: no coin; only other factors' skills are relabelled, to (i, no parents, z).
+    fn relabel_factor_only(
+        &self,
+        nb: &Neighbourhood,
+        i: usize,
+        draw: &mut dyn FnMut() -> f64,
+    ) -> Relabelled {
+        let rings = nb.local.rings();
+        let factor_only = HerConfig {
+            future_k: 1.0,
+            ..self.settings.her
+        };
+        let mut her = relabel(
+            &nb.her_slots(&rings),
+            &nb.samples,
+            i,
+            &self.valid,
+            None,
+            &factor_only,
+            draw,
         );
+        for group in &mut her.groups {
+            group.goal.row.parents = 0;
+        }
+        Relabelled {
+            her,
+            ..Relabelled::none(nb.samples.len())
+        }
+    }
+
+    /// COInS: one hindsight goal per sample, carried by its whole window.
+    fn relabel_goals(
+        &self,
+        nb: &Neighbourhood,
+        i: usize,
+        mut draw: &mut dyn FnMut() -> f64,
+    ) -> Relabelled {
+        let rings = nb.local.rings();
+        let her = self.settings.her;
+        let sample_goals = nb
+            .samples
+            .iter()
+            .map(|&l| self.hindsight_goal(&rings, &nb.local, l, nb.desired[l], i, her, &mut draw))
+            .collect();
+        Relabelled {
+            sample_goals,
+            ..Relabelled::none(0)
+        }
+    }
+
+    /// The n-step windows of the samples and their distinct steps, with the relabelled goals
+    /// and counters.
+    fn window_steps(&self, nb: &Neighbourhood, i: usize, relabelled: &Relabelled) -> WindowSteps {
+        let n = self.num_factors();
+        let rings = nb.local.rings();
+        // Temporary overrides for this batch (later writes win, as sequential rewriting).
+        let her = &relabelled.her;
+        let goal_of: HashMap<usize, SkillGoal> = her.goal_overrides().collect();
+        let counter_of: HashMap<usize, f32> = her.counter_overrides.iter().copied().collect();
+        let count_idx_of: HashMap<usize, u32> = her.count_idx_overrides.iter().copied().collect();
+        let terminated_local = nb.local.gather(false, |g| self.flags(g).terminated);
+        let windows_local = nstep_windows(
+            &rings,
+            &vec![0.0; nb.local.num_slots()],
+            &terminated_local,
+            &nb.samples,
+            self.settings.n_step,
+            self.settings.gamma,
+        );
+        // COInS's nets do not see the reached counter (crate::coins).
+        let no_counter = self.settings.relabel == Relabel::Goal;
+        let sample_goals = &relabelled.sample_goals;
 
         // A step is shared by the windows that reach it with the same goal (a COInS window
         // with its own hindsight goal gets its own copies).
         let mut step_of: HashMap<(usize, Option<SkillGoal>), usize> = HashMap::new();
         let mut steps = Vec::new();
-        for (w, &own_goal) in windows_local.iter().zip(&sample_goals) {
+        for (w, &own_goal) in windows_local.iter().zip(sample_goals) {
             for &l in &w.chain {
                 if step_of.contains_key(&(l, own_goal)) {
                     continue;
                 }
-                let g = local.global(l).expect("chains stay on copied slots");
+                let g = nb.local.global(l).expect("chains stay on copied slots");
                 step_of.insert((l, own_goal), steps.len());
                 let flags: TransitionFlags = self.flags(g);
                 let c_i = self.cols.graph[g * n + i];
-                // COInS's nets do not see the reached counter (crate::coins).
-                let no_counter = mode == Relabel::Goal;
+                let desired = nb.desired[l];
                 steps.push(PolicyStep {
                     slot: g,
                     obs: self.obs(g).to_vec(),
                     next_obs: self.next_obs(g).to_vec(),
                     action: self.cols.action[g],
-                    desired: own_goal.unwrap_or(goal_of.get(&l).copied().unwrap_or(desired[l])),
+                    desired: own_goal.unwrap_or(goal_of.get(&l).copied().unwrap_or(desired)),
                     relabelled: own_goal.is_some() || goal_of.contains_key(&l),
                     skill_factor: self.cols.skill_factor[g],
                     achieved_parents: c_i,
@@ -252,7 +369,8 @@ impl LowerReplay {
                     counter_before: if no_counter {
                         0.0
                     } else {
-                        counter_before_of
+                        relabelled
+                            .counter_before
                             .get(&l)
                             .copied()
                             .unwrap_or(self.cols.counter_before[g] as f32)
@@ -266,13 +384,13 @@ impl LowerReplay {
                             .unwrap_or(self.cols.counter_after[g] as f32)
                     },
                     terminated: flags.terminated,
-                    segment_end: lrings.is_segment_end(l),
+                    segment_end: rings.is_segment_end(l),
                 });
             }
         }
         let windows = windows_local
             .into_iter()
-            .zip(&sample_goals)
+            .zip(sample_goals)
             .map(|(mut w, &own_goal)| {
                 w.chain
                     .iter_mut()
@@ -280,26 +398,17 @@ impl LowerReplay {
                 w
             })
             .collect();
-        let sample_steps = sample_local
+        let sample_steps = nb
+            .samples
             .iter()
-            .zip(&sample_goals)
+            .zip(sample_goals)
             .map(|(&l, &own_goal)| step_of[&(l, own_goal)])
             .collect();
-        let her = her_to_global(&her_local, &local);
-        drop(lrings);
-        let (raise_slots, raise_prios): (Vec<usize>, Vec<f64>) =
-            her.priority_updates.iter().copied().unzip();
-        self.policy_trees[i].update(&raise_slots, &raise_prios);
-        Ok(PolicyBatch {
-            factor: i,
-            sampled: self.stamp(slots),
-            weights,
-            sample_steps,
+        WindowSteps {
             steps,
             windows,
-            her,
-            gamma,
-        })
+            sample_steps,
+        }
     }
 
     /// Priority update of tree i after a learn step with per-sample CE `td_errors`, (batch,):

@@ -4,7 +4,7 @@
 //! unacknowledged batches.
 
 use super::{
-    AckProgress, Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
+    Admission, BatchId, ReceiveLedger, SendWindow, SenderConfig, TransitionReceiver,
     TransitionSender, TransportError, TrySendError,
 };
 use crate::transition::{BatchView, TransitionBatch};
@@ -134,30 +134,27 @@ impl TransitionSender for InProcessSender {
         Ok(seq)
     }
 
-    fn send(&mut self, batch: TransitionBatch) -> Result<u64, TransportError> {
-        let mut batch = batch;
-        let mut progress = AckProgress::new(self.window.acked_through());
-        loop {
-            match self.try_send(batch) {
-                Ok(seq) => return Ok(seq),
-                Err(TrySendError::Transport(e) | TrySendError::Link { error: e, .. }) => {
-                    return Err(e)
-                }
-                Err(TrySendError::Full { batch: b, .. }) => batch = *b,
-            }
-            let shared = self.shared.clone();
-            let state = shared.lock();
-            let (state, _) = shared
-                .ack_ready
-                .wait_timeout(state, Duration::from_millis(20))
-                .unwrap_or_else(|e| e.into_inner());
-            self.take_acks(&state);
-            drop(state);
-            if progress.stalled(self.window.acked_through(), self.config.ack_timeout) {
-                self.reconnect()?;
-                progress.restart();
-            }
+    fn wait_for_acks(&mut self, wait: Duration) -> Result<(), TransportError> {
+        let shared = self.shared.clone();
+        let state = shared.lock();
+        self.take_acks(&state);
+        if self.window.has_room() {
+            return Ok(());
         }
+        let (state, _) = shared
+            .ack_ready
+            .wait_timeout(state, wait)
+            .unwrap_or_else(|e| e.into_inner());
+        self.take_acks(&state);
+        Ok(())
+    }
+
+    fn acked_through(&self) -> u64 {
+        self.window.acked_through()
+    }
+
+    fn ack_timeout(&self) -> Duration {
+        self.config.ack_timeout
     }
 
     fn poll_acks(&mut self) -> Result<u64, TransportError> {

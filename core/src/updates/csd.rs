@@ -33,7 +33,7 @@ use candle_nn::VarMap;
 use rand::Rng;
 use skild_envs::EnvSpec;
 
-use super::tensor_file::{self, TensorFile};
+use super::tensor_file::{self, TensorFile, TensorWriter};
 use super::UpdateError;
 
 /// What one CSD step reports.
@@ -277,23 +277,18 @@ impl CsdLearner {
 
     /// Save φ, q_θ, log λ, their Adam states and the step counter to one file.
     pub fn save(&self, path: &Path) -> Result<(), UpdateError> {
-        let mut t = tensor_file::var_tensors("phi.", &sorted_vars(&self.phi_map));
-        t.extend(tensor_file::var_tensors(
-            "density.",
-            &sorted_vars(&self.density_map),
-        ));
-        t.push(("log_lambda".into(), self.log_lambda.as_tensor().clone()));
+        let mut t = TensorWriter::default();
+        t.vars("phi.", &sorted_vars(&self.phi_map))
+            .vars("density.", &sorted_vars(&self.density_map))
+            .tensor("log_lambda", self.log_lambda.as_tensor().clone());
         for (tag, adam) in [
             ("phi", &self.phi_adam),
             ("density", &self.density_adam),
             ("lambda", &self.lambda_adam),
         ] {
-            for (name, s) in adam.state()? {
-                t.push((format!("adam_{tag}.{name}"), s));
-            }
+            t.adam(&format!("adam_{tag}."), adam)?;
         }
-        t.push(("meta.updates".into(), tensor_file::counter(self.updates)?));
-        tensor_file::write(path, t)
+        t.counter("meta.updates", self.updates)?.write(path)
     }
 
     /// Restore a file written by [`CsdLearner::save`]; on error nothing changes.
@@ -310,8 +305,7 @@ impl CsdLearner {
             ("density", &mut self.density_adam),
             ("lambda", &mut self.lambda_adam),
         ] {
-            adam.load_state(&f.section(&format!("adam_{tag}.")))
-                .map_err(|e| f.adam_error(e))?;
+            f.load_adam(&format!("adam_{tag}."), adam)?;
         }
         tensor_file::set_vars(&phi_vars, &phi)?;
         tensor_file::set_vars(&density_vars, &density)?;

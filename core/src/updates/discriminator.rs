@@ -21,7 +21,7 @@ use candle_nn::VarMap;
 use rand::Rng;
 use skild_envs::EnvSpec;
 
-use super::tensor_file::{self, TensorFile};
+use super::tensor_file::{self, TensorFile, TensorWriter};
 use super::UpdateError;
 
 /// What one discriminator step reports.
@@ -280,15 +280,13 @@ impl DiscriminatorLearner {
 
     /// Save weights, power-iteration vectors, Adam state and the step counter to one file.
     pub fn save(&self, path: &Path) -> Result<(), UpdateError> {
-        let mut t = tensor_file::var_tensors("weights.", &sorted_vars(&self.varmap));
-        for (name, u) in self.net.power_state()? {
-            t.push((format!("power.{name}"), u));
-        }
-        for (name, s) in self.adam.state()? {
-            t.push((format!("adam.{name}"), s));
-        }
-        t.push(("meta.updates".into(), tensor_file::counter(self.updates)?));
-        tensor_file::write(path, t)
+        let power = self.net.power_state()?.into_iter();
+        TensorWriter::default()
+            .vars("weights.", &sorted_vars(&self.varmap))
+            .tensors(power.map(|(name, u)| (format!("power.{name}"), u)))
+            .adam("adam.", &self.adam)?
+            .counter("meta.updates", self.updates)?
+            .write(path)
     }
 
     /// Restore a file written by [`DiscriminatorLearner::save`]; on error nothing changes.
@@ -303,9 +301,7 @@ impl DiscriminatorLearner {
             .map(|(name, u)| f.get(&format!("power.{name}"), u.dims(), DType::F32))
             .collect::<Result<Vec<_>, _>>()?;
         let updates = f.counters("meta.updates", 1)?[0];
-        self.adam
-            .load_state(&f.section("adam."))
-            .map_err(|e| f.adam_error(e))?;
+        f.load_adam("adam.", &mut self.adam)?;
         tensor_file::set_vars(&vars, &weights)?;
         self.net.set_power_state(us)?;
         self.updates = updates;

@@ -43,7 +43,7 @@ use rand::Rng;
 use skild_envs::EnvSpec;
 
 use super::discriminator::DiscriminatorLearner;
-use super::tensor_file::{self, TensorFile};
+use super::tensor_file::{self, TensorFile, TensorWriter};
 use super::{StepRewardModel, UpdateError};
 
 /// What one lower call reports.
@@ -771,18 +771,17 @@ impl LowerLearner {
 
     /// Save online and target weights, noise, Adam state and counters to one file.
     pub fn save(&self, path: &Path) -> Result<(), UpdateError> {
-        let mut t = tensor_file::var_tensors("online.", &self.online_vars);
-        t.extend(tensor_file::var_tensors("target.", &self.target_vars));
-        t.extend(self.noise_tensors()?);
-        for (name, s) in self.adam.state()? {
-            t.push((format!("adam.{name}"), s));
-        }
-        t.push(("meta.calls".into(), tensor_file::counter(self.calls)?));
-        t.push((
-            "meta.factor_calls".into(),
-            tensor_file::counters(&self.factor_calls)?,
-        ));
-        tensor_file::write(path, t)
+        TensorWriter::default()
+            .vars("online.", &self.online_vars)
+            .vars("target.", &self.target_vars)
+            .tensors(self.noise_tensors()?)
+            .adam("adam.", &self.adam)?
+            .counter("meta.calls", self.calls)?
+            .tensor(
+                "meta.factor_calls",
+                tensor_file::counters(&self.factor_calls)?,
+            )
+            .write(path)
     }
 
     /// Restore a file written by [`LowerLearner::save`]; on error nothing changes.
@@ -797,9 +796,7 @@ impl LowerLearner {
             .collect::<Result<Vec<_>, _>>()?;
         let calls = f.counters("meta.calls", 1)?[0];
         let factor_calls = f.counters("meta.factor_calls", self.net_cfg.factors)?;
-        self.adam
-            .load_state(&f.section("adam."))
-            .map_err(|e| f.adam_error(e))?;
+        f.load_adam("adam.", &mut self.adam)?;
         tensor_file::set_vars(&self.online_vars, &online)?;
         tensor_file::set_vars(&self.target_vars, &target)?;
         let mut noise = noise.into_iter();

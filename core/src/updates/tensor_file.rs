@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor, Var};
 
 use super::UpdateError;
+use crate::nets::adam::Adam;
 
 /// Write `tensors` to `path` atomically (temporary file in the same folder, then rename).
 pub fn write(path: &Path, tensors: Vec<(String, Tensor)>) -> Result<(), UpdateError> {
@@ -41,11 +42,52 @@ pub fn f64s(v: &[f64]) -> Result<Tensor, UpdateError> {
     Ok(Tensor::from_slice(v, v.len(), &Device::Cpu)?)
 }
 
-/// Named tensors of `vars` under `prefix` (shares storage).
-pub fn var_tensors(prefix: &str, vars: &[(String, Var)]) -> Vec<(String, Tensor)> {
-    vars.iter()
-        .map(|(n, v)| (format!("{prefix}{n}"), v.as_tensor().clone()))
-        .collect()
+/// The tensors of one learner's file, added section by section (`online.`, `adam.`, `meta.` …),
+/// then written at once with [`write`].
+#[derive(Default)]
+pub struct TensorWriter {
+    tensors: Vec<(String, Tensor)>,
+}
+
+impl TensorWriter {
+    /// The variables `vars` under `prefix` (shares storage).
+    pub fn vars(&mut self, prefix: &str, vars: &[(String, Var)]) -> &mut Self {
+        self.tensors.extend(
+            vars.iter()
+                .map(|(n, v)| (format!("{prefix}{n}"), v.as_tensor().clone())),
+        );
+        self
+    }
+
+    /// An optimiser's state under `prefix`; [`TensorFile::load_adam`] reads it back.
+    pub fn adam(&mut self, prefix: &str, adam: &Adam) -> Result<&mut Self, UpdateError> {
+        for (name, s) in adam.state()? {
+            self.tensors.push((format!("{prefix}{name}"), s));
+        }
+        Ok(self)
+    }
+
+    /// Named tensors as they are.
+    pub fn tensors(&mut self, tensors: impl IntoIterator<Item = (String, Tensor)>) -> &mut Self {
+        self.tensors.extend(tensors);
+        self
+    }
+
+    /// One named tensor.
+    pub fn tensor(&mut self, name: &str, t: Tensor) -> &mut Self {
+        self.tensors.push((name.to_string(), t));
+        self
+    }
+
+    /// A u64 counter ([`counter`]).
+    pub fn counter(&mut self, name: &str, v: u64) -> Result<&mut Self, UpdateError> {
+        Ok(self.tensor(name, counter(v)?))
+    }
+
+    /// Write everything added to `path` ([`write`]).
+    pub fn write(&mut self, path: &Path) -> Result<(), UpdateError> {
+        write(path, std::mem::take(&mut self.tensors))
+    }
 }
 
 /// A checkpoint file read into memory.
@@ -131,12 +173,14 @@ impl TensorFile {
         Ok(self.get(name, &[n], DType::F64)?.to_vec1()?)
     }
 
-    /// Map an optimiser-state error to one naming this file.
-    pub fn adam_error(&self, source: crate::nets::adam::AdamStateError) -> UpdateError {
-        UpdateError::Adam {
-            path: self.path.clone(),
-            source,
-        }
+    /// Load into `adam` the state [`TensorWriter::adam`] wrote under `prefix`; an error names
+    /// this file.
+    pub fn load_adam(&self, prefix: &str, adam: &mut Adam) -> Result<(), UpdateError> {
+        adam.load_state(&self.section(prefix))
+            .map_err(|source| UpdateError::Adam {
+                path: self.path.clone(),
+                source,
+            })
     }
 }
 

@@ -28,7 +28,7 @@ use candle_nn::VarMap;
 use rand::seq::SliceRandom;
 use rand::Rng;
 
-use super::tensor_file::{self, TensorFile};
+use super::tensor_file::{self, TensorFile, TensorWriter};
 use super::UpdateError;
 
 /// Skill-level records in chronological order, streams concatenated (spec §4.2).
@@ -394,17 +394,16 @@ impl UpperLearner {
 
     /// Save weights, Adam state, return statistics and the update counter to one file.
     pub fn save(&self, path: &Path) -> Result<(), UpdateError> {
-        let mut t = tensor_file::var_tensors("weights.", &sorted_vars(&self.varmap));
-        for (name, s) in self.adam.state()? {
-            t.push((format!("adam.{name}"), s));
-        }
         let r = self.ret_rms;
-        t.push((
-            "meta.ret_rms".into(),
-            tensor_file::f64s(&[r.mean, r.var, r.count])?,
-        ));
-        t.push(("meta.updates".into(), tensor_file::counter(self.updates)?));
-        tensor_file::write(path, t)
+        TensorWriter::default()
+            .vars("weights.", &sorted_vars(&self.varmap))
+            .adam("adam.", &self.adam)?
+            .tensor(
+                "meta.ret_rms",
+                tensor_file::f64s(&[r.mean, r.var, r.count])?,
+            )
+            .counter("meta.updates", self.updates)?
+            .write(path)
     }
 
     /// Restore a file written by [`UpperLearner::save`]; on error nothing changes.
@@ -414,9 +413,7 @@ impl UpperLearner {
         let weights = f.vars("weights.", &vars)?;
         let r = f.f64s("meta.ret_rms", 3)?;
         let updates = f.counters("meta.updates", 1)?[0];
-        self.adam
-            .load_state(&f.section("adam."))
-            .map_err(|e| f.adam_error(e))?;
+        f.load_adam("adam.", &mut self.adam)?;
         tensor_file::set_vars(&vars, &weights)?;
         self.ret_rms = RunningMeanStd {
             mean: r[0],

@@ -19,7 +19,7 @@ use skild_core::nets::adam::Adam;
 use skild_core::nets::discriminator::{Discriminator, DiscriminatorConfig};
 use skild_core::nets::{sorted_vars, SeededInit};
 use skild_core::replay::PolicyStep;
-use skild_core::updates::tensor_file::{self, TensorFile};
+use skild_core::updates::tensor_file::{self, TensorFile, TensorWriter};
 use skild_core::updates::{SkillRewards, StepRewardModel, UpdateError};
 use skild_envs::EnvSpec;
 use std::path::Path;
@@ -162,17 +162,15 @@ impl DusdiParts {
 
     /// Write the weights, power iterations, optimiser and step count to `path`.
     fn save_file(&self, path: &Path) -> Result<(), UpdateError> {
-        let mut t = tensor_file::var_tensors("weights.", &sorted_vars(&self.varmap));
+        let mut t = TensorWriter::default();
+        t.vars("weights.", &sorted_vars(&self.varmap));
         for (k, net) in self.own.iter().chain(&self.others).enumerate() {
-            for (name, u) in net.power_state()? {
-                t.push((format!("power.{k}.{name}"), u));
-            }
+            let power = net.power_state()?.into_iter();
+            t.tensors(power.map(|(name, u)| (format!("power.{k}.{name}"), u)));
         }
-        for (name, s) in self.adam.state()? {
-            t.push((format!("adam.{name}"), s));
-        }
-        t.push(("meta.updates".into(), tensor_file::counter(self.updates)?));
-        tensor_file::write(path, t)
+        t.adam("adam.", &self.adam)?
+            .counter("meta.updates", self.updates)?
+            .write(path)
     }
 
     /// Restore a file written by [`Self::save_file`]; on error nothing changes.
@@ -189,9 +187,7 @@ impl DusdiParts {
             us.push(layer);
         }
         let updates = f.counters("meta.updates", 1)?[0];
-        self.adam
-            .load_state(&f.section("adam."))
-            .map_err(|e| f.adam_error(e))?;
+        f.load_adam("adam.", &mut self.adam)?;
         tensor_file::set_vars(&vars, &weights)?;
         for (net, layer) in self.own.iter().chain(&self.others).zip(us) {
             net.set_power_state(layer)?;

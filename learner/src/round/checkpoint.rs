@@ -1,41 +1,23 @@
-//! Writing a round's checkpoint: the learner's files are staged in the run dir, then the
-//! checkpoint store writes the folder atomically (`latest` moves only once it is complete).
+//! Writing a round's checkpoint: the learner and the placement's files are written straight into
+//! the checkpoint store's temporary folder, which becomes the checkpoint atomically (`latest`
+//! moves only once it is complete).
 
 use std::path::PathBuf;
 
 use skild_core::config::SkildConfig;
 
 use crate::error::RunError;
-use crate::run_dir::error::is_no_space;
-use crate::run_dir::{CheckpointStore, Extra, RunDir, RunDirError, TrainingState};
+use crate::run_dir::error::{io_err, is_no_space};
+use crate::run_dir::{CheckpointStore, RunDir, RunDirError, TrainingState};
 use crate::skill_learner::SkillLearner;
 
-/// Save `learner` and the `files` (name, bytes) into a new checkpoint of `run`: the learner's
-/// files are staged in the run dir, then the checkpoint store writes the folder atomically
-/// (`latest` moves only once it is complete).
+/// Save `learner` and the `files` (name, bytes) into a new checkpoint of `run`.
 pub(super) fn save_learner_checkpoint(
     run: &RunDir,
     learner: &SkillLearner,
     files: &[(&str, Vec<u8>)],
     cfg: &SkildConfig,
 ) -> Result<PathBuf, RunError> {
-    let stage = run.root().join(".checkpoint-stage");
-    if stage.exists() {
-        std::fs::remove_dir_all(&stage).map_err(|e| RunError::file(&stage, e))?;
-    }
-    std::fs::create_dir_all(&stage).map_err(|e| RunError::file(&stage, e))?;
-    if let Err(e) = learner.save(&stage) {
-        // A full disk: free what the stage took, and say so plainly.
-        std::fs::remove_dir_all(&stage).ok();
-        if no_space(&e) {
-            return Err(RunDirError::NoSpace {
-                op: "write",
-                path: stage,
-            }
-            .into());
-        }
-        return Err(e.into());
-    }
     let c = learner.counters();
     let counters = [
         ("dynamics_updates", c.dynamics_updates),
@@ -51,25 +33,25 @@ pub(super) fn save_learner_checkpoint(
         env_step: c.env_steps,
         counters,
     };
-    let mut staged: Vec<String> = std::fs::read_dir(&stage)
-        .map_err(|e| RunError::file(&stage, e))?
-        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
-        .collect();
-    staged.sort();
-    let mut extras: Vec<Extra<'_>> = staged
-        .iter()
-        .map(|name| {
-            let path = stage.join(name);
-            Extra::streamed(name.clone(), move |w| {
-                std::io::copy(&mut std::fs::File::open(&path)?, w).map(|_| ())
-            })
-        })
-        .collect();
-    extras.extend(files.iter().map(|(name, bytes)| Extra::bytes(*name, bytes)));
     let store: CheckpointStore = run.checkpoints();
-    let saved = store.save(&state, extras, cfg);
-    std::fs::remove_dir_all(&stage).ok();
-    let folder = saved?;
+    let folder = store.save_with(&state, cfg, |tmp| {
+        if let Err(e) = learner.save(tmp) {
+            // A full disk: say so plainly (the store removes what was written).
+            if no_space(&e) {
+                return Err(RunDirError::NoSpace {
+                    op: "write",
+                    path: tmp.to_path_buf(),
+                }
+                .into());
+            }
+            return Err(RunError::from(e));
+        }
+        for (name, bytes) in files {
+            let path = tmp.join(name);
+            std::fs::write(&path, bytes).map_err(io_err("write", &path))?;
+        }
+        Ok(())
+    })?;
     tracing::info!(env_steps = c.env_steps, folder = %folder.display(), "checkpoint");
     Ok(folder)
 }

@@ -54,22 +54,29 @@ const MAX_UPDATES_OWED_PER_ROUND: f64 = 8.0;
 /// Most passes over the inboxes in one [`Round::drain`].
 const MAX_DRAIN_PASSES: usize = 64;
 
-/// How a round runs (the placement's choices; the algorithm's are the config's).
+/// Which run a placement trains, as its command says (every placement's options embed it).
 #[derive(Debug, Clone)]
-pub struct RoundOptions {
+pub struct RunOptions {
     /// Run directory.
     pub run_dir: PathBuf,
     /// Continue the run in `run_dir` from its latest checkpoint.
     pub resume: bool,
+    /// Accept config changes on resume (logged).
+    pub allow_config_change: bool,
+    /// The command line (run.json).
+    pub command_line: Vec<String>,
+}
+
+/// How a round runs (the placement's choices; the algorithm's are the config's).
+#[derive(Debug, Clone)]
+pub struct RoundOptions {
+    /// The run.
+    pub run: RunOptions,
     /// On resume, a run without a checkpoint yet starts from scratch in its directory (a
     /// service restarted before its first checkpoint) instead of being an error.
     pub resume_may_start_fresh: bool,
-    /// Accept config changes on resume (logged).
-    pub allow_config_change: bool,
     /// Task phase: the skill-phase checkpoint folder whose skills are frozen.
     pub skills: Option<PathBuf>,
-    /// The command line (run.json).
-    pub command_line: Vec<String>,
     /// Env streams the replay keeps apart (actors × envs per actor).
     pub max_streams: usize,
     /// Progress bar (`Some(true)`), log lines (`Some(false)`) or a bar on a terminal (`None`).
@@ -181,7 +188,7 @@ pub struct Round {
 }
 
 impl Round {
-    /// Open (or, with `resume`, continue) the run in `opts.run_dir`.
+    /// Open (or, with `resume`, continue) the run in `opts.run.run_dir`.
     pub fn open(cfg: &SkildConfig, opts: &RoundOptions) -> Result<Self, RunError> {
         cfg.validate()
             .map_err(|e| RunError::Config(format!("invalid config: {e}")))?;
@@ -192,20 +199,24 @@ impl Round {
                 cfg.train.method.name()
             )));
         }
-        if cfg.train.mode == Mode::TaskLearning && opts.skills.is_none() && !opts.resume && !flat {
+        if cfg.train.mode == Mode::TaskLearning
+            && opts.skills.is_none()
+            && !opts.run.resume
+            && !flat
+        {
             return Err(RunError::Config(
                 "task learning needs the frozen skills: pass --skills <skill-phase checkpoint>"
                     .into(),
             ));
         }
         let run = RunDir::open(
-            &opts.run_dir,
+            &opts.run.run_dir,
             cfg,
             OpenMode {
-                resume: opts.resume,
-                allow_config_change: opts.allow_config_change,
+                resume: opts.run.resume,
+                allow_config_change: opts.run.allow_config_change,
             },
-            opts.command_line.clone(),
+            opts.run.command_line.clone(),
         )?;
         let mut learner = SkillLearner::new(cfg, opts.max_streams)?;
         let mut acting = None;
@@ -215,11 +226,11 @@ impl Round {
         };
         let mut resumed_from = None;
         let store = run.checkpoints();
-        let loaded = match opts.resume {
-            true => store.load_latest(cfg, opts.allow_config_change)?,
+        let loaded = match opts.run.resume {
+            true => store.load_latest(cfg, opts.run.allow_config_change)?,
             false => None,
         };
-        if opts.resume && loaded.is_none() && !opts.resume_may_start_fresh {
+        if opts.run.resume && loaded.is_none() && !opts.resume_may_start_fresh {
             return Err(RunError::Config(format!(
                 "--resume: no checkpoint in {}",
                 store.dir().display()

@@ -128,10 +128,7 @@ impl CheckpointStore {
         &self.dir
     }
 
-    /// Write a checkpoint atomically, point `latest` at it and prune old ones; returns its folder.
-    /// Saving the same env step twice (e.g. Ctrl-C right after a periodic save) replaces it.
-    /// A save that fails (a full disk) removes what it wrote; `latest` still names the
-    /// checkpoint before it.
+    /// Write a checkpoint with `extras` beside its own files ([`CheckpointStore::save_with`]).
     pub fn save(
         &self,
         state: &TrainingState,
@@ -141,6 +138,27 @@ impl CheckpointStore {
         for extra in &extras {
             check_extra_name(&extra.name)?;
         }
+        self.save_with(state, config, |tmp| {
+            for extra in extras {
+                write_synced(tmp, &extra.name, extra.write)?;
+            }
+            Ok::<(), RunDirError>(())
+        })
+    }
+
+    /// Write a checkpoint atomically, point `latest` at it and prune old ones; returns its folder.
+    /// `write_parts` writes the run's files (learner, replay, acting weights, …) straight into
+    /// the checkpoint's temporary folder, so each is written once; every file it leaves there
+    /// becomes an extra of the checkpoint, fsynced and digested.
+    /// Saving the same env step twice (e.g. Ctrl-C right after a periodic save) replaces it.
+    /// A save that fails (a full disk) removes what it wrote; `latest` still names the
+    /// checkpoint before it.
+    pub fn save_with<E: From<RunDirError>>(
+        &self,
+        state: &TrainingState,
+        config: &SkildConfig,
+        write_parts: impl FnOnce(&Path) -> std::result::Result<(), E>,
+    ) -> std::result::Result<PathBuf, E> {
         std::fs::create_dir_all(&self.dir).map_err(io_err("create", &self.dir))?;
         let name = checkpoint_folder_name(state.env_step);
         let tmp = self.dir.join(format!(".tmp-{name}-{}", std::process::id()));
@@ -148,31 +166,41 @@ impl CheckpointStore {
             std::fs::remove_dir_all(&tmp).map_err(io_err("remove", &tmp))?;
         }
         std::fs::create_dir(&tmp).map_err(io_err("create", &tmp))?;
-        let written = self.write_folder(&tmp, &name, state, extras, config);
+        let written =
+            write_parts(&tmp).and_then(|()| Ok(self.write_folder(&tmp, &name, state, config)?));
         if written.is_err() && tmp.exists() {
             let _ = std::fs::remove_dir_all(&tmp);
         }
         written
     }
 
-    /// [`CheckpointStore::save`] once its temp folder `tmp` exists.
+    /// [`CheckpointStore::save_with`] once the parts are in its temp folder `tmp`.
     fn write_folder(
         &self,
         tmp: &Path,
         name: &str,
         state: &TrainingState,
-        extras: Vec<Extra<'_>>,
         config: &SkildConfig,
     ) -> Result<PathBuf> {
-        let config_toml = config.to_toml();
-        let mut files = vec![write_synced(tmp, CONFIG_FILE, |w| {
-            w.write_all(config_toml.as_bytes())
-        })?];
-        let mut extra_names = Vec::with_capacity(extras.len());
-        for extra in extras {
-            files.push(write_synced(tmp, &extra.name, extra.write)?);
-            extra_names.push(extra.name);
+        let mut extra_names = Vec::new();
+        for entry in std::fs::read_dir(tmp).map_err(io_err("list", tmp))? {
+            let entry = entry.map_err(io_err("list", tmp))?;
+            extra_names.push(entry.file_name().to_string_lossy().into_owned());
         }
+        extra_names.sort();
+        let mut files = Vec::with_capacity(extra_names.len() + 2);
+        for extra in &extra_names {
+            check_extra_name(extra)?;
+            let path = tmp.join(extra);
+            File::open(&path)
+                .and_then(|f| f.sync_all())
+                .map_err(io_err("fsync", &path))?;
+            files.push(digests::of_file(tmp, extra)?);
+        }
+        let config_toml = config.to_toml();
+        files.push(write_synced(tmp, CONFIG_FILE, |w| {
+            w.write_all(config_toml.as_bytes())
+        })?);
         let state_file = StateFile {
             format_version: CHECKPOINT_FORMAT_VERSION,
             config_hash: config_hash(&config_toml),

@@ -112,26 +112,42 @@ pub(crate) fn parse(path: &Path) -> Result<Vec<FileDigest>> {
         .collect()
 }
 
-/// Check one file of `folder` against its digest: the whole file is read, nothing is kept.
-pub(crate) fn check(folder: &Path, want: &FileDigest) -> Result<()> {
-    let path = folder.join(&want.name);
-    let mut file = match File::open(&path) {
-        Ok(f) => f,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(damaged(&path, format!("missing; {DIGESTS_FILE} lists it")))
-        }
-        Err(e) => return Err(io_err("open", &path)(e)),
-    };
+/// The digest of the file `name` of `folder`, read whole (nothing is kept).
+pub(crate) fn of_file(folder: &Path, name: &str) -> Result<FileDigest> {
+    let path = folder.join(name);
+    let file = File::open(&path).map_err(io_err("open", &path))?;
+    digest_of(file, &path, name)
+}
+
+fn digest_of(mut file: File, path: &Path, name: &str) -> Result<FileDigest> {
     let (mut len, mut crc) = (0u64, 0u32);
     let mut buf = vec![0u8; 1 << 20];
     loop {
-        let n = file.read(&mut buf).map_err(io_err("read", &path))?;
+        let n = file.read(&mut buf).map_err(io_err("read", path))?;
         if n == 0 {
             break;
         }
         crc = crc32c::crc32c_append(crc, &buf[..n]);
         len += n as u64;
     }
+    Ok(FileDigest {
+        name: name.to_string(),
+        len,
+        crc,
+    })
+}
+
+/// Check one file of `folder` against its digest: the whole file is read, nothing is kept.
+pub(crate) fn check(folder: &Path, want: &FileDigest) -> Result<()> {
+    let path = folder.join(&want.name);
+    let file = match File::open(&path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(damaged(&path, format!("missing; {DIGESTS_FILE} lists it")))
+        }
+        Err(e) => return Err(io_err("open", &path)(e)),
+    };
+    let FileDigest { len, crc, .. } = digest_of(file, &path, &want.name)?;
     if len != want.len {
         return Err(damaged(
             &path,

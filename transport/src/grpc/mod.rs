@@ -9,8 +9,10 @@
 //! - [`metrics`]: Prometheus text of a stats snapshot and its HTTP endpoint.
 //! - [`registry`]: actor ids handed out at connect time (leases), and the actor's lease keeper.
 //! - [`tls`]: mutual TLS of every gRPC link between hosts (`--tls-cert/--tls-key/--tls-ca`).
+//! - [`flow`]: the HTTP/2 flow-control windows of every server and client.
 //! - [`probe`]: client probes of health, reflection and `/metrics` (readiness checks, tests).
 
+pub mod flow;
 pub mod ingest;
 pub mod metrics;
 pub mod probe;

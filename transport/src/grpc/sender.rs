@@ -1,13 +1,13 @@
 //! Actor side of the gRPC transport: one `Ship` stream per connection, a bounded window of
 //! encoded unacknowledged batches, reconnect + resend of exactly those batches.
 
+use super::flow::{CONNECTION_WINDOW, STREAM_WINDOW};
 use super::ingest::MAX_MESSAGE_BYTES;
-use super::server::{CONNECTION_WINDOW, STREAM_WINDOW};
 use super::tls::{self, Tls};
 use crate::wire::{batch_to_proto, check_version};
 use skild_core::transition::TransitionBatch;
 use skild_core::transport::{
-    AckProgress, SendWindow, SenderConfig, TransitionSender, TransportError, TrySendError,
+    SendWindow, SenderConfig, TransitionSender, TransportError, TrySendError,
 };
 use skild_proto::v1::transition_ingest_client::TransitionIngestClient;
 use skild_proto::v1::{ShipRequest, TransitionBatch as PbBatch};
@@ -198,15 +198,6 @@ impl GrpcSender {
         }
     }
 
-    fn wait_for_acks(&mut self, wait: Duration) {
-        if let Some(link) = &mut self.link {
-            let state = &mut link.state;
-            let _ = self
-                .runtime
-                .block_on(async { tokio::time::timeout(wait, state.changed()).await });
-        }
-    }
-
     fn room(&self) -> bool {
         self.window.has_room() && (self.window.len() as u64) < self.credit.max(1) as u64
     }
@@ -302,35 +293,23 @@ impl TransitionSender for GrpcSender {
         })
     }
 
-    fn send(&mut self, batch: TransitionBatch) -> Result<u64, TransportError> {
-        let mut batch = batch;
-        let mut progress = AckProgress::new(self.window.acked_through());
-        loop {
-            match self.offer(batch) {
-                Ok(seq) => return Ok(seq),
-                Err(refused) if refused.1.is_none() => {
-                    let (b, _) = *refused;
-                    batch = b;
-                    self.wait_for_acks(Duration::from_millis(50));
-                }
-                Err(refused) => {
-                    let (b, e) = *refused;
-                    let e = e.unwrap_or_else(|| self.link_err("refused"));
-                    // Broken link: keep retrying the connection until ack_timeout passes.
-                    if progress.since_progress() >= self.config.ack_timeout {
-                        return Err(e);
-                    }
-                    batch = b;
-                    std::thread::sleep(Duration::from_millis(50));
-                    continue;
-                }
-            }
-            if progress.stalled(self.window.acked_through(), self.config.ack_timeout) {
-                // Full and silent: assume the stream is stuck, resend on a fresh one.
-                self.reconnect()?;
-                progress.restart();
-            }
+    /// The reply reader wakes the wait; a broken link shows at the next `try_send`.
+    fn wait_for_acks(&mut self, wait: Duration) -> Result<(), TransportError> {
+        if let Some(link) = &mut self.link {
+            let state = &mut link.state;
+            let _ = self
+                .runtime
+                .block_on(async { tokio::time::timeout(wait, state.changed()).await });
         }
+        Ok(())
+    }
+
+    fn acked_through(&self) -> u64 {
+        self.window.acked_through()
+    }
+
+    fn ack_timeout(&self) -> Duration {
+        self.config.ack_timeout
     }
 
     fn poll_acks(&mut self) -> Result<u64, TransportError> {
@@ -377,7 +356,7 @@ impl TransitionSender for GrpcSender {
             if now >= deadline {
                 return Err(TransportError::Timeout(timeout, "acks of every sent batch"));
             }
-            self.wait_for_acks(deadline - now);
+            self.wait_for_acks(deadline - now)?;
         }
     }
 }

@@ -5,6 +5,7 @@
 //! the [`Shutdown`] signal health turns NOT_SERVING, listeners close, streams end, and open
 //! connections get a grace period to drain.
 
+use super::flow::{CONNECTION_WINDOW, STREAM_WINDOW};
 use super::metrics::serve_metrics;
 pub use super::shutdown::{shutdown_signal, Shutdown};
 use super::stats::{stats_service, StatsHub};
@@ -22,12 +23,6 @@ use tonic::service::Routes;
 use tonic::transport::server::TcpIncoming;
 use tonic_health::server::HealthReporter;
 use tonic_health::ServingStatus;
-
-/// HTTP/2 flow-control windows (bytes): a multi-MiB weight message or batch is not throttled by
-/// per-64-KiB window updates on a fast link.
-pub const STREAM_WINDOW: u32 = 8 << 20;
-/// Connection-level HTTP/2 window (bytes), shared by all streams of a connection.
-pub const CONNECTION_WINDOW: u32 = 16 << 20;
 
 /// Why a server could not start or stopped with an error.
 #[derive(Debug, thiserror::Error)]

@@ -12,10 +12,7 @@ use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::sync::oneshot;
 
-/// HTTP/2 flow-control windows (bytes): big enough that a 1 MiB batch is not throttled by acks
-/// of 64 KiB frames on loopback.
-pub(crate) const STREAM_WINDOW: u32 = 8 << 20;
-pub(crate) const CONNECTION_WINDOW: u32 = 16 << 20;
+use super::flow::{CONNECTION_WINDOW, STREAM_WINDOW};
 
 /// A running ingest server.
 #[derive(Debug)]

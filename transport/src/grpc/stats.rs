@@ -194,8 +194,8 @@ pub async fn connect_channel_tls(
     let endpoint = endpoint
         .connect_timeout(timeout)
         .tcp_nodelay(true)
-        .initial_stream_window_size(super::serve::STREAM_WINDOW)
-        .initial_connection_window_size(super::serve::CONNECTION_WINDOW);
+        .initial_stream_window_size(super::flow::STREAM_WINDOW)
+        .initial_connection_window_size(super::flow::CONNECTION_WINDOW);
     match tokio::time::timeout(timeout, endpoint.connect()).await {
         Ok(Ok(channel)) => Ok(channel),
         Ok(Err(e)) => Err(ClientError::Unreachable {
