@@ -244,15 +244,7 @@ impl LowerReplay {
                 td_mean,
             }
         });
-        let mut her = relabel(
-            &nb.her_slots(&rings),
-            &nb.samples,
-            i,
-            &self.valid,
-            pser_local.as_ref(),
-            &self.settings.her,
-            draw,
-        );
+        let mut her = self.her(nb, i, pser_local.as_ref(), &self.settings.her, draw);
         let mut counter_before = HashMap::new();
         // Clean form: the whole relabelled window gets counters for its new goal, the Q
         // input's counter (before the step) included.
@@ -269,6 +261,27 @@ impl LowerReplay {
         }
     }
 
+    /// HER ([`relabel`]) of factor `i`'s samples in the neighbourhood.
+    fn her(
+        &self,
+        nb: &Neighbourhood,
+        i: usize,
+        pser: Option<&PserState>,
+        cfg: &HerConfig,
+        draw: &mut dyn FnMut() -> f64,
+    ) -> HerRelabelling {
+        let rings = nb.local.rings();
+        relabel(
+            &nb.her_slots(&rings),
+            &nb.samples,
+            i,
+            &self.valid,
+            pser,
+            cfg,
+            draw,
+        )
+    }
+
     /// Without graphs: no coin; only other factors' skills are relabelled, to (i, no parents, z).
     fn relabel_factor_only(
         &self,
@@ -276,20 +289,11 @@ impl LowerReplay {
         i: usize,
         draw: &mut dyn FnMut() -> f64,
     ) -> Relabelled {
-        let rings = nb.local.rings();
         let factor_only = HerConfig {
             future_k: 1.0,
             ..self.settings.her
         };
-        let mut her = relabel(
-            &nb.her_slots(&rings),
-            &nb.samples,
-            i,
-            &self.valid,
-            None,
-            &factor_only,
-            draw,
-        );
+        let mut her = self.her(nb, i, None, &factor_only, draw);
         for group in &mut her.groups {
             group.goal.row.parents = 0;
         }
