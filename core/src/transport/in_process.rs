@@ -134,13 +134,10 @@ impl TransitionSender for InProcessSender {
         Ok(seq)
     }
 
+    /// Full window or full queue: either way the next ack (or `wait`) ends the wait.
     fn wait_for_acks(&mut self, wait: Duration) -> Result<(), TransportError> {
         let shared = self.shared.clone();
         let state = shared.lock();
-        self.take_acks(&state);
-        if self.window.has_room() {
-            return Ok(());
-        }
         let (state, _) = shared
             .ack_ready
             .wait_timeout(state, wait)
