@@ -192,10 +192,9 @@ impl CheckpointStore {
         for extra in &extra_names {
             check_extra_name(extra)?;
             let path = tmp.join(extra);
-            File::open(&path)
-                .and_then(|f| f.sync_all())
-                .map_err(io_err("fsync", &path))?;
-            files.push(digests::of_file(tmp, extra)?);
+            let file = File::open(&path).map_err(io_err("open", &path))?;
+            file.sync_all().map_err(io_err("fsync", &path))?;
+            files.push(digests::digest_of(file, &path, extra)?);
         }
         let config_toml = config.to_toml();
         files.push(write_synced(tmp, CONFIG_FILE, |w| {

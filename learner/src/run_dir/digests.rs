@@ -112,14 +112,8 @@ pub(crate) fn parse(path: &Path) -> Result<Vec<FileDigest>> {
         .collect()
 }
 
-/// The digest of the file `name` of `folder`, read whole (nothing is kept).
-pub(crate) fn of_file(folder: &Path, name: &str) -> Result<FileDigest> {
-    let path = folder.join(name);
-    let file = File::open(&path).map_err(io_err("open", &path))?;
-    digest_of(file, &path, name)
-}
-
-fn digest_of(mut file: File, path: &Path, name: &str) -> Result<FileDigest> {
+/// The digest of `file` (at `path`, listed as `name`), read whole (nothing is kept).
+pub(crate) fn digest_of(mut file: File, path: &Path, name: &str) -> Result<FileDigest> {
     let (mut len, mut crc) = (0u64, 0u32);
     let mut buf = vec![0u8; 1 << 20];
     loop {
