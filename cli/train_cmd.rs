@@ -9,6 +9,7 @@ use skild_core::replay::LowerReplay;
 use skild_learner::episode_recorder::EpisodeRecorder;
 use skild_learner::evaluation::{graph_visitation, run_episodes, EVAL_SEED_OFFSET};
 use skild_learner::experiment::{EvalResult, GraphEval, TaskEval};
+use skild_learner::graph_selection::{graph_selection, RowSelection};
 use skild_learner::local_run::{run_local, task_index, LocalRunOptions};
 use skild_learner::round::RunOptions;
 use skild_learner::run_dir::{load_checkpoint, plot_run, ShutdownSignal};
@@ -394,9 +395,15 @@ fn write_recording(recorder: Option<EpisodeRecorder>, path: &Option<PathBuf>) ->
 /// A checkpoint (or released set) loaded for evaluation: what a [`SkillSet`] holds — its config,
 /// its published weights (for an evaluation actor), its graph history and its replay's counts.
 pub(crate) fn load_for_eval(checkpoint: &Path) -> Result<SkillSet> {
+    Ok(load_with_selection(checkpoint)?.0)
+}
+
+/// [`load_for_eval`], and what π_G chooses from at this checkpoint ([`graph_selection`]; empty
+/// for a released skill set, which keeps no replay).
+fn load_with_selection(checkpoint: &Path) -> Result<(SkillSet, Vec<RowSelection>)> {
     let folder = resolve_checkpoint(checkpoint)?;
     if SkillSet::is_skill_set(&folder) {
-        return Ok(SkillSet::load(&folder)?);
+        return Ok((SkillSet::load(&folder)?, Vec::new()));
     }
     let cfg = SkildConfig::load(&folder.join("config.toml"))?;
     load_checkpoint(&folder, &cfg, false)?;
@@ -410,24 +417,58 @@ pub(crate) fn load_for_eval(checkpoint: &Path) -> Result<SkillSet> {
     let history = learner.history().clone();
     let counts = learner.replay().counts().clone();
     let bundle = learner.publish()?;
-    Ok(SkillSet {
-        config: cfg,
-        weights: bundle,
-        history,
-        counts,
-    })
+    let selection = graph_selection(&cfg, &learner, &bundle)
+        .with_context(|| format!("reading π_G's choices off {}", folder.display()))?;
+    Ok((
+        SkillSet {
+            config: cfg,
+            weights: bundle,
+            history,
+            counts,
+        },
+        selection,
+    ))
+}
+
+/// The history rows as π_G sees them: replay count, executions, its probability, reached.
+fn print_selection(eval: &GraphEval) {
+    if eval.selection.is_empty() {
+        return;
+    }
+    println!(
+        "graph selection: the {} history rows, π_G's mean probability at the replay's skill starts",
+        eval.selection.len()
+    );
+    println!(
+        "  {:>8}  {:>7}  {:>11}  {:>9}  row",
+        "π_G %", "replay", "executions", "reached"
+    );
+    for s in &eval.selection {
+        println!(
+            "  {:>8.3}  {:>7}  {:>11}  {:>4}/{:<4}  {}",
+            s.policy_percent,
+            s.replay_count,
+            s.executions,
+            s.eval_reached[0],
+            s.eval_reached[1],
+            s.row
+        );
+    }
 }
 
 /// `skild eval`.
 pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
     match cmd {
         EvalCommand::Graphs(a) => {
-            let SkillSet {
-                config: cfg,
-                weights: bundle,
-                history,
-                counts,
-            } = load_for_eval(&a.checkpoint)?;
+            let (
+                SkillSet {
+                    config: cfg,
+                    weights: bundle,
+                    history,
+                    counts,
+                },
+                selection,
+            ) = load_with_selection(&a.checkpoint)?;
             if cfg.train.method.is_flat() {
                 bail!(
                     "`eval graphs` plays random skills; a {} run has none (use `eval task`)",
@@ -471,10 +512,13 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
                 );
             }
             print!("{}", vis.report(spec));
+            let eval = GraphEval::from_visitation(&vis, spec, &a.checkpoint, seed).with_selection(
+                &selection,
+                &result.reached_by_row,
+                spec,
+            );
             if let Some(path) = &a.json {
-                let result =
-                    EvalResult::Graphs(GraphEval::from_visitation(&vis, spec, &a.checkpoint, seed));
-                write_json(&result, path)?;
+                write_json(&EvalResult::Graphs(eval.clone()), path)?;
             }
             println!(
                 "skills that reached their desired row: {:.1}%",
@@ -491,6 +535,7 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
                     counts.count(row.factor as usize, row.parents)
                 );
             }
+            print_selection(&eval);
             write_recording(recorder, &a.record)?;
         }
         EvalCommand::Task(a) => {

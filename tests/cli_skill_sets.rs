@@ -41,6 +41,37 @@ fn eval_graphs(checkpoint: &Path, episodes: usize, seed: u64) -> (String, serde_
     (out, value)
 }
 
+/// The graph selection of a checkpoint's `eval graphs --json`: one entry per history row, each
+/// induced in the replay, π_G's probabilities summing to 100 %, the evaluation's executions of
+/// each row matching its reach lines.
+fn check_selection(json: &serde_json::Value, text: &str) {
+    let rows = json["selection"].as_array().expect("a selection");
+    let history: usize = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|n| n.parse().ok())
+        .expect("`graph selection: the N history rows`");
+    assert_eq!(rows.len(), history, "{text}");
+    let mut percent = 0.0;
+    for r in rows {
+        assert!(r["replay_count"].as_i64().unwrap() > 0, "{r}");
+        let p = r["policy_percent"].as_f64().unwrap();
+        assert!((0.0..=100.0).contains(&p), "{r}");
+        percent += p;
+        let reached = r["eval_reached"].as_array().unwrap();
+        assert!(reached[0].as_u64() <= reached[1].as_u64(), "{r}");
+        assert!(text.contains(r["row"].as_str().unwrap()), "{text}");
+    }
+    assert!(
+        (percent - 100.0).abs() < 1e-3 * rows.len() as f64,
+        "π_G's probabilities sum to {percent} %"
+    );
+    assert!(
+        rows.iter().any(|r| r["executions"].as_u64().unwrap() > 0),
+        "the replay holds skill executions of history rows"
+    );
+}
+
 fn folder_bytes(dir: &Path) -> u64 {
     std::fs::read_dir(dir)
         .unwrap()
@@ -101,7 +132,14 @@ fn an_exported_set_evaluates_and_feeds_the_task_phase_like_its_checkpoint() {
     // The set evaluates as its checkpoint does, and as the manifest says.
     let (set_out, set_json) = eval_graphs(&set, 6, 7);
     let (ckpt_out, ckpt_json) = eval_graphs(&checkpoint, 6, 7);
-    assert_eq!(set_out, ckpt_out, "same rows, shares and replay counts");
+    // Only the checkpoint has a replay to read π_G's choices off; the rest is the same.
+    let (ckpt_common, ckpt_selection) = ckpt_out
+        .split_once("graph selection: ")
+        .expect("a checkpoint's eval shows its graph selection");
+    assert!(!set_out.contains("graph selection"), "{set_out}");
+    assert_eq!(set_out, ckpt_common, "same rows, shares and replay counts");
+    assert!(set_json.get("selection").is_none(), "{set_json}");
+    check_selection(&ckpt_json, ckpt_selection);
     let rows = &set_json["ground_truth"];
     assert_eq!(rows, &ckpt_json["ground_truth"]);
     let recorded = serde_json::to_value(&manifest.eval.ground_truth).unwrap();

@@ -305,5 +305,27 @@ fn milestones_are_recorded_on_the_way_and_reported() {
     );
     assert!(md.contains("| row | 600 | 1200 | 1800 |"), "{md}");
     assert!(b.join("visitation-installing_printer-skild.png").is_file());
+    // Each evaluation also reads what π_G chose from off its checkpoint.
+    let selection = json(&folder.join("skills@1200.json"))["eval"]["selection"].clone();
+    assert!(
+        selection.as_array().is_some_and(|s| !s.is_empty()),
+        "{selection}"
+    );
+    assert!(md.contains("### Can π_G choose these rows? skild"), "{md}");
+
+    // A job on its way (its end not recorded yet) still shows its milestones.
+    std::fs::remove_file(folder.join("skills.json")).unwrap();
+    let c = dir.join("report-on-its-way");
+    run_ok(
+        skild()
+            .args(["report", "--store"])
+            .arg(&store)
+            .arg("--out")
+            .arg(&c),
+    );
+    let md = std::fs::read_to_string(c.join("report.md")).unwrap();
+    assert!(md.contains("0 of 1 jobs finished"), "{md}");
+    assert!(md.contains("| row | 600 | 1200 | 1800 |"), "{md}");
+    assert!(!md.contains("### Visitation, every induced row"), "{md}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -255,6 +255,51 @@ impl ActingPolicies {
             .map(|row| sample_masked(row, mask, greedy, rng))
             .collect())
     }
+
+    /// π's probabilities over its action ids for each row of `obs_flat` (b × flat_dim one-hot),
+    /// masked to `mask`: what [`Self::upper_actions`] samples from.
+    pub fn upper_probabilities(
+        &self,
+        obs_flat: &[f32],
+        mask: &[bool],
+    ) -> Result<Vec<Vec<f64>>, ActingError> {
+        if !self.has_upper {
+            return Err(ActingError::NoWeights {
+                what: "the graph-selection policy",
+            });
+        }
+        let d = self.spec.flat_dim();
+        let x = Tensor::from_slice(obs_flat, (obs_flat.len() / d, d), &Device::Cpu)?;
+        let logits = self.upper.logits(&x)?.to_vec2::<f32>()?;
+        Ok(logits.iter().map(|row| masked_softmax(row, mask)).collect())
+    }
+}
+
+/// The ids valid under `mask`, their largest logit, and their softmax weights exp(logit − max)
+/// (unnormalised), in id order.
+fn masked_weights(logits: &[f32], mask: &[bool]) -> (Vec<usize>, f32, Vec<f64>) {
+    let valid: Vec<usize> = (0..logits.len()).filter(|&j| mask[j]).collect();
+    let max = valid
+        .iter()
+        .map(|&j| logits[j])
+        .fold(f32::NEG_INFINITY, f32::max);
+    let weights = valid
+        .iter()
+        .map(|&j| ((logits[j] - max) as f64).exp())
+        .collect();
+    (valid, max, weights)
+}
+
+/// softmax(logits) restricted to `mask`: one probability per id, 0 where masked (all 0 if
+/// nothing is valid).
+pub fn masked_softmax(logits: &[f32], mask: &[bool]) -> Vec<f64> {
+    let (valid, _, weights) = masked_weights(logits, mask);
+    let total: f64 = weights.iter().sum();
+    let mut p = vec![0.0; logits.len()];
+    for (w, &j) in weights.iter().zip(&valid) {
+        p[j] = w / total;
+    }
+    p
 }
 
 /// Sample from softmax(logits) restricted to `mask` (id 0 if nothing is valid, as the reference).
@@ -264,24 +309,16 @@ pub fn sample_masked<R: Rng + ?Sized>(
     greedy: bool,
     rng: &mut R,
 ) -> usize {
-    let valid: Vec<usize> = (0..logits.len()).filter(|&j| mask[j]).collect();
+    let (valid, max, weights) = masked_weights(logits, mask);
     if valid.is_empty() {
         return 0;
     }
-    let max = valid
-        .iter()
-        .map(|&j| logits[j])
-        .fold(f32::NEG_INFINITY, f32::max);
     if greedy {
         return *valid
             .iter()
             .find(|&&j| logits[j] == max)
             .expect("non-empty");
     }
-    let weights: Vec<f64> = valid
-        .iter()
-        .map(|&j| ((logits[j] - max) as f64).exp())
-        .collect();
     let total: f64 = weights.iter().sum();
     let mut u = rng.random::<f64>() * total;
     for (w, &j) in weights.iter().zip(&valid) {
@@ -295,7 +332,7 @@ pub fn sample_masked<R: Rng + ?Sized>(
 
 #[cfg(test)]
 mod tests {
-    use super::sample_masked;
+    use super::{masked_softmax, sample_masked};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -314,5 +351,16 @@ mod tests {
         assert!((p0 - 0.947).abs() < 0.02, "{p0}");
         assert_eq!(sample_masked(&logits, &mask, true, &mut rng), 0);
         assert_eq!(sample_masked(&logits, &[false; 4], false, &mut rng), 0);
+    }
+
+    #[test]
+    fn masked_softmax_is_zero_off_the_mask_and_sums_to_one_on_it() {
+        let p = masked_softmax(&[5.0, 0.0, 2.0, 10.0], &[true, true, true, false]);
+        assert_eq!(p[3], 0.0);
+        assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        // e^5 / (e^5 + 1 + e^2), as the sampling test measures.
+        assert!((p[0] - 0.9466).abs() < 1e-3, "{p:?}");
+        assert!(p[0] > p[2] && p[2] > p[1]);
+        assert_eq!(masked_softmax(&[1.0, 2.0], &[false, false]), vec![0.0, 0.0]);
     }
 }

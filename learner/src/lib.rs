@@ -10,6 +10,8 @@
 //! - flat methods (`train.method` `ppo`, `elden`): the same round, actor and learner, see
 //!   [`skill_learner`] and `docs/methods-flat.md`.
 //! - [`evaluation`]: test episodes (§6.1) and the graph-visitation table (§6.3).
+//! - [`graph_selection`]: what π_G chooses from at a checkpoint (history rows, their replay
+//!   counts and executions, π_G's probability of each).
 //! - [`experiment`]: experiment plans (envs × methods × seeds × tasks) and their report.
 //! - [`service`]: `skild learner` — the round plus the process's servers (gRPC + iceoryx2
 //!   ingest, Stats, weights to the model server) and its ingest log.
@@ -32,6 +34,7 @@ pub mod episode_recorder;
 pub mod error;
 pub mod evaluation;
 pub mod experiment;
+pub mod graph_selection;
 pub mod ingest_log;
 pub mod local_run;
 pub mod method_parts;

@@ -348,6 +348,27 @@ pub struct GraphEval {
     pub ground_truth: BTreeMap<String, f64>,
     /// The same with the learned graphs (empty for ground-truth runs).
     pub learned: BTreeMap<String, f64>,
+    /// What π_G chose from at this checkpoint: every history row in π_G's order
+    /// ([`crate::graph_selection`]). Empty for methods without graph skills, released skill
+    /// sets, and the records of binaries that did not read it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub selection: Vec<SelectionEntry>,
+}
+
+/// One history row of [`GraphEval::selection`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SelectionEntry {
+    /// Row text, as the visitation keys.
+    pub row: String,
+    /// Stored transitions that induced it, C(i, c).
+    pub replay_count: i64,
+    /// Skill executions in the replay that had it as their desired row (every phase).
+    pub executions: usize,
+    /// π_G's mean probability of it at the replay's skill-start states, % (3 decimals).
+    pub policy_percent: f64,
+    /// Executions of it in this evaluation that reached it, and all of them.
+    pub eval_reached: [usize; 2],
 }
 
 /// `skild eval task` as data.
@@ -396,6 +417,32 @@ impl GraphEval {
             seed,
             ground_truth: percent(&v.ground_truth),
             learned: percent(&v.learned),
+            selection: Vec::new(),
         }
+    }
+
+    /// With the checkpoint's graph selection, and how often this evaluation's random skills of
+    /// each row reached it (`reached_by_row`: desired row → (reached, executions)).
+    pub fn with_selection(
+        mut self,
+        selection: &[crate::graph_selection::RowSelection],
+        reached_by_row: &BTreeMap<skild_envs::GraphRow, (usize, usize)>,
+        spec: &skild_envs::EnvSpec,
+    ) -> Self {
+        let names = spec.factor_names();
+        self.selection = selection
+            .iter()
+            .map(|s| {
+                let (hit, all) = reached_by_row.get(&s.row).copied().unwrap_or((0, 0));
+                SelectionEntry {
+                    row: s.row.to_text(&names),
+                    replay_count: s.replay_count,
+                    executions: s.executions,
+                    policy_percent: (s.policy_probability * 1e5).round() / 1e3,
+                    eval_reached: [hit, all],
+                }
+            })
+            .collect();
+        self
     }
 }

@@ -10,7 +10,7 @@
 //! - one PNG per task and setting: test success against task steps, mean ± std band per method.
 
 use super::store::{thin_curve, JobResult, CURVE_POINTS};
-use super::{EvalResult, ExperimentDir, Job, JobKind, Plan};
+use super::{EvalResult, ExperimentDir, GraphEval, Job, JobKind, Plan};
 use crate::run_dir::metrics::TEST_SUCCESS;
 use crate::run_dir::read_metrics_csv;
 use plotters::coord::types::RangedCoordf64;
@@ -76,18 +76,37 @@ pub fn mean_std(values: &[f64], digits: usize) -> String {
 #[derive(Debug, Clone, PartialEq)]
 pub struct FinishedJob {
     pub job: Job,
-    pub eval: EvalResult,
+    /// The evaluation at the job's end; `None` for a skill job on its way whose milestones are
+    /// recorded (it shows in the against-steps tables only).
+    pub eval: Option<EvalResult>,
     /// `test/episode/success` against env steps, thinned as a record keeps it.
     pub success: Vec<(u64, f64)>,
-    /// A skill job's evaluations on its way (`eval_every`): env steps → row → % of episodes,
-    /// ground-truth graphs.
-    pub milestones: Vec<(u64, BTreeMap<String, f64>)>,
+    /// A skill job's evaluations on its way (`eval_every`), by env steps.
+    pub milestones: Vec<(u64, GraphEval)>,
 }
 
-/// The ground-truth visitation of an evaluation (empty for a task evaluation).
-fn shares(eval: &EvalResult) -> Option<BTreeMap<String, f64>> {
+impl FinishedJob {
+    /// Did the job reach its end (not only milestones)?
+    fn is_finished(&self) -> bool {
+        self.eval.is_some()
+    }
+
+    /// The graph evaluation at `step`: a milestone's, or the end's at the job's own steps.
+    fn graphs_at(&self, step: u64) -> Option<&GraphEval> {
+        if step == self.job.steps {
+            return graphs(self.eval.as_ref()?);
+        }
+        self.milestones
+            .iter()
+            .find(|(m, _)| *m == step)
+            .map(|(_, g)| g)
+    }
+}
+
+/// The graph evaluation of a skill job (none for a task evaluation).
+fn graphs(eval: &EvalResult) -> Option<&GraphEval> {
     match eval {
-        EvalResult::Graphs(g) => Some(g.ground_truth.clone()),
+        EvalResult::Graphs(g) => Some(g),
         EvalResult::Task(_) => None,
     }
 }
@@ -102,13 +121,22 @@ fn milestones_of(plan: &Plan, job: &Job) -> Vec<u64> {
         .unwrap_or_default()
 }
 
-/// The plan's finished jobs in an experiment directory.
+/// The plan's finished jobs in an experiment directory, and its skill jobs on their way with
+/// evaluated milestones.
 pub fn finished_in_dir(exp: &ExperimentDir, plan: &Plan) -> Vec<FinishedJob> {
     plan.jobs()
         .into_iter()
-        .filter(|j| exp.state(j) == super::JobState::Done)
         .filter_map(|job| {
-            let eval = exp.eval(&job)?;
+            let eval = exp
+                .eval(&job)
+                .filter(|_| exp.state(&job) == super::JobState::Done);
+            let milestones: Vec<(u64, GraphEval)> = milestones_of(plan, &job)
+                .into_iter()
+                .filter_map(|m| Some((m, graphs(&exp.milestone_eval(&job, m)?)?.clone())))
+                .collect();
+            if eval.is_none() && milestones.is_empty() {
+                return None;
+            }
             let success = read_metrics_csv(&exp.run_dir(&job).join("metrics.csv"))
                 .map(|t| {
                     let points: Vec<(u64, f64)> = t
@@ -119,10 +147,6 @@ pub fn finished_in_dir(exp: &ExperimentDir, plan: &Plan) -> Vec<FinishedJob> {
                     thin_curve(&points, CURVE_POINTS)
                 })
                 .unwrap_or_default();
-            let milestones = milestones_of(plan, &job)
-                .into_iter()
-                .filter_map(|m| Some((m, shares(&exp.milestone_eval(&job, m)?)?)))
-                .collect();
             Some(FinishedJob {
                 job,
                 eval,
@@ -133,23 +157,29 @@ pub fn finished_in_dir(exp: &ExperimentDir, plan: &Plan) -> Vec<FinishedJob> {
         .collect()
 }
 
-/// The plan's jobs that have a record (records of jobs the plan no longer has are left out).
+/// The plan's jobs that have a record, and its skill jobs on their way with milestone records
+/// (records of jobs the plan no longer has are left out).
 pub fn finished_in_store(plan: &Plan, records: &[JobResult]) -> Vec<FinishedJob> {
     plan.jobs()
         .into_iter()
         .filter_map(|job| {
-            let r = records.iter().find(|r| r.job.id == job.id)?;
-            let milestones = milestones_of(plan, &job)
+            let r = records.iter().find(|r| r.job.id == job.id);
+            let milestones: Vec<(u64, GraphEval)> = milestones_of(plan, &job)
                 .into_iter()
                 .filter_map(|m| {
                     let id = job.milestone_id(m);
                     let at = records.iter().find(|r| r.job.id == id)?;
-                    Some((m, shares(&at.eval)?))
+                    Some((m, graphs(&at.eval)?.clone()))
                 })
                 .collect();
+            if r.is_none() && milestones.is_empty() {
+                return None;
+            }
             Some(FinishedJob {
-                eval: r.eval.clone(),
-                success: r.curves.get(TEST_SUCCESS).cloned().unwrap_or_default(),
+                eval: r.map(|r| r.eval.clone()),
+                success: r
+                    .and_then(|r| r.curves.get(TEST_SUCCESS).cloned())
+                    .unwrap_or_default(),
                 milestones,
                 job,
             })
@@ -179,8 +209,9 @@ pub fn write_report(
     if finished.is_empty() {
         return Err(ReportError::Empty(plan.name.clone()));
     }
+    let done = finished.iter().filter(|f| f.is_finished()).count();
     let mut summary = ReportSummary {
-        finished_jobs: finished.len(),
+        finished_jobs: done,
         jobs: jobs.len(),
         figures: Vec::new(),
     };
@@ -196,7 +227,7 @@ pub fn write_report(
         "Plan `{}`: {} of {} jobs finished. Methods {}; seeds {:?}. Every figure is the mean ± \
          population std over the seeds that finished, with n = how many.\n",
         plan.name,
-        finished.len(),
+        done,
         jobs.len(),
         plan.methods.join(", "),
         plan.seeds
@@ -222,7 +253,7 @@ pub fn write_report(
             .iter()
             .filter(|f| f.job.label == env.label() && f.job.is_skills())
         {
-            if let EvalResult::Graphs(g) = &f.eval {
+            if let Some(EvalResult::Graphs(g)) = &f.eval {
                 episodes = g.episodes;
                 per_seed
                     .entry(f.job.method.as_str())
@@ -346,7 +377,7 @@ pub fn write_report(
                     let success: Vec<f64> = of_cell
                         .iter()
                         .filter_map(|f| match &f.eval {
-                            EvalResult::Task(t) => Some(t.success),
+                            Some(EvalResult::Task(t)) => Some(t.success),
                             _ => None,
                         })
                         .collect();
@@ -446,8 +477,11 @@ fn followed_rows(
     }
     let mut last: BTreeMap<String, f64> = BTreeMap::new();
     for f in runs {
-        if let Some(g) = shares(&f.eval) {
-            for (row, v) in g {
+        if let Some(g) = f
+            .graphs_at(f.job.steps)
+            .or(f.milestones.last().map(|(_, g)| g))
+        {
+            for (row, v) in g.ground_truth.clone() {
                 *last.entry(row).or_default() += v;
             }
         }
@@ -483,15 +517,13 @@ fn write_milestones(
         let at = |row: &str, step: u64| -> Vec<f64> {
             runs.iter()
                 .filter_map(|f| {
-                    let shares = if step == env.skill_steps {
-                        shares(&f.eval)
-                    } else {
-                        f.milestones
-                            .iter()
-                            .find(|(m, _)| *m == step)
-                            .map(|(_, s)| s.clone())
-                    }?;
-                    Some(shares.get(row).copied().unwrap_or(0.0))
+                    Some(
+                        f.graphs_at(step)?
+                            .ground_truth
+                            .get(row)
+                            .copied()
+                            .unwrap_or(0.0),
+                    )
                 })
                 .collect()
         };
@@ -547,8 +579,78 @@ fn write_milestones(
             "\n![visitation against steps]({file})\n\n*% of episodes that induce each row \
              against skill steps; dashed: the paper's SkiLD at 10M steps.*\n"
         );
+        write_selection(md, method, &runs, &rows, &steps);
     }
     Ok(())
+}
+
+/// Can π_G choose the followed rows, and does it? Per row and evaluation: its probability under
+/// π_G at the replay's skill starts and its replay count C(i, c), or "not in history". Only the
+/// evaluations that read the selection off their checkpoint count.
+fn write_selection(
+    md: &mut String,
+    method: &str,
+    runs: &[&FinishedJob],
+    rows: &[(String, Option<f64>)],
+    steps: &[u64],
+) {
+    // step → the selections evaluated there, one per seed.
+    let at: Vec<(u64, Vec<&GraphEval>)> = steps
+        .iter()
+        .map(|s| {
+            let evals = runs
+                .iter()
+                .filter_map(|f| f.graphs_at(*s))
+                .filter(|g| !g.selection.is_empty())
+                .collect();
+            (*s, evals)
+        })
+        .filter(|(_, e): &(u64, Vec<&GraphEval>)| !e.is_empty())
+        .collect();
+    if at.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "### Can π_G choose these rows? {method}
+"
+    );
+    let _ = writeln!(
+        md,
+        "Per evaluation: π_G's mean probability of the row at the skill starts stored in the \
+         replay, %, and C, the stored transitions that induced it (ground truth); \"not in \
+         history\" where π_G cannot choose it. Mean over the seeds that hold it (k/n where not \
+         every seed does).\n"
+    );
+    let _ = write!(md, "| row |");
+    for (s, _) in &at {
+        let _ = write!(md, " {} |", steps_text(*s));
+    }
+    let _ = writeln!(md, "\n|---|{}", "---|".repeat(at.len()));
+    for (row, _) in rows {
+        let _ = write!(md, "| {row} |");
+        for (_, evals) in &at {
+            let held: Vec<_> = evals
+                .iter()
+                .filter_map(|g| g.selection.iter().find(|e| &e.row == row))
+                .collect();
+            if held.is_empty() {
+                let _ = write!(md, " not in history |");
+                continue;
+            }
+            let k = held.len() as f64;
+            let p = held.iter().map(|e| e.policy_percent).sum::<f64>() / k;
+            let c = held.iter().map(|e| e.replay_count as f64).sum::<f64>() / k;
+            let part = if held.len() < evals.len() {
+                format!(" ({}/{})", held.len(), evals.len())
+            } else {
+                String::new()
+            };
+            let _ = write!(md, " {p:.2} % · C {c:.0}{part} |");
+        }
+        let _ = writeln!(md);
+    }
+    let _ = writeln!(md);
 }
 
 type RowLine = (String, Vec<(u64, f64)>, Option<f64>);
