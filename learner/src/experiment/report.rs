@@ -618,9 +618,10 @@ fn write_selection(
     let _ = writeln!(
         md,
         "Per evaluation: π_G's mean probability of the row at the skill starts stored in the \
-         replay, %, and C, the stored transitions that induced it (ground truth); \"not in \
-         history\" where π_G cannot choose it. Mean over the seeds that hold it (k/n where not \
-         every seed does).\n"
+         replay, %; C, the stored transitions that induced it (ground truth); and how many of \
+         the evaluation's random skills of that row reached it. \"not in history\" where π_G \
+         cannot choose it. π_G and C are means and the reached counts sums over the seeds that hold \
+         it, (k/n seeds) where not every seed does.\n"
     );
     let _ = write!(md, "| row |");
     for (s, _) in &at {
@@ -641,12 +642,14 @@ fn write_selection(
             let k = held.len() as f64;
             let p = held.iter().map(|e| e.policy_percent).sum::<f64>() / k;
             let c = held.iter().map(|e| e.replay_count as f64).sum::<f64>() / k;
+            let hit: usize = held.iter().map(|e| e.eval_reached[0]).sum();
+            let all: usize = held.iter().map(|e| e.eval_reached[1]).sum();
             let part = if held.len() < evals.len() {
-                format!(" ({}/{})", held.len(), evals.len())
+                format!(" ({}/{} seeds)", held.len(), evals.len())
             } else {
                 String::new()
             };
-            let _ = write!(md, " {p:.2} % · C {c:.0}{part} |");
+            let _ = write!(md, " {p:.2} % · C {c:.0} · reached {hit}/{all}{part} |");
         }
         let _ = writeln!(md);
     }
