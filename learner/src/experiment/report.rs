@@ -277,6 +277,13 @@ pub fn write_report(
                 (*m, rows)
             })
             .collect();
+        // A row no seed of the method induced is 0 % for each of its seeds, so its n shows too.
+        let visits_of = |m: &str, row: &str| -> Vec<f64> {
+            visits[m]
+                .get(row)
+                .cloned()
+                .unwrap_or_else(|| vec![0.0; per_seed[m].len()])
+        };
         if !visits.is_empty() {
             let methods: Vec<&str> = visits.keys().copied().collect();
             let caption =
@@ -303,12 +310,7 @@ pub fn write_report(
                     let row = canonical_row(row, &names);
                     let _ = write!(md, "| {row} |");
                     for m in &methods {
-                        let v = visits[m].get(&row).cloned().unwrap_or_default();
-                        let cell = if v.is_empty() {
-                            "0.0".to_string()
-                        } else {
-                            mean_std(&v, 1)
-                        };
+                        let cell = mean_std(&visits_of(m, &row), 1);
                         let _ = write!(md, " {cell} |");
                     }
                     for p in paper {
@@ -331,10 +333,7 @@ pub fn write_report(
             for row in &rows {
                 let _ = write!(md, "| {row} |");
                 for m in &methods {
-                    let cell = match visits[m].get(row) {
-                        Some(v) => mean_std(v, 1),
-                        None => "0.0".into(),
-                    };
+                    let cell = mean_std(&visits_of(m, row), 1);
                     let _ = write!(md, " {cell} |");
                 }
                 let _ = writeln!(md);
