@@ -617,7 +617,8 @@ fn write_selection(
     let _ = writeln!(
         md,
         "Per evaluation: π_G's mean probability of the row at the skill starts stored in the \
-         replay, %; C, the stored transitions that induced it (ground truth); and how many of \
+         replay, %; C, the stored transitions whose graph (the run's own: learned or ground \
+         truth) has the row; and how many of \
          the evaluation's random skills of that row reached it. \"not in history\" where π_G \
          cannot choose it. π_G and C are means and the reached counts sums over the seeds that hold \
          it, (k/n seeds) where not every seed does.\n"
