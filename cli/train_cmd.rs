@@ -395,12 +395,16 @@ fn write_recording(recorder: Option<EpisodeRecorder>, path: &Option<PathBuf>) ->
 /// A checkpoint (or released set) loaded for evaluation: what a [`SkillSet`] holds — its config,
 /// its published weights (for an evaluation actor), its graph history and its replay's counts.
 pub(crate) fn load_for_eval(checkpoint: &Path) -> Result<SkillSet> {
-    Ok(load_with_selection(checkpoint)?.0)
+    Ok(load_with_selection(checkpoint, false)?.0)
 }
 
-/// [`load_for_eval`], and what π_G chooses from at this checkpoint ([`graph_selection`]; empty
-/// for a released skill set, which keeps no replay).
-fn load_with_selection(checkpoint: &Path) -> Result<(SkillSet, Vec<RowSelection>)> {
+/// [`load_for_eval`], and, with `read_selection`, what π_G chooses from at this checkpoint
+/// ([`graph_selection`]; empty for a released skill set, which keeps no replay). Only `eval
+/// graphs` reads it: it runs π_G over every skill start in the replay.
+fn load_with_selection(
+    checkpoint: &Path,
+    read_selection: bool,
+) -> Result<(SkillSet, Vec<RowSelection>)> {
     let folder = resolve_checkpoint(checkpoint)?;
     if SkillSet::is_skill_set(&folder) {
         return Ok((SkillSet::load(&folder)?, Vec::new()));
@@ -417,8 +421,12 @@ fn load_with_selection(checkpoint: &Path) -> Result<(SkillSet, Vec<RowSelection>
     let history = learner.history().clone();
     let counts = learner.replay().counts().clone();
     let bundle = learner.publish()?;
-    let selection = graph_selection(&cfg, &learner, &bundle)
-        .with_context(|| format!("reading π_G's choices off {}", folder.display()))?;
+    let selection = if read_selection {
+        graph_selection(&cfg, &learner, &bundle)
+            .with_context(|| format!("reading π_G's choices off {}", folder.display()))?
+    } else {
+        Vec::new()
+    };
     Ok((
         SkillSet {
             config: cfg,
@@ -468,7 +476,7 @@ pub fn eval(cmd: EvalCommand) -> Result<ExitCode> {
                     counts,
                 },
                 selection,
-            ) = load_with_selection(&a.checkpoint)?;
+            ) = load_with_selection(&a.checkpoint, true)?;
             if cfg.train.method.is_flat() {
                 bail!(
                     "`eval graphs` plays random skills; a {} run has none (use `eval task`)",

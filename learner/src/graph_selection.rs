@@ -46,10 +46,10 @@ pub fn graph_selection(
     learner: &SkillLearner,
     bundle: &WeightsBundle,
 ) -> Result<Vec<RowSelection>, SelectionError> {
-    let history = bundle.history.clone();
+    let history = &bundle.history;
+    // Flat methods have no graph goals either.
     if cfg.train.mode != Mode::SkillLearning
         || !cfg.train.method.graph_goals()
-        || cfg.train.method.is_flat()
         || history.is_empty()
     {
         return Ok(Vec::new());

@@ -127,9 +127,9 @@ pub fn finished_in_dir(exp: &ExperimentDir, plan: &Plan) -> Vec<FinishedJob> {
     plan.jobs()
         .into_iter()
         .filter_map(|job| {
-            let eval = exp
-                .eval(&job)
-                .filter(|_| exp.state(&job) == super::JobState::Done);
+            let eval = (exp.state(&job) == super::JobState::Done)
+                .then(|| exp.eval(&job))
+                .flatten();
             let milestones: Vec<(u64, GraphEval)> = milestones_of(plan, &job)
                 .into_iter()
                 .filter_map(|m| Some((m, graphs(&exp.milestone_eval(&job, m)?)?.clone())))
@@ -480,8 +480,8 @@ fn followed_rows(
             .graphs_at(f.job.steps)
             .or(f.milestones.last().map(|(_, g)| g))
         {
-            for (row, v) in g.ground_truth.clone() {
-                *last.entry(row).or_default() += v;
+            for (row, v) in &g.ground_truth {
+                *last.entry(row.clone()).or_default() += v;
             }
         }
     }
