@@ -308,7 +308,7 @@ impl<'rt> LearnerProcess<'rt> {
             actors,
             newest_logged,
         } = store_logged(&mut round, &logged, &mut tally)?;
-        let inboxes = open_inboxes(cfg, opts, &round, &newest_logged)?;
+        let inboxes = open_inboxes(cfg, opts, &round, &stored_before(&tally, &newest_logged))?;
         let hub = StatsHub::new();
         let server_stop = Shutdown::new();
         let server = runtime
@@ -419,7 +419,7 @@ impl<'rt> LearnerProcess<'rt> {
 struct StoredAgain {
     /// What each actor delivered.
     actors: BTreeMap<u32, ActorIngest>,
-    /// The newest logged batch of each actor: where the receive ledgers start from.
+    /// The newest logged batch of each actor (the receive ledgers start from it and the tally).
     newest_logged: BTreeMap<u32, BatchId>,
 }
 
@@ -456,13 +456,32 @@ fn store_logged(
     Ok(again)
 }
 
+/// The newest batch of every actor process stored before this start: the checkpoint's tally
+/// with the logged batches added. Seeding the receive ledgers from the log alone would miss a
+/// batch that went into the checkpoint while its ack was still on its way when the learner died:
+/// the actor resends it, and it would be stored twice. Without a tally, the log's newest.
+fn stored_before(
+    tally: &Option<StreamTally>,
+    newest_logged: &BTreeMap<u32, BatchId>,
+) -> Vec<BatchId> {
+    let mut ids: Vec<BatchId> = newest_logged.values().copied().collect();
+    if let Some(t) = tally {
+        ids.extend(t.streams().into_iter().map(|s| BatchId {
+            actor_id: s.actor_id,
+            sender_epoch: s.sender_epoch,
+            seq: s.last_seq,
+        }));
+    }
+    ids
+}
+
 /// The gRPC ingest (with the actor registry) and, for same-host actors, the iceoryx2 inbox;
-/// what the log holds counts as delivered in both.
+/// what was stored before this start counts as delivered in both.
 fn open_inboxes(
     cfg: &SkildConfig,
     opts: &LearnerServiceOptions,
     round: &Round,
-    newest_logged: &BTreeMap<u32, BatchId>,
+    stored_before: &[BatchId],
 ) -> Result<Vec<Inbox>, RunError> {
     // Actors started without an id get one here; a restarted learner keeps the leases of
     // the actors still alive, so none of them shares an id with a newcomer.
@@ -487,9 +506,9 @@ fn open_inboxes(
     if let Some(name) = &opts.shm_run {
         inboxes.push(Inbox::Shm(ShmReceiver::bind(&ShmConfig::new(name))?));
     }
-    // Resends of what the log holds are dropped as duplicates, and a reconnecting actor
-    // learns they were acknowledged (exactly once across a restart).
-    for &id in newest_logged.values() {
+    // Resends of what was stored are dropped as duplicates, and a reconnecting actor learns
+    // they were acknowledged (exactly once across a restart).
+    for &id in stored_before {
         for inbox in &mut inboxes {
             match inbox {
                 Inbox::Grpc(rx) => rx.restore_delivered(id),
@@ -694,6 +713,47 @@ mod tests {
         let (_, logged) = IngestLog::open(dir.path(), 0, 1).unwrap();
         assert_eq!(logged.len(), 1, "only the stored batch was logged");
         assert_eq!(logged[0].header().seq, 2);
+    }
+
+    /// A batch that went into a checkpoint while its ack was still on its way when the learner
+    /// died is resent by its actor: the restarted learner's ledgers start from the checkpoint's
+    /// tally (the log after the checkpoint is empty), so the resend is a duplicate.
+    #[test]
+    fn a_resend_of_a_batch_in_the_checkpoint_is_a_duplicate_after_a_restart() {
+        use skild_core::transition::BatchHeader;
+        use skild_core::transport::{Admission, ReceiveLedger};
+        let dir = TestDir::new("service-restart-dedup");
+        let cfg = SkildConfig::default();
+        let (mut round, mut ledger) = round_and_ledger(&dir, &cfg, Durability::Process);
+        let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
+        let (connector, rx) = in_process(8);
+        let mut tx = connector.sender(1, SenderConfig::default());
+        for salt in 1..=3 {
+            tx.send(synthetic_batch(1, dims, 5, salt)).unwrap();
+        }
+        let mut inboxes = [Inbox::InProcess(rx)];
+        assert_eq!(round.drain(&mut inboxes, &mut ledger).unwrap(), 3);
+        ledger.checkpointed(15).unwrap();
+        drop(ledger);
+        let (_, logged) = IngestLog::open(dir.path(), 15, 1).unwrap();
+        assert!(logged.is_empty(), "the checkpoint holds all three");
+        let mut tally = StreamTally::load(dir.path(), 15).unwrap();
+        let again = store_logged(&mut round, &logged, &mut tally).unwrap();
+        let ids = stored_before(&tally, &again.newest_logged);
+        assert_eq!(ids.len(), 1, "{ids:?}");
+        assert_eq!((ids[0].actor_id, ids[0].seq), (1, 3));
+        let mut receive = ReceiveLedger::new();
+        for &id in &ids {
+            receive.restore(id);
+        }
+        let resent = |seq| BatchHeader {
+            actor_id: 1,
+            sender_epoch: ids[0].sender_epoch,
+            seq,
+            dims,
+        };
+        assert_eq!(receive.admit(&resent(3)), Admission::Duplicate);
+        assert_eq!(receive.admit(&resent(4)), Admission::Deliver);
     }
 
     /// `train.durability = host`: the acks of a drain wait for its one fsync, then all go out.

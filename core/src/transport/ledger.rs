@@ -31,6 +31,10 @@ struct Stream {
 #[derive(Debug, Default)]
 pub struct ReceiveLedger {
     streams: HashMap<u32, Stream>,
+    /// What a restarted receiver stored before, per `(actor, epoch)`: the seq through which a
+    /// stream of that epoch starts once it arrives. Several epochs of one actor may be here (an
+    /// actor that restarted before the receiver did); only the live one will arrive.
+    restored: HashMap<(u32, u64), u64>,
     duplicates: u64,
     gaps: u64,
 }
@@ -46,8 +50,12 @@ impl ReceiveLedger {
     /// The first batch seen of a stream (a new actor, a new epoch, or any stream after the
     /// receiver restarted) starts it wherever its seq is: the sender resends from its oldest
     /// unacknowledged batch, and everything before that was acknowledged by an earlier receiver.
+    /// A stream that was [restored](Self::restore) starts no earlier than where the stored
+    /// batches end, so a resend of one of them is a duplicate.
     pub fn admit(&mut self, header: &BatchHeader) -> Admission {
-        let (epoch, start) = (header.sender_epoch, header.seq.saturating_sub(1));
+        let epoch = header.sender_epoch;
+        let stored_before = self.restored.get(&(header.actor_id, epoch)).copied();
+        let start = header.seq.saturating_sub(1).max(stored_before.unwrap_or(0));
         let fresh = Stream {
             epoch,
             delivered_through: start,
@@ -86,34 +94,33 @@ impl ReceiveLedger {
         Some(s.acked_through)
     }
 
-    /// A restarted receiver's memory of what it stored before (the learner's ingest log):
-    /// batches of `id`'s stream through `id.seq` count as delivered and acknowledged, so a
-    /// resend of them is a duplicate and a reconnecting sender drops them from its window.
+    /// A restarted receiver's memory of what it stored before (the learner's checkpoint and
+    /// ingest log): batches of `id`'s stream through `id.seq` count as delivered and
+    /// acknowledged, so a resend of them is a duplicate and a reconnecting sender drops them from
+    /// its window. Restore every epoch stored; the one that arrives is the live one.
     pub fn restore(&mut self, id: BatchId) {
-        self.streams.insert(
-            id.actor_id,
-            Stream {
-                epoch: id.sender_epoch,
-                delivered_through: id.seq,
-                acked_through: id.seq,
-            },
-        );
+        let through = self
+            .restored
+            .entry((id.actor_id, id.sender_epoch))
+            .or_default();
+        *through = (*through).max(id.seq);
     }
 
     /// Acked-through seq of a stream (0 for an unknown stream or a new epoch).
     pub fn acked_through(&self, actor_id: u32, epoch: u64) -> u64 {
-        self.streams
-            .get(&actor_id)
-            .filter(|s| s.epoch == epoch)
-            .map_or(0, |s| s.acked_through)
+        self.live_or_restored(actor_id, epoch, |s| s.acked_through)
     }
 
     /// Delivered-through seq of a stream (0 for an unknown stream or a new epoch).
     pub fn delivered_through(&self, actor_id: u32, epoch: u64) -> u64 {
-        self.streams
-            .get(&actor_id)
-            .filter(|s| s.epoch == epoch)
-            .map_or(0, |s| s.delivered_through)
+        self.live_or_restored(actor_id, epoch, |s| s.delivered_through)
+    }
+
+    fn live_or_restored(&self, actor_id: u32, epoch: u64, seq: fn(&Stream) -> u64) -> u64 {
+        match self.streams.get(&actor_id).filter(|s| s.epoch == epoch) {
+            Some(s) => seq(s),
+            None => self.restored.get(&(actor_id, epoch)).copied().unwrap_or(0),
+        }
     }
 
     /// Batches dropped as duplicates so far.
@@ -165,6 +172,39 @@ mod tests {
         assert_eq!(l.admit(&header(4, 9, 13)), Admission::Deliver);
         // A restarted actor (new epoch) starts fresh.
         assert_eq!(l.admit(&header(4, 10, 1)), Admission::Deliver);
+    }
+
+    #[test]
+    fn of_several_restored_epochs_of_one_actor_the_one_that_arrives_is_resumed() {
+        let mut l = ReceiveLedger::new();
+        // Actor 2 restarted once before the receiver did: both of its processes were stored.
+        // The live one (epoch 6, through seq 30) is restored first here, the dead one after it.
+        for (epoch, seq) in [(6, 30), (5, 40)] {
+            l.restore(BatchId {
+                actor_id: 2,
+                sender_epoch: epoch,
+                seq,
+            });
+        }
+        assert_eq!((l.acked_through(2, 6), l.acked_through(2, 5)), (30, 40));
+        assert_eq!(l.acked_through(2, 7), 0, "an epoch never stored");
+        // The live process resends what it never saw acknowledged, then goes on.
+        assert_eq!(l.admit(&header(2, 6, 29)), Admission::Duplicate);
+        assert_eq!(l.admit(&header(2, 6, 30)), Admission::Duplicate);
+        assert_eq!(l.admit(&header(2, 6, 31)), Admission::Deliver);
+        assert_eq!(l.delivered_through(2, 6), 31);
+        // Restoring twice keeps the higher seq.
+        l.restore(BatchId {
+            actor_id: 3,
+            sender_epoch: 1,
+            seq: 9,
+        });
+        l.restore(BatchId {
+            actor_id: 3,
+            sender_epoch: 1,
+            seq: 4,
+        });
+        assert_eq!(l.admit(&header(3, 1, 9)), Admission::Duplicate);
     }
 
     #[test]
