@@ -646,7 +646,7 @@ mod tests {
     use super::*;
     use crate::run_dir::test_dir::TestDir;
     use skild_core::transition::{synthetic_batch, BatchDims};
-    use skild_core::transport::{in_process, SenderConfig, TransitionSender};
+    use skild_core::transport::{in_process, InProcessSender, SenderConfig, TransitionSender};
     use skild_envs::spec_of;
 
     /// A fresh round in `dir` and the learner service's ledger over an ingest log there.
@@ -686,6 +686,17 @@ mod tests {
         (round, ledger)
     }
 
+    /// Actor 1 in process, having sent a batch of 5 transitions of each of `dims` (salts 1, 2,
+    /// …), and the learner's inbox they wait in.
+    fn sent(dims: &[BatchDims]) -> (InProcessSender, [Inbox; 1]) {
+        let (connector, rx) = in_process(8);
+        let mut tx = connector.sender(1, SenderConfig::default());
+        for (salt, &d) in (1..).zip(dims) {
+            tx.send(synthetic_batch(1, d, 5, salt)).unwrap();
+        }
+        (tx, [Inbox::InProcess(rx)])
+    }
+
     #[test]
     fn a_batch_the_learner_cannot_store_is_refused_and_not_logged() {
         let dir = TestDir::new("service-refuse");
@@ -696,11 +707,7 @@ mod tests {
             num_factors: dims.num_factors + 1,
             ..dims
         };
-        let (connector, rx) = in_process(8);
-        let mut tx = connector.sender(1, SenderConfig::default());
-        tx.send(synthetic_batch(1, other, 5, 1)).unwrap();
-        tx.send(synthetic_batch(1, dims, 5, 2)).unwrap();
-        let mut inboxes = [Inbox::InProcess(rx)];
+        let (mut tx, mut inboxes) = sent(&[other, dims]);
         assert_eq!(round.drain(&mut inboxes, &mut ledger).unwrap(), 2);
         assert_eq!(round.drain(&mut inboxes, &mut ledger).unwrap(), 0);
         let a = &ledger.actors[&1];
@@ -726,12 +733,7 @@ mod tests {
         let cfg = SkildConfig::default();
         let (mut round, mut ledger) = round_and_ledger(&dir, &cfg, Durability::Process);
         let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
-        let (connector, rx) = in_process(8);
-        let mut tx = connector.sender(1, SenderConfig::default());
-        for salt in 1..=3 {
-            tx.send(synthetic_batch(1, dims, 5, salt)).unwrap();
-        }
-        let mut inboxes = [Inbox::InProcess(rx)];
+        let (_tx, mut inboxes) = sent(&[dims; 3]);
         assert_eq!(round.drain(&mut inboxes, &mut ledger).unwrap(), 3);
         ledger.checkpointed(15).unwrap();
         drop(ledger);
@@ -764,12 +766,7 @@ mod tests {
         let (mut round, mut ledger) = round_and_ledger(&dir, &cfg, Durability::Host);
         assert!(ledger.group_commit());
         let dims = BatchDims::of(spec_of(&cfg.env.id).unwrap());
-        let (connector, rx) = in_process(8);
-        let mut tx = connector.sender(1, SenderConfig::default());
-        for salt in 1..=3 {
-            tx.send(synthetic_batch(1, dims, 5, salt)).unwrap();
-        }
-        let mut inboxes = [Inbox::InProcess(rx)];
+        let (mut tx, mut inboxes) = sent(&[dims; 3]);
         assert_eq!(round.drain(&mut inboxes, &mut ledger).unwrap(), 3);
         assert_eq!(ledger.actors[&1].transitions, 15, "all three acknowledged");
         tx.poll_acks().unwrap();
