@@ -456,23 +456,27 @@ fn store_logged(
     Ok(again)
 }
 
-/// The newest batch of every actor process stored before this start: the checkpoint's tally
-/// with the logged batches added. Seeding the receive ledgers from the log alone would miss a
-/// batch that went into the checkpoint while its ack was still on its way when the learner died:
-/// the actor resends it, and it would be stored twice. Without a tally, the log's newest.
+/// The newest batch of every actor process stored before this start: the checkpoint's tally,
+/// to which [`store_logged`] added the logged batches. Seeding the receive ledgers from the log
+/// alone would miss a batch that went into the checkpoint while its ack was still on its way
+/// when the learner died: the actor resends it, and it would be stored twice. Without a tally,
+/// the log's newest.
 fn stored_before(
     tally: &Option<StreamTally>,
     newest_logged: &BTreeMap<u32, BatchId>,
 ) -> Vec<BatchId> {
-    let mut ids: Vec<BatchId> = newest_logged.values().copied().collect();
-    if let Some(t) = tally {
-        ids.extend(t.streams().into_iter().map(|s| BatchId {
-            actor_id: s.actor_id,
-            sender_epoch: s.sender_epoch,
-            seq: s.last_seq,
-        }));
+    match tally {
+        Some(t) => t
+            .streams()
+            .into_iter()
+            .map(|s| BatchId {
+                actor_id: s.actor_id,
+                sender_epoch: s.sender_epoch,
+                seq: s.last_seq,
+            })
+            .collect(),
+        None => newest_logged.values().copied().collect(),
     }
-    ids
 }
 
 /// The gRPC ingest (with the actor registry) and, for same-host actors, the iceoryx2 inbox;
