@@ -17,6 +17,7 @@
 
 pub mod plan;
 pub mod readme;
+mod record_text;
 pub mod report;
 pub mod store;
 

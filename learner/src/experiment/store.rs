@@ -10,8 +10,9 @@
 //! A record holds the job, a digest of its resolved config (and the config itself, so that a
 //! changed key can be named), its budget, who trained it, where and when, its wall seconds over
 //! every attempt, its `skild eval --json` result and its test curves. It carries a digest of its
-//! own text, so a truncated or hand-edited record is refused by name. Records are written once:
-//! to a temporary file that is then hard-linked into place, which fails when a record exists.
+//! content (its compact JSON), so a truncated or hand-edited record is refused by name whatever
+//! its layout. Records are written once, in the layout of `record_text.rs`: to a temporary
+//! file that is then hard-linked into place, which fails when a record exists.
 
 use super::{EvalResult, Job, JobKind};
 use serde::{Deserialize, Serialize};
@@ -385,7 +386,7 @@ impl ResultStore {
             .root
             .join(&record.plan)
             .join(format!("{}.json", record.job.id));
-        let text = serde_json::to_string_pretty(record).expect("a record serialises") + "\n";
+        let text = super::record_text::to_record_text(record);
         write_atomically(&path, text.as_bytes(), false)?;
         Ok(path)
     }
@@ -716,6 +717,40 @@ mod tests {
             .prepare("p")
             .unwrap_err();
         assert!(err.to_string().contains("/proc/skild-store"), "{err}");
+    }
+
+    #[test]
+    fn a_record_with_the_full_config_and_three_full_curves_stays_under_20_kb() {
+        let cfg = ResolvedConfig::of(&skild_core::config::SkildConfig::default());
+        let mut rec = record(&cfg);
+        let curve = |value: fn(u64) -> f64| -> Vec<(u64, f64)> {
+            (1..=CURVE_POINTS as u64)
+                .map(|i| (i * 6500, value(i)))
+                .collect()
+        };
+        rec.curves = BTreeMap::from([
+            (
+                "test/episode/return".into(),
+                curve(|i| -300.0 + i as f64 * 0.37),
+            ),
+            (
+                "test/episode/success".into(),
+                curve(|i| (i % 11) as f64 / 10.0),
+            ),
+            (
+                "test/lower/reached_graph".into(),
+                curve(|i| (i % 7) as f64 / 10.0),
+            ),
+        ]);
+        let rec = rec.seal();
+        let dir = tempdir();
+        let store = ResultStore::new(&dir);
+        store.prepare("p").unwrap();
+        let path = store.write_new(&rec).unwrap();
+        let bytes = std::fs::metadata(&path).unwrap().len();
+        assert!(bytes < 20_000, "{bytes} bytes");
+        assert_eq!(store.read(&path).unwrap(), rec);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
