@@ -32,6 +32,29 @@ impl RecordFormatter {
     fn inline(&self) -> bool {
         self.inline_depth > 0
     }
+
+    /// `one_line` when on one line, else what [`PrettyFormatter`] writes.
+    fn either<W: ?Sized + io::Write>(
+        &mut self,
+        w: &mut W,
+        one_line: &[u8],
+        pretty: impl FnOnce(&mut PrettyFormatter<'static>, &mut W) -> io::Result<()>,
+    ) -> io::Result<()> {
+        if self.inline() {
+            w.write_all(one_line)
+        } else {
+            pretty(&mut self.pretty, w)
+        }
+    }
+}
+
+/// The separator before a value on one line.
+fn comma(first: bool) -> &'static [u8] {
+    if first {
+        b""
+    } else {
+        b", "
+    }
 }
 
 impl Formatter for RecordFormatter {
@@ -58,17 +81,11 @@ impl Formatter for RecordFormatter {
         w: &mut W,
         first: bool,
     ) -> io::Result<()> {
-        if self.inline() {
-            return if first { Ok(()) } else { w.write_all(b", ") };
-        }
-        self.pretty.begin_array_value(w, first)
+        self.either(w, comma(first), |p, w| p.begin_array_value(w, first))
     }
 
     fn end_array_value<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
-        if self.inline() {
-            return Ok(());
-        }
-        self.pretty.end_array_value(w)
+        self.either(w, b"", |p, w| p.end_array_value(w))
     }
 
     fn begin_object<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
@@ -92,24 +109,15 @@ impl Formatter for RecordFormatter {
         w: &mut W,
         first: bool,
     ) -> io::Result<()> {
-        if self.inline() {
-            return if first { Ok(()) } else { w.write_all(b", ") };
-        }
-        self.pretty.begin_object_key(w, first)
+        self.either(w, comma(first), |p, w| p.begin_object_key(w, first))
     }
 
     fn begin_object_value<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
-        if self.inline() {
-            return w.write_all(b": ");
-        }
-        self.pretty.begin_object_value(w)
+        self.either(w, b": ", |p, w| p.begin_object_value(w))
     }
 
     fn end_object_value<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
-        if self.inline() {
-            return Ok(());
-        }
-        self.pretty.end_object_value(w)
+        self.either(w, b"", |p, w| p.end_object_value(w))
     }
 }
 
